@@ -1,0 +1,212 @@
+"""Data model: percepts, transitions and the RLJC configuration.
+
+Shapes (documented once, here):
+
+- ``Percepts.bits: int32[n, k]``  ids of the binary perceptual features (visual words) present in
+  each percept; ``-1`` is padding. Ids need not be sorted; duplicates in a row are harmless.
+- ``Percepts.real: float32[n, d]`` continuous percept components.
+- ``Transitions.action: float32[n, a]`` (RLJC) or ``int32[n]`` (RLVC, discrete action index).
+- ``Transitions.reward: float32[n]``, ``Transitions.done: bool[n]`` (terminal: no bootstrap).
+
+Either ``bits`` or ``real`` may be absent (``None``), not both. Both classes are registered as
+JAX pytrees, so they pass through ``jit`` and ``vmap`` unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+
+__all__ = ["Percepts", "Transitions", "RLJCConfig", "validate_percepts", "validate_transitions"]
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Percepts:
+    """A batch of percepts: visual-word ids (``bits``) and/or real components (``real``)."""
+
+    bits: object = None  # int32[n, k], -1 = padding
+    real: object = None  # float32[n, d]
+
+    def __post_init__(self):
+        if self.bits is None and self.real is None:
+            raise ValueError("Percepts: at least one of `bits` or `real` must be given")
+
+    @property
+    def n(self) -> int:
+        arr = self.bits if self.bits is not None else self.real
+        return int(arr.shape[0])
+
+    def take(self, idx) -> Percepts:
+        """Rows ``idx`` of every field (host-side helper)."""
+        return Percepts(
+            bits=None if self.bits is None else self.bits[idx],
+            real=None if self.real is None else self.real[idx],
+        )
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Transitions:
+    """A database of interactions ``<s_t, a_t, r_{t+1}, s_{t+1}>`` (paper section 2.1)."""
+
+    obs: Percepts
+    action: object  # float32[n, a] (RLJC) or int32[n] (RLVC)
+    reward: object  # float32[n]
+    next_obs: Percepts
+    done: object  # bool[n]
+
+    @property
+    def n(self) -> int:
+        return int(np.shape(self.reward)[0])
+
+
+@dataclass(frozen=True)
+class RLJCConfig:
+    """Hyper-parameters of RLJC and RLVC. Every field is validated at construction."""
+
+    gamma: float = 0.9
+    """Discount factor, in [0, 1)."""
+    tau: float = 1e-6
+    """Variance threshold above which a leaf's Bellman residuals mark it aliased (paper tau)."""
+    alpha: float = 0.05
+    """Significance level of the two-sample Student's t-test that accepts a split."""
+    bonferroni: bool = True
+    """Divide ``alpha`` by the number of candidate splits a leaf had."""
+    min_leaf_size: int = 10
+    """Minimum number of interactions on each side of a split."""
+    max_iterations: int = 200
+    """Maximum number of outer iterations J_0, J_1, ... (each splits every aliased leaf it can)."""
+    max_leaves: int = 4096
+    """Growth stops before the tree would exceed this many leaves."""
+    fqi_tol: float = 1e-6
+    """FQI stops when max |r_{i+1} - r_i| < fqi_tol * max(1, max |reward|)."""
+    fqi_max_iter: int = 2000
+    """Maximum number of Fitted Q Iteration sweeps per outer iteration."""
+    seed: int = 0
+    """Seed; the fit is deterministic given the seed and the data."""
+    percept_splits: bool = True
+    """Allow tests on perceptual features (BIT and REAL)."""
+    action_splits: bool = True
+    """Allow tests on action components (RLJC only)."""
+
+    def __post_init__(self):
+        def bad(name, why):
+            raise ValueError(f"RLJCConfig.{name}: {why} (got {getattr(self, name)!r})")
+
+        for name in ("gamma", "tau", "alpha", "fqi_tol"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise TypeError(f"RLJCConfig.{name} must be a real number, got {type(v).__name__}")
+            if not math.isfinite(float(v)):
+                bad(name, "must be finite")
+        if not 0.0 <= self.gamma < 1.0:
+            bad("gamma", "must lie in [0, 1)")
+        if self.tau < 0:
+            bad("tau", "must be >= 0")
+        if not 0.0 < self.alpha < 1.0:
+            bad("alpha", "must lie in (0, 1)")
+        if self.fqi_tol <= 0:
+            bad("fqi_tol", "must be > 0")
+        for name in ("min_leaf_size", "max_iterations", "max_leaves", "fqi_max_iter", "seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise TypeError(f"RLJCConfig.{name} must be an int, got {type(v).__name__}")
+        if self.min_leaf_size < 1:
+            bad("min_leaf_size", "must be >= 1")
+        if self.max_iterations < 0:
+            bad("max_iterations", "must be >= 0")
+        if self.max_leaves < 1:
+            bad("max_leaves", "must be >= 1")
+        if self.fqi_max_iter < 1:
+            bad("fqi_max_iter", "must be >= 1")
+        for name in ("bonferroni", "percept_splits", "action_splits"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"RLJCConfig.{name} must be a bool")
+
+    def replace(self, **changes) -> RLJCConfig:
+        return dataclasses.replace(self, **changes)
+
+
+def _as_array(x, name: str, kind: str, ndim: int) -> np.ndarray:
+    """Host copy of ``x`` with a dtype of ``kind`` ('i', 'f', 'b') and rank ``ndim``."""
+    if x is None:
+        raise TypeError(f"{name} is missing")
+    arr = np.asarray(x)
+    if arr.ndim != ndim:
+        raise ValueError(f"{name} must have rank {ndim}, got shape {arr.shape}")
+    if kind == "i":
+        if arr.dtype.kind not in "iu":
+            raise TypeError(f"{name} must have an integer dtype, got {arr.dtype}")
+        return arr.astype(np.int32)
+    if kind == "f":
+        if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
+            raise TypeError(f"{name} must have a real dtype, got {arr.dtype}")
+        arr = arr.astype(np.float32)
+        if not np.all(np.isfinite(arr)):
+            bad = int(np.argmax(~np.isfinite(arr).reshape(arr.shape[0], -1).all(axis=1)))
+            raise ValueError(f"{name} contains NaN or inf (first at row {bad})")
+        return arr
+    if kind == "b":
+        if arr.dtype != np.bool_:
+            raise TypeError(f"{name} must have dtype bool, got {arr.dtype}")
+        return arr
+    raise AssertionError(kind)
+
+
+def validate_percepts(p: Percepts, name: str = "obs", n: int | None = None) -> Percepts:
+    """Check a ``Percepts`` batch and return a host (NumPy) copy with canonical dtypes."""
+    if not isinstance(p, Percepts):
+        raise TypeError(f"{name} must be a Percepts, got {type(p).__name__}")
+    bits = real = None
+    if p.bits is not None:
+        bits = _as_array(p.bits, f"{name}.bits", "i", 2)
+        if bits.size and bits.min() < -1:
+            raise ValueError(f"{name}.bits: ids must be >= -1 (-1 is padding), found {bits.min()}")
+    if p.real is not None:
+        real = _as_array(p.real, f"{name}.real", "f", 2)
+    rows = {a.shape[0] for a in (bits, real) if a is not None}
+    if len(rows) != 1:
+        raise ValueError(f"{name}.bits and {name}.real have different lengths {sorted(rows)}")
+    (m,) = rows
+    if n is not None and m != n:
+        raise ValueError(f"{name} has {m} rows, expected {n}")
+    return Percepts(bits=bits, real=real)
+
+
+def validate_transitions(data: Transitions, discrete: bool = False) -> Transitions:
+    """Check a database of interactions; return a host copy with canonical dtypes.
+
+    Raises ``ValueError``/``TypeError`` naming the offending field.
+    """
+    if not isinstance(data, Transitions):
+        raise TypeError(f"data must be a Transitions, got {type(data).__name__}")
+    reward = _as_array(data.reward, "reward", "f", 1)
+    n = reward.shape[0]
+    if n == 0:
+        raise ValueError("data is empty: reward has length 0")
+    if discrete:
+        action = _as_array(data.action, "action", "i", 1)
+    else:
+        action = _as_array(data.action, "action", "f", 2)
+        if action.shape[1] == 0:
+            raise ValueError("action must have at least one component, got shape (n, 0)")
+    if action.shape[0] != n:
+        raise ValueError(f"action has {action.shape[0]} rows, reward has {n}")
+    done = _as_array(data.done, "done", "b", 1)
+    if done.shape[0] != n:
+        raise ValueError(f"done has {done.shape[0]} rows, reward has {n}")
+    obs = validate_percepts(data.obs, "obs", n)
+    next_obs = validate_percepts(data.next_obs, "next_obs", n)
+    for f in ("bits", "real"):
+        a, b = getattr(obs, f), getattr(next_obs, f)
+        if (a is None) != (b is None):
+            raise ValueError(f"obs.{f} and next_obs.{f}: one is given and the other is not")
+        if f == "real" and a is not None and a.shape[1] != b.shape[1]:
+            raise ValueError(f"obs.real has {a.shape[1]} components, next_obs.real {b.shape[1]}")
+    return Transitions(obs=obs, action=action, reward=reward, next_obs=next_obs, done=done)
+

@@ -1,0 +1,58 @@
+"""Maze environment (paper section 4), its ground truth, and layouts.
+
+Depends on nothing else in ``rljc_jax``.
+"""
+
+from rljc_jax.envs.maze import (
+    EXIT_REWARD,
+    GAMMA,
+    MAZES,
+    NOT_REACHED,
+    MazeParams,
+    RandomTransitions,
+    RolloutResult,
+    collect_random,
+    get_maze,
+    hard_maze,
+    is_free,
+    make_maze,
+    paper_maze,
+    random_policy,
+    reset,
+    reset_batch,
+    resolve_move,
+    rollout,
+    sample_free_positions,
+    segments_intersect,
+    small_maze,
+    step,
+    step_batch,
+    validate_maze,
+)
+
+__all__ = [
+    "EXIT_REWARD",
+    "GAMMA",
+    "MAZES",
+    "NOT_REACHED",
+    "MazeParams",
+    "RandomTransitions",
+    "RolloutResult",
+    "collect_random",
+    "get_maze",
+    "hard_maze",
+    "is_free",
+    "make_maze",
+    "paper_maze",
+    "random_policy",
+    "reset",
+    "reset_batch",
+    "resolve_move",
+    "rollout",
+    "sample_free_positions",
+    "segments_intersect",
+    "small_maze",
+    "step",
+    "step_batch",
+    "validate_maze",
+]

@@ -209,4 +209,3 @@ def validate_transitions(data: Transitions, discrete: bool = False) -> Transitio
         if f == "real" and a is not None and a.shape[1] != b.shape[1]:
             raise ValueError(f"obs.real has {a.shape[1]} components, next_obs.real {b.shape[1]}")
     return Transitions(obs=obs, action=action, reward=reward, next_obs=next_obs, done=done)
-

@@ -1,0 +1,107 @@
+"""Shared host-side preparation of databases and queries (validation, canonical arrays)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from .types import Percepts, Transitions, validate_percepts, validate_transitions
+
+
+def dedupe_bits(bits: np.ndarray | None) -> np.ndarray | None:
+    """Sort each row and blank repeated ids with -1 (a word is present or not)."""
+    if bits is None:
+        return None
+    s = np.sort(bits, axis=1)
+    if s.shape[1] > 1:
+        dup = np.zeros_like(s, dtype=bool)
+        dup[:, 1:] = (s[:, 1:] == s[:, :-1]) & (s[:, 1:] >= 0)
+        s = np.where(dup, -1, s)
+    return s.astype(np.int32)
+
+
+def vocab_size_of(*bits: np.ndarray | None) -> int:
+    """1 + the largest word id present (0 when there are no ids)."""
+    top = -1
+    for b in bits:
+        if b is not None and b.size:
+            top = max(top, int(b.max()))
+    return top + 1
+
+
+def check_action_bounds(action: np.ndarray, low, high) -> tuple[np.ndarray, np.ndarray]:
+    a = action.shape[1]
+    low = np.asarray(low, np.float64).reshape(-1) if low is not None else action.min(0)
+    high = np.asarray(high, np.float64).reshape(-1) if high is not None else action.max(0)
+    for name, v in (("action_low", low), ("action_high", high)):
+        if v.shape != (a,):
+            raise ValueError(f"{name} must have shape ({a},) to match action, got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{name} contains NaN or inf")
+    if np.any(low > high):
+        raise ValueError(f"action_low must be <= action_high, got {low} and {high}")
+    out = (action < low) | (action > high)
+    if np.any(out):
+        row, col = np.argwhere(out)[0]
+        raise ValueError(
+            f"action[{row}, {col}] = {action[row, col]} lies outside "
+            f"[action_low, action_high] = [{low[col]}, {high[col]}]"
+        )
+    return low.astype(np.float32), high.astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """The validated database as device arrays (bits deduplicated)."""
+
+    bits: object
+    real: object
+    action: object
+    reward: object
+    done: object
+    next_bits: object
+    next_real: object
+    n: int
+    vocab_size: int
+    real_dim: int
+    reward_scale: float
+
+
+def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transitions]:
+    host = validate_transitions(data, discrete=discrete)
+    bits = dedupe_bits(host.obs.bits)
+    next_bits = dedupe_bits(host.next_obs.bits)
+
+    def dev(x):
+        return None if x is None else jnp.asarray(x)
+
+    prep = Prepared(
+        bits=dev(bits),
+        real=dev(host.obs.real),
+        action=dev(host.action),
+        reward=dev(host.reward),
+        done=dev(host.done),
+        next_bits=dev(next_bits),
+        next_real=dev(host.next_obs.real),
+        n=host.n,
+        vocab_size=vocab_size_of(bits, next_bits),
+        real_dim=0 if host.obs.real is None else int(host.obs.real.shape[1]),
+        reward_scale=float(max(1.0, np.abs(host.reward).max())),
+    )
+    return prep, host
+
+
+def query_percepts(obs: Percepts, has_bits: bool, real_dim: int, name: str = "obs"):
+    """Validate query percepts against what a model was trained on; device arrays."""
+    p = validate_percepts(obs, name)
+    if has_bits and p.bits is None:
+        raise ValueError(f"{name}.bits is missing: the model was trained on visual words")
+    if real_dim and p.real is None:
+        raise ValueError(f"{name}.real is missing: the model was trained on {real_dim} components")
+    if p.real is not None and real_dim and p.real.shape[1] != real_dim:
+        raise ValueError(f"{name}.real has {p.real.shape[1]} components, model has {real_dim}")
+    bits = jnp.asarray(p.bits) if has_bits else None
+    real = jnp.asarray(p.real) if real_dim else None
+    return bits, real, p.n

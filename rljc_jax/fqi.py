@@ -1,0 +1,141 @@
+"""Fitted Q Iteration with the joint tree as function approximator (paper Eqs. 13, 15-17).
+
+The ``learn`` oracle of section 3.3 averages targets over the joint classes, so one FQI sweep is
+
+    V[g]    = max_{l in C_J(g)} r[l]                                   (Eq. 15)
+    r'[l]   = mean_{t : J(s_t, a_t) = l} ( r_{t+1} + gamma * (1 - done_t) * V[g(s_{t+1})] )  (Eq. 16)
+
+where ``g`` indexes the *groups* of next percepts with identical compatible sets (computed once
+per tree). Terminal transitions are not bootstrapped. A sweep costs ``O(G * M + nnz)`` where
+``nnz`` is the number of distinct (leaf, next group) pairs: the per-sample database is folded
+once per tree into per-leaf mean rewards and a sparse leaf-to-group weight list (DESIGN.md s.4).
+
+Empty leaves (no interaction reaches them; never produced by :func:`rljc_jax.fit`, possible in
+hand-made trees) keep their starting value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["FQIProblem", "build_problem", "fqi", "bootstrap_values", "residuals"]
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class FQIProblem:
+    """Per-tree aggregates of the interaction database (padded, static shapes).
+
+    - ``mean_reward: float32[Lc]`` mean of ``r_{t+1}`` over each leaf (0 for empty leaves)
+    - ``count: float32[Lc]`` interactions per leaf
+    - ``pair_leaf, pair_group: int32[P]``, ``pair_weight: float32[P]``: for each distinct
+      (leaf, next group) pair of non-terminal transitions, the fraction of the leaf's
+      interactions that go there; padding pairs have weight 0
+    - ``group_leaves: int32[G, M]`` compatible leaves of each next-percept group, padded with
+      ``Lc`` (a sentinel whose value is -inf)
+    """
+
+    mean_reward: jax.Array
+    count: jax.Array
+    pair_leaf: jax.Array
+    pair_group: jax.Array
+    pair_weight: jax.Array
+    group_leaves: jax.Array
+
+
+@partial(jax.jit, static_argnames=("n_leaves_cap", "n_groups_cap"))
+def build_problem(
+    leaf, next_group, group_leaves, reward, done, n_leaves_cap: int, n_groups_cap: int
+) -> FQIProblem:
+    """Fold the database ``(leaf[n], next_group[n], reward[n], done[n])`` into an FQIProblem.
+
+    ``group_leaves`` is sliced to ``n_groups_cap`` rows; pairs are padded to ``n`` entries.
+    """
+    n = leaf.shape[0]
+    count = jax.ops.segment_sum(jnp.ones_like(reward), leaf, n_leaves_cap)
+    mean_reward = jax.ops.segment_sum(reward, leaf, n_leaves_cap) / jnp.maximum(count, 1.0)
+    # distinct (leaf, group) pairs among non-terminal transitions: sort, then mark run starts
+    g = jnp.where(done, n_groups_cap, next_group)  # terminal ones sort last, weight 0
+    order = jnp.lexsort((g, leaf))
+    l_s, g_s = leaf[order], g[order]
+    start = jnp.concatenate([jnp.ones((1,), bool), (l_s[1:] != l_s[:-1]) | (g_s[1:] != g_s[:-1])])
+    pair_id = jnp.cumsum(start) - 1  # int[n], dense ids of pairs
+    live = (g_s < n_groups_cap).astype(jnp.float32)
+    w = jax.ops.segment_sum(live / jnp.maximum(count[l_s], 1.0), pair_id, n)
+    pair_leaf = jnp.zeros((n,), jnp.int32).at[pair_id].set(l_s)
+    pair_group = jnp.zeros((n,), jnp.int32).at[pair_id].set(jnp.minimum(g_s, n_groups_cap - 1))
+    return FQIProblem(mean_reward, count, pair_leaf, pair_group, w, group_leaves[:n_groups_cap])
+
+
+def bootstrap_values(r, group_leaves):
+    """Eq. (15) for every group: ``max_{l in C_J(g)} r[l]`` (sentinel ids give -inf)."""
+    r_ext = jnp.concatenate([r, jnp.full((1,), -jnp.inf, r.dtype)])
+    return jnp.max(r_ext[group_leaves], axis=1)
+
+
+def _sweep(problem: FQIProblem, r, gamma):
+    """One application of Eq. (16) with the per-leaf-mean ``learn`` oracle."""
+    v = bootstrap_values(r, problem.group_leaves)
+    boot = jax.ops.segment_sum(
+        problem.pair_weight * v[problem.pair_group], problem.pair_leaf, r.shape[0]
+    )
+    new = problem.mean_reward + gamma * boot
+    return jnp.where(problem.count > 0, new, r)
+
+
+@jax.jit
+def fqi(problem: FQIProblem, r0, gamma, tol, max_iter):
+    """Iterate Eq. (16) from ``r0: float32[Lc]`` until ``max |r_{i+1} - r_i| < tol``.
+
+    Returns ``(r, n_sweeps, last_max_change)``. The sweep is a gamma-contraction in the max
+    norm, so it converges from any start; warm starts only save sweeps.
+    """
+
+    def cond(state):
+        _, i, delta = state
+        return (i < max_iter) & (delta >= tol)
+
+    def body(state):
+        r, i, _ = state
+        new = _sweep(problem, r, gamma)
+        return new, i + 1, jnp.max(jnp.abs(new - r))
+
+    init = (r0.astype(jnp.float32), jnp.int32(0), jnp.float32(jnp.inf))
+    return jax.lax.while_loop(cond, body, init)
+
+
+@jax.jit
+def residuals(r, leaf, next_group, group_leaves, reward, done, gamma):
+    """Bellman residuals of Eq. (17), ``float32[n]``:
+    ``r[J(s_t, a_t)] - r_{t+1} - gamma * (1 - done_t) * max_{l in C_J(s_{t+1})} r[l]``."""
+    v = bootstrap_values(r, group_leaves)
+    return r[leaf] - reward - gamma * jnp.where(done, 0.0, v[next_group])
+
+
+@jax.jit
+def group_by_compatible_set(rows):
+    """Group percepts whose compatible-leaf lists (sorted rows ``int32[n, M]``) are identical.
+
+    Returns ``(group int32[n], table int32[n, M], n_groups)``: ``table[g]`` is the list of group
+    ``g`` (rows past ``n_groups`` are padding). Rows are ordered by two 32-bit hashes, then runs
+    of identical rows are found by exact comparison of neighbours, so the grouping is exact
+    whatever the hashes do (a collision can only split a group in two, never merge two).
+    """
+    n, m = rows.shape
+    w = jax.random.bits(jax.random.key(0), (2, m), jnp.uint32) | jnp.uint32(1)
+    u = rows.astype(jnp.uint32)
+    h1 = jnp.sum(u * w[0], axis=1, dtype=jnp.uint32)
+    h2 = jnp.sum((u + jnp.uint32(0x9E3779B9)) * w[1], axis=1, dtype=jnp.uint32)
+    order = jnp.lexsort((h2, h1))
+    sorted_rows = rows[order]
+    new = jnp.concatenate(
+        [jnp.ones((1,), bool), jnp.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)]
+    )
+    gid_sorted = (jnp.cumsum(new) - 1).astype(jnp.int32)
+    group = jnp.zeros((n,), jnp.int32).at[order].set(gid_sorted)
+    table = jnp.zeros_like(rows).at[gid_sorted].set(sorted_rows)
+    return group, table, gid_sorted[-1] + 1

@@ -1,0 +1,502 @@
+"""RLJC's outer loop J_0, J_1, ... (paper section 3) and the fitted model.
+
+Each outer iteration ``k``: assign every interaction to its joint class, group the next percepts
+by compatible set (Eq. 14), run Fitted Q Iteration to convergence (Eq. 16), compute the Bellman
+residuals (Eq. 17) and split every aliased class that has a significant candidate (section 3.4).
+All per-sample work runs in jitted kernels; only the growth of the tree runs on the host.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _prep
+from .fqi import build_problem, fqi, group_by_compatible_set, residuals
+from .splits import choose_splits
+from .tree import (
+    ACTION,
+    BIT,
+    REAL,
+    JointTree,
+    assign_leaves,
+    best_compatible,
+    compatible_leaves,
+    stack_capacity,
+)
+from .types import RLJCConfig, Transitions
+
+__all__ = ["fit", "RLJCModel", "IterationStats"]
+
+FORMAT = "rljc_jax.RLJCModel"
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class IterationStats:
+    """What one outer iteration did (one entry of ``model.history``)."""
+
+    iteration: int
+    n_leaves: int  # joint classes of J_k
+    n_aliased: int  # classes whose residual variance exceeds tau
+    splits_percept: int  # splits made on BIT / REAL features
+    splits_action: int  # splits made on ACTION features
+    fqi_iterations: int
+    fqi_delta: float  # last max |r_{i+1} - r_i|
+    residual_variance: float  # pooled within-class variance of the residuals
+    n_groups: int  # distinct compatible sets among the next percepts
+    seconds: float
+
+
+def _bucket(x: int, lo: int) -> int:
+    return max(lo, 1 << (max(int(x), 1) - 1).bit_length())
+
+
+def compatible_groups(tree: JointTree, bits, real, max_compat: int = 16):
+    """Compatible sets of a batch of percepts, grouped: ``(group[n], table[G, M], G, M)``.
+
+    ``M`` (the padded list width) doubles until no percept overflows it.
+    """
+    ta = tree.as_arrays()
+    cap = stack_capacity(tree.depth())
+    while True:
+        rows, counts = compatible_leaves(ta, bits, real, cap, max_compat)
+        top = int(jnp.max(counts))
+        if top <= max_compat:
+            break
+        max_compat = _bucket(top, max_compat)
+    group, table, n_groups = group_by_compatible_set(rows)
+    return group, table, int(n_groups), max_compat
+
+
+@dataclass
+class _Kernels:
+    """Per-iteration results on the device."""
+
+    leaf: jax.Array
+    next_group: jax.Array
+    table: jax.Array
+    r: jax.Array
+    sweeps: int
+    delta: float
+    res: jax.Array
+    n_groups: int
+
+
+def _evaluate_tree(prep, tree: JointTree, r0, config: RLJCConfig, max_compat: int):
+    ta = tree.as_arrays()
+    leaf = assign_leaves(ta, prep.bits, prep.real, prep.action)
+    group, table, n_groups, max_compat = compatible_groups(
+        tree, prep.next_bits, prep.next_real, max_compat
+    )
+    g_cap = min(_bucket(n_groups, 64), table.shape[0])
+    problem = build_problem(
+        leaf,
+        group,
+        table,
+        prep.reward,
+        prep.done,
+        n_leaves_cap=tree.leaf_capacity,
+        n_groups_cap=g_cap,
+    )
+    tol = jnp.float32(config.fqi_tol * prep.reward_scale)
+    r, sweeps, delta = fqi(problem, r0, jnp.float32(config.gamma), tol, config.fqi_max_iter)
+    res = residuals(
+        r, leaf, group, problem.group_leaves, prep.reward, prep.done, jnp.float32(config.gamma)
+    )
+    return _Kernels(
+        leaf, group, problem.group_leaves, r, int(sweeps), float(delta), res, n_groups
+    ), max_compat
+
+
+def _initial_capacity(n: int, config: RLJCConfig) -> int:
+    """Node capacity that holds every tree the data allows, so that growing the tree does not
+    change kernel shapes (a leaf needs ``min_leaf_size`` interactions; at most ``max_leaves``).
+    """
+    leaves = min(config.max_leaves, max(1, n // max(1, config.min_leaf_size)))
+    return max(64, 2 * (1 << (leaves - 1).bit_length()))
+
+
+def _select(choice, n_leaves: int, room: int) -> list[int]:
+    """Leaves to split: accepted ones, best scores first when ``room`` limits them."""
+    accept = np.asarray(choice.accept)[:n_leaves]
+    leaves = np.flatnonzero(accept)
+    if len(leaves) > room:
+        score = np.asarray(choice.score)[leaves]
+        keep = np.lexsort((leaves, -score))[:room]  # score descending, then leaf id
+        leaves = np.sort(leaves[keep])
+    return [int(x) for x in leaves]
+
+
+def _grow(tree: JointTree, r: np.ndarray, decisions) -> np.ndarray:
+    """Apply ``decisions = [(leaf, kind, index, threshold)]``; new leaves inherit values."""
+    for leaf, kind, index, threshold in decisions:
+        _, new = tree.split(leaf, kind, index, threshold)
+        if r.shape[0] < tree.leaf_capacity:
+            r = np.concatenate(
+                [r, np.zeros((tree.leaf_capacity - r.shape[0],) + r.shape[1:], r.dtype)]
+            )
+        r[new] = r[leaf]
+    return r
+
+
+def fit(
+    data: Transitions,
+    config: RLJCConfig | None = None,
+    action_low=None,
+    action_high=None,
+    *,
+    callback: Callable[[RLJCModel], None] | None = None,
+    resume: RLJCModel | None = None,
+    verbose: bool = False,
+) -> RLJCModel:
+    """Learn a joint classifier and its optimal Q function from interactions (RLJC).
+
+    Args:
+      data: the database ``<s_t, a_t, r_{t+1}, s_{t+1}, done>``, ``action: float32[n, a]``.
+      config: hyper-parameters (default ``RLJCConfig()``).
+      action_low, action_high: the action box, ``float[a]`` each (default: the data's range).
+        Every action of the data must lie inside it; the policy never leaves it.
+      callback: called after every outer iteration with the model in progress (its tree is
+        J_{k+1}, its values the warm start); save it to checkpoint a run.
+      resume: a model in progress (from ``callback`` or :func:`rljc_jax.load`) to continue;
+        the result equals that of an uninterrupted run.
+      verbose: print one line per outer iteration.
+    """
+    config = RLJCConfig() if config is None else config
+    if not isinstance(config, RLJCConfig):
+        raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
+    prep, host = _prep.prepare(data, discrete=False)
+    low, high = _prep.check_action_bounds(host.action, action_low, action_high)
+
+    if resume is not None:
+        _check_resume(resume, prep, low, high)
+        tree, r, history = resume.tree.copy(), np.array(resume.values), list(resume.history)
+    else:
+        tree = JointTree.root(low, high, capacity=_initial_capacity(prep.n, config))
+        r = np.zeros(tree.leaf_capacity, np.float32)
+        r[0] = float(np.mean(host.reward))
+        history = []
+    max_compat = 16
+    while True:
+        k = len(history)
+        t0 = time.perf_counter()
+        out, max_compat = _evaluate_tree(prep, tree, jnp.asarray(r), config, max_compat)
+        choice = choose_splits(
+            out.res,
+            out.leaf,
+            prep.bits,
+            prep.real,
+            prep.action,
+            num_segments=tree.leaf_capacity,
+            vocab_size=prep.vocab_size,
+            tau=config.tau,
+            alpha=config.alpha,
+            min_leaf_size=config.min_leaf_size,
+            percept_splits=config.percept_splits,
+            action_splits=config.action_splits,
+            bonferroni=config.bonferroni,
+        )
+        r = np.array(out.r)
+        room = config.max_leaves - tree.n_leaves
+        last = k >= config.max_iterations
+        chosen = [] if last else _select(choice, tree.n_leaves, room)
+        kind, index = np.asarray(choice.kind), np.asarray(choice.index)
+        threshold = np.asarray(choice.threshold)
+        decisions = [(l, int(kind[l]), int(index[l]), float(threshold[l])) for l in chosen]
+        n_leaves = tree.n_leaves
+        count = np.asarray(choice.count)[:n_leaves]
+        var = np.asarray(choice.variance)[:n_leaves]
+        stats = IterationStats(
+            iteration=k,
+            n_leaves=n_leaves,
+            n_aliased=int(np.asarray(choice.aliased)[:n_leaves].sum()),
+            splits_percept=sum(d[1] in (BIT, REAL) for d in decisions),
+            splits_action=sum(d[1] == ACTION for d in decisions),
+            fqi_iterations=out.sweeps,
+            fqi_delta=out.delta,
+            residual_variance=float((count * var).sum() / max(count.sum(), 1.0)),
+            n_groups=out.n_groups,
+            seconds=0.0,
+        )
+        r = _grow(tree, r, decisions)
+        stats = IterationStats(**{**asdict(stats), "seconds": time.perf_counter() - t0})
+        history.append(stats)
+        if verbose:
+            print(_progress_line(stats), flush=True)
+        done = not decisions
+        model = RLJCModel(
+            tree=tree.copy(),
+            values=r.copy(),
+            config=config,
+            action_low=low,
+            action_high=high,
+            vocab_size=prep.vocab_size,
+            real_dim=prep.real_dim,
+            has_bits=prep.bits is not None,
+            history=list(history),
+            complete=done,
+        )
+        if callback is not None:
+            callback(model)
+        if done:
+            return model
+
+
+def _progress_line(s: IterationStats) -> str:
+    return (
+        f"iter {s.iteration:4d}  classes {s.n_leaves:5d}  aliased {s.n_aliased:5d}  "
+        f"splits {s.splits_percept:4d} percept / {s.splits_action:4d} action  "
+        f"fqi {s.fqi_iterations:4d}  resvar {s.residual_variance:9.4g}  {s.seconds:6.2f}s"
+    )
+
+
+def _check_resume(model, prep, low, high):
+    if not isinstance(model, RLJCModel):
+        raise TypeError(f"resume must be an RLJCModel, got {type(model).__name__}")
+    if model.complete:
+        raise ValueError("resume: this model is complete; nothing to continue")
+    if (
+        model.vocab_size != prep.vocab_size
+        or model.real_dim != prep.real_dim
+        or not np.array_equal(model.action_low, low)
+        or not np.array_equal(model.action_high, high)
+    ):
+        raise ValueError("resume: the checkpoint was made on other data or another action box")
+
+
+# ------------------------------------------------------------------------------------ model
+@dataclass
+class RLJCModel:
+    """A joint classifier J_k with its piecewise-constant Q function ``r`` (Eq. 13)."""
+
+    tree: JointTree
+    values: np.ndarray  # float32[leaf capacity], r[l] for l < n_leaves
+    config: RLJCConfig
+    action_low: np.ndarray  # float32[a]
+    action_high: np.ndarray
+    vocab_size: int
+    real_dim: int
+    has_bits: bool
+    history: list = field(default_factory=list)
+    complete: bool = True  # False for a checkpoint of a run in progress
+
+    # --------------------------------------------------------------- structure
+    @property
+    def n_leaves(self) -> int:
+        return self.tree.n_leaves
+
+    @property
+    def n_percept_tests(self) -> int:
+        return self.tree.n_tests((BIT, REAL))
+
+    @property
+    def n_action_tests(self) -> int:
+        return self.tree.n_tests((ACTION,))
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.action_low.shape[0])
+
+    @property
+    def leaf_values(self) -> np.ndarray:
+        """``float32[n_leaves]``: r for every joint class."""
+        return self.values[: self.n_leaves].copy()
+
+    # --------------------------------------------------------------- queries
+    def _percepts(self, obs, name="obs"):
+        return _prep.query_percepts(obs, self.has_bits, self.real_dim, name)
+
+    def leaves(self, obs, action) -> np.ndarray:
+        """Joint class J(s, a) of each pair, ``int32[n]``."""
+        bits, real, n = self._percepts(obs)
+        action = np.asarray(action, np.float32)
+        if action.shape != (n, self.action_dim):
+            raise ValueError(f"action must have shape ({n}, {self.action_dim}), got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError("action contains NaN or inf")
+        return np.asarray(assign_leaves(self.tree.as_arrays(), bits, real, jnp.asarray(action)))
+
+    def q(self, obs, action) -> np.ndarray:
+        """Q(s, a) = r[J(s, a)], ``float32[n]`` (Eq. 13)."""
+        return self.values[self.leaves(obs, action)]
+
+    def value(self, obs) -> np.ndarray:
+        """V(s) = max over the compatible classes of r (Eq. 15), ``float32[n]``."""
+        bits, real, _ = self._percepts(obs)
+        return np.asarray(self.value_fn()(bits, real))
+
+    def act(self, obs) -> np.ndarray:
+        """Greedy action ``float32[n, a]``: centre of the best compatible class's action box."""
+        bits, real, _ = self._percepts(obs)
+        return np.asarray(self.policy_fn()(bits, real))
+
+    def best_leaf(self, obs) -> np.ndarray:
+        """The compatible class that attains V(s) (ties: lowest id), ``int32[n]``."""
+        bits, real, _ = self._percepts(obs)
+        ta = self.tree.as_arrays()
+        _, leaf = best_compatible(
+            ta, jnp.asarray(self.values), bits, real, stack_capacity(self.tree.depth())
+        )
+        return np.asarray(leaf)
+
+    def _greedy(self):
+        ta = self.tree.as_arrays()
+        values = jnp.asarray(self.values)
+        cap = stack_capacity(self.tree.depth())
+        centre = jnp.asarray(
+            np.clip(
+                0.5 * (self.tree.action_low + self.tree.action_high),
+                self.action_low,
+                self.action_high,
+            )
+        )
+        return ta, values, cap, centre
+
+    def value_fn(self):
+        """A pure, jittable ``(bits, real) -> float32[n]`` computing Eq. (15)."""
+        ta, values, cap, _ = self._greedy()
+
+        def value(bits, real):
+            return best_compatible(ta, values, bits, real, cap)[0]
+
+        return value
+
+    def policy_fn(self):
+        """A pure, jittable ``(bits, real) -> float32[n, a]`` greedy policy (Eq. 15).
+
+        Compose it with a sensor inside ``jit``/``lax.scan``: the tree is closed over as
+        constants.
+        """
+        ta, values, cap, centre = self._greedy()
+
+        def policy(bits, real):
+            _, leaf = best_compatible(ta, values, bits, real, cap)
+            return centre[leaf]
+
+        return policy
+
+    # --------------------------------------------------------------- persistence
+    def save(self, path) -> None:
+        """Write the model to ``path`` (``.npz``; exact round trip with :func:`load`)."""
+        arrays = {f"tree_{k}": getattr(self.tree, k) for k in JointTree.ARRAY_FIELDS}
+        arrays.update(
+            values=self.values,
+            action_low=self.action_low,
+            action_high=self.action_high,
+            full_low=self.tree.full_low,
+            full_high=self.tree.full_high,
+        )
+        meta = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "config": asdict(self.config),
+            "vocab_size": self.vocab_size,
+            "real_dim": self.real_dim,
+            "has_bits": self.has_bits,
+            "n_nodes": self.tree.n_nodes,
+            "n_leaves": self.tree.n_leaves,
+            "complete": self.complete,
+            "history": [asdict(h) for h in self.history],
+            "checksum": _checksum(arrays),
+        }
+        _save_npz(path, arrays, meta)
+
+
+def _checksum(arrays: dict) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(k.encode())
+        h.update(str(a.dtype).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _save_npz(path, arrays: dict, meta: dict) -> None:
+    import os
+    import tempfile
+
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        with open(tmp, "wb") as f:
+            np.savez(f, __meta__=np.array(json.dumps(meta)), **arrays)
+        os.replace(tmp, path)  # atomic: an interrupted save never leaves half a file
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def _load_npz(path, expected_format: str):
+    import zipfile
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
+        raise ValueError(f"{path}: not a readable rljc_jax model file ({e})") from e
+    if "__meta__" not in arrays:
+        raise ValueError(f"{path}: not an rljc_jax model file (no metadata)")
+    try:
+        meta = json.loads(str(arrays.pop("__meta__")))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: corrupt metadata ({e})") from e
+    known = (FORMAT, "rljc_jax.RLVCModel") if expected_format is None else (expected_format,)
+    if meta.get("format") not in known:
+        raise ValueError(
+            f"{path}: expected a {' or '.join(known)} file, found {meta.get('format')!r}"
+        )
+    if meta.get("version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: unsupported format version {meta.get('version')}")
+    if _checksum(arrays) != meta.get("checksum"):
+        raise ValueError(f"{path}: checksum mismatch, the file is corrupt")
+    return arrays, meta
+
+
+def load(path):
+    """Read a model written by ``RLJCModel.save`` or ``RLVCModel.save``."""
+    from .rlvc import FORMAT as RLVC_FORMAT
+    from .rlvc import load_rlvc
+
+    _, meta = _load_npz(path, None)
+    if meta["format"] == RLVC_FORMAT:
+        return load_rlvc(path)
+    return load_rljc(path)
+
+
+def load_rljc(path) -> RLJCModel:
+    arrays, meta = _load_npz(path, FORMAT)
+    tree = JointTree(
+        **{k: arrays[f"tree_{k}"] for k in JointTree.ARRAY_FIELDS},
+        full_low=arrays["full_low"],
+        full_high=arrays["full_high"],
+        n_nodes=int(meta["n_nodes"]),
+        n_leaves=int(meta["n_leaves"]),
+    )
+    return RLJCModel(
+        tree=tree,
+        values=arrays["values"],
+        config=RLJCConfig(**meta["config"]),
+        action_low=arrays["action_low"],
+        action_high=arrays["action_high"],
+        vocab_size=int(meta["vocab_size"]),
+        real_dim=int(meta["real_dim"]),
+        has_bits=bool(meta["has_bits"]),
+        history=[IterationStats(**h) for h in meta["history"]],
+        complete=bool(meta["complete"]),
+    )

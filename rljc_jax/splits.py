@@ -1,0 +1,282 @@
+"""Aliasing detection and split selection (paper sections 2.3-2.4, 3.4).
+
+Work is organised by *segments*: a segment is a joint class for RLJC (Eq. 18) and a
+(perceptual class, discrete action) pair for RLVC (Eq. 9). For each segment whose Bellman
+residuals have a variance above ``tau`` (aliased), every candidate feature of Eq. (19) is scored
+by the CART rule: the reduction of the residuals' sum of squared deviations,
+
+    score = n_true * n_false / n * (mean_true - mean_false) ** 2,
+
+(the between-groups sum of squares, computed from counts and sums only: no cancellation of
+large sums of squares). Candidates:
+
+- ``BIT`` features: every visual word present in at least one of the segment's percepts; counts
+  and sums are scatter-added into ``(segment, word)`` accumulators from the ``n x k`` id lists.
+- ``REAL`` / ``ACTION`` thresholds: per component, the samples are sorted by (segment, value);
+  segmented prefix sums give every split between consecutive distinct values. The threshold is
+  their float32 midpoint, or the upper value when the midpoint rounds onto the lower one, so that
+  ``x < threshold`` reproduces exactly the partition that was scored.
+
+Candidates need ``min_leaf_size`` samples on each side. The best one (ties: BIT before REAL
+before ACTION, then lower index, then lower threshold) is accepted if a two-sample Student's
+t-test (pooled variance) on its two residual sets gives ``p < alpha / m``, ``m`` the number of
+candidates the segment had (Bonferroni). When both sides have zero variance (a deterministic
+environment) the decision is exact: split iff the means differ.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import betainc
+
+from .tree import ACTION, BIT, LEAF, REAL
+
+__all__ = ["SplitChoice", "segment_stats", "choose_splits", "t_test_pvalue"]
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class SplitChoice:
+    """Per segment (all ``[S]``): the residual statistics and the best candidate split."""
+
+    count: jax.Array  # float32, interactions in the segment
+    variance: jax.Array  # float32, population variance of the residuals
+    aliased: jax.Array  # bool, variance > tau and count >= 2 * min_leaf_size
+    accept: jax.Array  # bool, the best candidate passed the t-test
+    kind: jax.Array  # int32, BIT / REAL / ACTION (LEAF when there is no candidate)
+    index: jax.Array  # int32, word id or component
+    threshold: jax.Array  # float32 (REAL / ACTION)
+    score: jax.Array  # float32, reduction of the sum of squared deviations
+    p_value: jax.Array  # float32, two-sided t-test
+    n_candidates: jax.Array  # int32, m for the Bonferroni correction
+    n_true: jax.Array  # float32, samples on the test's true side
+
+
+def segment_stats(residual, segment, num_segments: int):
+    """Counts, means, centred residuals and sums of squared deviations per segment."""
+    count = jax.ops.segment_sum(jnp.ones_like(residual), segment, num_segments)
+    mean = jax.ops.segment_sum(residual, segment, num_segments) / jnp.maximum(count, 1.0)
+    centred = residual - mean[segment]
+    seg_sum = jax.ops.segment_sum(centred, segment, num_segments)  # ~0, kept for exactness
+    sse = jax.ops.segment_sum(centred * centred, segment, num_segments)
+    return count, centred, seg_sum, sse
+
+
+def _between_ss(n_true, sum_true, n, seg_sum):
+    n_false = n - n_true
+    m_true = sum_true / jnp.maximum(n_true, 1.0)
+    m_false = (seg_sum - sum_true) / jnp.maximum(n_false, 1.0)
+    return n_true * n_false / jnp.maximum(n, 1.0) * (m_true - m_false) ** 2
+
+
+def _bit_candidates(
+    centred, segment, bits, count, seg_sum, live, num_segments, vocab_size, min_leaf
+):
+    """Best BIT candidate per segment: (score, word, n_true, n_valid)."""
+    n, k = bits.shape
+    flat = segment[:, None] * vocab_size + bits  # int32[n, k]
+    ok = (bits >= 0) & live[segment][:, None]
+    flat = jnp.where(ok, flat, num_segments * vocab_size)  # out of range: dropped
+    size = num_segments * vocab_size
+    cnt = jnp.zeros((size,), jnp.float32).at[flat.reshape(-1)].add(1.0, mode="drop")
+    sm = (
+        jnp.zeros((size,), jnp.float32)
+        .at[flat.reshape(-1)]
+        .add(jnp.broadcast_to(centred[:, None], (n, k)).reshape(-1), mode="drop")
+    )
+    cnt = cnt.reshape(num_segments, vocab_size)
+    sm = sm.reshape(num_segments, vocab_size)
+    total = count[:, None]
+    valid = (cnt >= min_leaf) & (total - cnt >= min_leaf) & live[:, None]
+    score = jnp.where(valid, _between_ss(cnt, sm, total, seg_sum[:, None]), -jnp.inf)
+    word = jnp.argmax(score, axis=1).astype(jnp.int32)
+    best = jnp.take_along_axis(score, word[:, None], axis=1)[:, 0]
+    n_true = jnp.take_along_axis(cnt, word[:, None], axis=1)[:, 0]
+    sum_true = jnp.take_along_axis(sm, word[:, None], axis=1)[:, 0]
+    return best, word, n_true, sum_true, valid.sum(axis=1).astype(jnp.int32)
+
+
+def _segmented_cumsum(values, first):
+    """Inclusive prefix sums restarting at each segment's first position ``first[i]``.
+
+    The values are centred per segment (each segment sums to ~0), so the global prefix sum
+    stays near zero at segment boundaries and the difference loses no precision to
+    earlier segments.
+    """
+    total = jnp.cumsum(values)
+    before = jnp.where(first > 0, total[jnp.maximum(first - 1, 0)], 0.0)
+    return total - before
+
+
+def _threshold_candidates(x, centred, segment, count, seg_sum, live, num_segments, min_leaf):
+    """Best ``x < t`` split per segment for one component ``x: float32[n]``."""
+    n = x.shape[0]
+    order = jnp.lexsort((x, segment))
+    s_s, x_s, c_s = segment[order], x[order], centred[order]
+    starts = jnp.concatenate([jnp.ones((1,), bool), s_s[1:] != s_s[:-1]])
+    pos = jnp.arange(n, dtype=jnp.int32)
+    first = jax.lax.cummax(jnp.where(starts, pos, 0))
+    n_left = (pos - first + 1).astype(jnp.float32)
+    sum_left = _segmented_cumsum(c_s, first)
+    x_next = jnp.concatenate([x_s[1:], jnp.full((1,), jnp.inf, x_s.dtype)])
+    s_next = jnp.concatenate([s_s[1:], jnp.full((1,), -1, s_s.dtype)])
+    total = count[s_s]
+    valid = (
+        (s_next == s_s)
+        & (x_s < x_next)
+        & (n_left >= min_leaf)
+        & (total - n_left >= min_leaf)
+        & live[s_s]
+    )
+    score = jnp.where(valid, _between_ss(n_left, sum_left, total, seg_sum[s_s]), -jnp.inf)
+    mid = 0.5 * x_s + 0.5 * x_next
+    thr = jnp.where(mid > x_s, mid, x_next)  # float32 rounding: keep the scored partition
+    best = jax.ops.segment_max(score, s_s, num_segments)
+    is_best = valid & (score == best[s_s])
+    at = jax.ops.segment_min(jnp.where(is_best, pos, n), s_s, num_segments)
+    at = jnp.clip(at, 0, n - 1)
+    n_valid = jax.ops.segment_sum(valid.astype(jnp.int32), s_s, num_segments)
+    best = jnp.where(n_valid > 0, best, -jnp.inf)
+    return best, thr[at], n_left[at], sum_left[at], n_valid
+
+
+def t_test_pvalue(n_true, n_false, mean_diff, within_ss):
+    """Two-sided p-value of Student's two-sample t-test with pooled variance.
+
+    ``within_ss`` is the pooled sum of squared deviations of both groups. Zero within-group
+    variance gives p = 0 when the means differ and p = 1 when they do not (no NaN).
+    """
+    df = n_true + n_false - 2.0
+    denom = (
+        within_ss
+        / jnp.maximum(df, 1.0)
+        * (1.0 / jnp.maximum(n_true, 1.0) + 1.0 / jnp.maximum(n_false, 1.0))
+    )
+    differ = mean_diff != 0
+    safe = denom > 0
+    t2 = jnp.where(safe, mean_diff**2 / jnp.where(safe, denom, 1.0), 0.0)
+    x = df / (df + t2)
+    p = betainc(0.5 * jnp.maximum(df, 1.0), 0.5, jnp.clip(x, 0.0, 1.0))
+    p = jnp.where(safe, p, jnp.where(differ, 0.0, 1.0))
+    return jnp.where(df > 0, p, 1.0)
+
+
+@partial(
+    jax.jit,
+    static_argnames=("num_segments", "vocab_size", "percept_splits", "action_splits", "bonferroni"),
+)
+def choose_splits(
+    residual,
+    segment,
+    bits,
+    real,
+    action,
+    *,
+    num_segments: int,
+    vocab_size: int,
+    tau,
+    alpha,
+    min_leaf_size,
+    percept_splits: bool = True,
+    action_splits: bool = True,
+    bonferroni: bool = True,
+) -> SplitChoice:
+    """Score every candidate feature of every aliased segment and pick the best (Eq. 19).
+
+    Args:
+      residual: float32[n] Bellman residuals (Eqs. 8, 17).
+      segment: int32[n] segment of each interaction, in ``[0, num_segments)``.
+      bits: int32[n, k] word ids (-1 padding, no duplicates in a row) or None.
+      real: float32[n, d] or None. action: float32[n, a] or None (RLVC).
+    """
+    min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
+    count, centred, seg_sum, sse = segment_stats(residual, segment, num_segments)
+    variance = sse / jnp.maximum(count, 1.0)
+    aliased = (variance > tau) & (count >= 2.0 * min_leaf)
+
+    scores, kinds, indices, thresholds, n_trues, sum_trues = [], [], [], [], [], []
+    n_cand = jnp.zeros((num_segments,), jnp.int32)
+    if percept_splits and bits is not None and bits.shape[1] and vocab_size > 0:
+        s, w, nt, st, nv = _bit_candidates(
+            centred, segment, bits, count, seg_sum, aliased, num_segments, vocab_size, min_leaf
+        )
+        scores.append(s)
+        kinds.append(jnp.full_like(w, BIT))
+        indices.append(w)
+        thresholds.append(jnp.zeros_like(s))
+        n_trues.append(nt)
+        sum_trues.append(st)
+        n_cand = n_cand + nv
+
+    columns = []
+    if percept_splits and real is not None:
+        columns += [(REAL, i, real[:, i]) for i in range(real.shape[1])]
+    if action_splits and action is not None:
+        columns += [(ACTION, i, action[:, i]) for i in range(action.shape[1])]
+    if columns:
+        xs = jnp.stack([c for _, _, c in columns], axis=1)  # float32[n, c]
+        s, t, nt, st, nv = jax.vmap(
+            _threshold_candidates,
+            in_axes=(1, None, None, None, None, None, None, None),
+            out_axes=1,
+        )(xs, centred, segment, count, seg_sum, aliased, num_segments, min_leaf)
+        for j, (kind, i, _) in enumerate(columns):
+            scores.append(s[:, j])
+            kinds.append(jnp.full((num_segments,), kind, jnp.int32))
+            indices.append(jnp.full((num_segments,), i, jnp.int32))
+            thresholds.append(t[:, j])
+            n_trues.append(nt[:, j])
+            sum_trues.append(st[:, j])
+        n_cand = n_cand + nv.sum(axis=1)
+
+    if not scores:  # nothing can be split
+        zeros = jnp.zeros((num_segments,), jnp.float32)
+        return SplitChoice(
+            count,
+            variance,
+            aliased,
+            jnp.zeros_like(aliased),
+            jnp.full((num_segments,), LEAF, jnp.int32),
+            jnp.zeros((num_segments,), jnp.int32),
+            zeros,
+            zeros,
+            jnp.ones_like(zeros),
+            n_cand,
+            zeros,
+        )
+
+    score_m = jnp.stack(scores, axis=1)
+    pick = jnp.argmax(score_m, axis=1)
+
+    def take(cols):
+        return jnp.take_along_axis(jnp.stack(cols, axis=1), pick[:, None], axis=1)[:, 0]
+
+    score = take(scores)
+    has = (score > 0) & aliased
+    n_true = take(n_trues)
+    sum_true = take(sum_trues)
+    n_false = count - n_true
+    mean_diff = sum_true / jnp.maximum(n_true, 1.0) - (seg_sum - sum_true) / jnp.maximum(
+        n_false, 1.0
+    )
+    within = jnp.maximum(sse - score, 0.0)
+    p = jnp.where(has, t_test_pvalue(n_true, n_false, mean_diff, within), 1.0)
+    level = alpha / jnp.maximum(n_cand, 1).astype(jnp.float32) if bonferroni else alpha
+    accept = has & (p < level)
+    return SplitChoice(
+        count=count,
+        variance=variance,
+        aliased=aliased,
+        accept=accept,
+        kind=jnp.where(has, take(kinds), LEAF),
+        index=take(indices),
+        threshold=take(thresholds),
+        score=jnp.where(has, score, 0.0),
+        p_value=p,
+        n_candidates=n_cand,
+        n_true=n_true,
+    )

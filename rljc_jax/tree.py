@@ -1,0 +1,391 @@
+"""The joint classifier J as flat arrays, and the walks over it (paper sections 2.2, 3.2).
+
+Layout (scikit-learn ``Tree`` style): one array per node field, node capacity ``C`` (a power of
+two, doubled on growth), leaf capacity ``C // 2`` (a binary tree with ``L`` leaves has ``2L - 1``
+nodes). Node 0 is the root; children always have larger ids than their parent.
+
+Padding rules:
+
+- ``kind[i] == LEAF`` at leaves *and* at unused slots ``i >= n_nodes``.
+- ``true_child``/``false_child`` are ``NO_NODE`` (-1) at leaves and unused slots.
+- ``leaf_id[i]`` is the dense leaf id ``0..L-1`` at leaves, ``NO_LEAF`` (-1) elsewhere.
+- ``node_of_leaf[l]`` is ``NO_NODE`` for unused leaf slots ``l >= n_leaves``.
+- ``action_low/high[l]`` is the box of actions that reach leaf ``l`` (its action tests applied to
+  ``[action_low, action_high]``); unused slots hold the full box.
+
+Tests (paper Eq. 12): ``BIT``: visual word ``index`` present in ``bits``; ``REAL``:
+``real[index] < threshold``; ``ACTION``: ``action[index] < threshold``. A sample goes to
+``true_child`` when the test holds. Every walk (leaf assignment, compatible leaves, decision path)
+calls the one shared :func:`_test`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+LEAF, BIT, REAL, ACTION = 0, 1, 2, 3
+KIND_NAMES = {LEAF: "leaf", BIT: "bit", REAL: "real", ACTION: "action"}
+NO_NODE = -1
+NO_LEAF = -1
+
+__all__ = [
+    "LEAF",
+    "BIT",
+    "REAL",
+    "ACTION",
+    "NO_NODE",
+    "NO_LEAF",
+    "JointTree",
+    "TreeArrays",
+    "assign_leaves",
+    "compatible_leaves",
+    "best_compatible",
+    "decision_path",
+]
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class TreeArrays:
+    """Device view of a :class:`JointTree`: arrays only (capacity is their static shape)."""
+
+    kind: jax.Array  # int32[C]
+    index: jax.Array  # int32[C]
+    threshold: jax.Array  # float32[C]
+    true_child: jax.Array  # int32[C]
+    false_child: jax.Array  # int32[C]
+    leaf_id: jax.Array  # int32[C]
+    node_of_leaf: jax.Array  # int32[C // 2]
+    action_low: jax.Array  # float32[C // 2, a]
+    action_high: jax.Array  # float32[C // 2, a]
+
+
+@dataclass
+class JointTree:
+    """Host-side tree that grows between outer iterations (NumPy arrays, mutable counters)."""
+
+    kind: np.ndarray
+    index: np.ndarray
+    threshold: np.ndarray
+    true_child: np.ndarray
+    false_child: np.ndarray
+    leaf_id: np.ndarray
+    node_of_leaf: np.ndarray
+    action_low: np.ndarray
+    action_high: np.ndarray
+    full_low: np.ndarray  # float32[a], the whole action box
+    full_high: np.ndarray
+    n_nodes: int
+    n_leaves: int
+
+    ARRAY_FIELDS = (
+        "kind",
+        "index",
+        "threshold",
+        "true_child",
+        "false_child",
+        "leaf_id",
+        "node_of_leaf",
+        "action_low",
+        "action_high",
+    )
+
+    # ----------------------------------------------------------------- construction
+    @classmethod
+    def root(cls, action_low, action_high, capacity: int = 64) -> JointTree:
+        """J_0: a single leaf whose action box is ``[action_low, action_high]``."""
+        low = np.asarray(action_low, np.float32).reshape(-1)
+        high = np.asarray(action_high, np.float32).reshape(-1)
+        capacity = max(4, 1 << (int(capacity) - 1).bit_length())
+        tree = cls._empty(capacity, low, high)
+        tree.leaf_id[0] = 0
+        tree.node_of_leaf[0] = 0
+        tree.n_nodes, tree.n_leaves = 1, 1
+        return tree
+
+    @classmethod
+    def _empty(cls, capacity, low, high) -> JointTree:
+        lc = capacity // 2
+        return cls(
+            kind=np.full(capacity, LEAF, np.int32),
+            index=np.zeros(capacity, np.int32),
+            threshold=np.zeros(capacity, np.float32),
+            true_child=np.full(capacity, NO_NODE, np.int32),
+            false_child=np.full(capacity, NO_NODE, np.int32),
+            leaf_id=np.full(capacity, NO_LEAF, np.int32),
+            node_of_leaf=np.full(lc, NO_NODE, np.int32),
+            action_low=np.tile(low, (lc, 1)),
+            action_high=np.tile(high, (lc, 1)),
+            full_low=low.copy(),
+            full_high=high.copy(),
+            n_nodes=0,
+            n_leaves=0,
+        )
+
+    @property
+    def capacity(self) -> int:
+        return int(self.kind.shape[0])
+
+    @property
+    def leaf_capacity(self) -> int:
+        return self.capacity // 2
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.action_low.shape[1])
+
+    def copy(self) -> JointTree:
+        return JointTree(
+            **{k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+        )
+
+    def _grow_to(self, capacity: int) -> None:
+        """Double the capacity until it holds ``capacity`` nodes (padding as documented)."""
+        new_cap = self.capacity
+        while new_cap < capacity:
+            new_cap *= 2
+        if new_cap == self.capacity:
+            return
+        bigger = JointTree._empty(new_cap, self.full_low, self.full_high)
+        c, lc = self.capacity, self.leaf_capacity
+        for name in ("kind", "index", "threshold", "true_child", "false_child", "leaf_id"):
+            getattr(bigger, name)[:c] = getattr(self, name)
+        for name in ("node_of_leaf", "action_low", "action_high"):
+            getattr(bigger, name)[:lc] = getattr(self, name)
+        for name in self.ARRAY_FIELDS:
+            setattr(self, name, getattr(bigger, name))
+
+    def split(self, leaf: int, kind: int, index: int, threshold: float) -> tuple[int, int]:
+        """Replace leaf ``leaf`` by a test; returns the leaf ids of (true, false) children.
+
+        The true child keeps the parent's leaf id (so per-leaf values warm-start in place); the
+        false child gets the next free id. Capacity doubles when needed.
+        """
+        if kind not in (BIT, REAL, ACTION):
+            raise ValueError(f"unknown test kind {kind}")
+        node = int(self.node_of_leaf[leaf])
+        if node < 0 or self.kind[node] != LEAF:
+            raise ValueError(f"leaf {leaf} is not a leaf of this tree")
+        if self.n_nodes + 2 > self.capacity or self.n_leaves + 1 > self.leaf_capacity:
+            self._grow_to(2 * self.capacity)
+        t, f = self.n_nodes, self.n_nodes + 1
+        new_leaf = self.n_leaves
+        self.kind[node], self.index[node] = kind, index
+        self.threshold[node] = np.float32(threshold)
+        self.true_child[node], self.false_child[node] = t, f
+        self.leaf_id[node] = NO_LEAF
+        self.leaf_id[t], self.leaf_id[f] = leaf, new_leaf
+        self.node_of_leaf[leaf], self.node_of_leaf[new_leaf] = t, f
+        low, high = self.action_low[leaf].copy(), self.action_high[leaf].copy()
+        self.action_low[new_leaf], self.action_high[new_leaf] = low, high
+        if kind == ACTION:  # true side: a_i < t ; false side: a_i >= t
+            thr = np.float32(threshold)
+            self.action_high[leaf, index] = min(high[index], thr)
+            self.action_low[new_leaf, index] = max(low[index], thr)
+        self.n_nodes += 2
+        self.n_leaves += 1
+        return leaf, new_leaf
+
+    # ----------------------------------------------------------------- statistics
+    def depth(self) -> int:
+        """Maximum root-to-leaf depth (one forward pass: children ids exceed parents')."""
+        d = np.zeros(self.capacity, np.int64)
+        for i in range(self.n_nodes):
+            if self.kind[i] != LEAF:
+                d[self.true_child[i]] = d[self.false_child[i]] = d[i] + 1
+        return int(d[: self.n_nodes].max()) if self.n_nodes else 0
+
+    def n_tests(self, kinds) -> int:
+        return int(np.isin(self.kind[: self.n_nodes], list(kinds)).sum())
+
+    def as_arrays(self) -> TreeArrays:
+        return TreeArrays(
+            kind=jnp.asarray(self.kind),
+            index=jnp.asarray(self.index),
+            threshold=jnp.asarray(self.threshold),
+            true_child=jnp.asarray(self.true_child),
+            false_child=jnp.asarray(self.false_child),
+            leaf_id=jnp.asarray(self.leaf_id),
+            node_of_leaf=jnp.asarray(self.node_of_leaf),
+            action_low=jnp.asarray(self.action_low),
+            action_high=jnp.asarray(self.action_high),
+        )
+
+    def describe(self) -> str:
+        """Human-readable tree (for notebooks and debugging)."""
+        lines = []
+
+        def walk(node, depth):
+            pad = "  " * depth
+            k = int(self.kind[node])
+            if k == LEAF:
+                lines.append(f"{pad}leaf {self.leaf_id[node]}")
+                return
+            i, t = int(self.index[node]), float(self.threshold[node])
+            test = {
+                BIT: f"word {i} present",
+                REAL: f"real[{i}] < {t:.4g}",
+                ACTION: f"action[{i}] < {t:.4g}",
+            }[k]
+            lines.append(f"{pad}{test}?")
+            walk(int(self.true_child[node]), depth + 1)
+            walk(int(self.false_child[node]), depth + 1)
+
+        walk(0, 0)
+        return "\n".join(lines)
+
+
+def stack_capacity(depth: int) -> int:
+    """Static DFS stack size for a tree of ``depth`` (bucketed to limit recompilations)."""
+    need = depth + 2
+    return max(16, 1 << (need - 1).bit_length())
+
+
+# --------------------------------------------------------------------------- the shared test
+def _test(tree: TreeArrays, node, bits_row, real_row, action_row):
+    """Eq. (12): does the sample satisfy the test at ``node``? (``False`` at leaves).
+
+    ``bits_row: int32[k]`` or None, ``real_row: float32[d]`` or None, ``action_row: float32[a]``
+    or None (a missing part makes tests of that kind false).
+    """
+    kind = tree.kind[node]
+    idx = tree.index[node]
+    thr = tree.threshold[node]
+    bit = jnp.any(bits_row == idx) if bits_row is not None and bits_row.shape[0] else False
+    if real_row is not None and real_row.shape[0]:
+        real = real_row[jnp.clip(idx, 0, real_row.shape[0] - 1)] < thr
+    else:
+        real = False
+    if action_row is not None and action_row.shape[0]:
+        act = action_row[jnp.clip(idx, 0, action_row.shape[0] - 1)] < thr
+    else:
+        act = False
+    return jnp.where(kind == BIT, bit, jnp.where(kind == REAL, real, (kind == ACTION) & act))
+
+
+def _is_percept_test(tree: TreeArrays, node):
+    kind = tree.kind[node]
+    return (kind == BIT) | (kind == REAL)
+
+
+# --------------------------------------------------------------------------- leaf assignment
+def _leaf_of(tree: TreeArrays, bits_row, real_row, action_row):
+    """Descent J(s, a) for one sample: the leaf id it reaches."""
+
+    def body(node):
+        go_true = _test(tree, node, bits_row, real_row, action_row)
+        return jnp.where(go_true, tree.true_child[node], tree.false_child[node])
+
+    node = jax.lax.while_loop(lambda node: tree.kind[node] != LEAF, body, jnp.int32(0))
+    return tree.leaf_id[node]
+
+
+@jax.jit
+def assign_leaves(tree: TreeArrays, bits, real, action):
+    """Leaf id ``int32[n]`` of every (percept, action) pair; vmapped descent."""
+    return jax.vmap(_leaf_of, in_axes=(None, 0, 0, 0))(tree, bits, real, action)
+
+
+def _path_of(tree: TreeArrays, bits_row, real_row, action_row, max_depth: int):
+    """Decision path: the nodes visited from the root to the leaf, ``-1`` padded."""
+
+    def body(carry):
+        node, path, i = carry
+        path = path.at[i].set(node)
+        go_true = _test(tree, node, bits_row, real_row, action_row)
+        nxt = jnp.where(go_true, tree.true_child[node], tree.false_child[node])
+        return nxt, path, i + 1
+
+    def cond(carry):
+        node, _, i = carry
+        return (tree.kind[node] != LEAF) & (i < max_depth)
+
+    path0 = jnp.full((max_depth + 1,), NO_NODE, jnp.int32)
+    node, path, i = jax.lax.while_loop(cond, body, (jnp.int32(0), path0, jnp.int32(0)))
+    return path.at[i].set(node)
+
+
+@partial(jax.jit, static_argnames=("max_depth",))
+def decision_path(tree: TreeArrays, bits, real, action, max_depth: int):
+    """Nodes on each sample's root-to-leaf path, ``int32[n, max_depth + 1]``, -1 padded."""
+    return jax.vmap(_path_of, in_axes=(None, 0, 0, 0, None))(tree, bits, real, action, max_depth)
+
+
+# --------------------------------------------------------------------------- compatible leaves
+def _fold_compatible(tree: TreeArrays, bits_row, real_row, stack_cap: int, init, visit_leaf):
+    """Depth-first walk over C_J(s) (Eq. 14): percept tests pick one child, action tests both.
+
+    ``visit_leaf(carry, leaf_id) -> carry`` is applied to every compatible leaf, in DFS order
+    (true child first). The explicit stack replaces recursion (``stack_cap >= depth + 1``).
+    """
+    stack0 = jnp.zeros((stack_cap,), jnp.int32)  # root at slot 0
+
+    def body(state):
+        stack, sp, carry = state
+        node = stack[sp - 1]
+        sp = sp - 1
+        is_leaf = tree.kind[node] == LEAF
+        percept = _is_percept_test(tree, node)
+        go_true = _test(tree, node, bits_row, real_row, None)
+        tc, fc = tree.true_child[node], tree.false_child[node]
+        # percept test: push the chosen child; action test: push false, then true (popped first)
+        first = jnp.where(percept, jnp.where(go_true, tc, fc), fc)
+        n_push = jnp.where(is_leaf, 0, jnp.where(percept, 1, 2))
+        stack = stack.at[sp].set(jnp.where(n_push > 0, first, stack[sp]), mode="drop")
+        stack = stack.at[sp + 1].set(jnp.where(n_push > 1, tc, stack[sp + 1]), mode="drop")
+        carry = jax.lax.cond(
+            is_leaf, lambda c: visit_leaf(c, tree.leaf_id[node]), lambda c: c, carry
+        )
+        return stack, sp + n_push, carry
+
+    _, _, carry = jax.lax.while_loop(lambda s: s[1] > 0, body, (stack0, jnp.int32(1), init))
+    return carry
+
+
+def _compatible_list(tree, bits_row, real_row, stack_cap: int, max_compat: int):
+    """Compatible leaf ids of one percept, ``int32[max_compat]`` padded with the leaf capacity
+    (a sentinel larger than every id), plus their count (may exceed ``max_compat``)."""
+    sentinel = tree.node_of_leaf.shape[0]
+    out0 = jnp.full((max_compat,), sentinel, jnp.int32)
+
+    def visit(carry, leaf):
+        out, count = carry
+        return out.at[count].set(leaf, mode="drop"), count + 1
+
+    out, count = _fold_compatible(tree, bits_row, real_row, stack_cap, (out0, jnp.int32(0)), visit)
+    return jnp.sort(out), count
+
+
+@partial(jax.jit, static_argnames=("stack_cap", "max_compat"))
+def compatible_leaves(tree: TreeArrays, bits, real, stack_cap: int, max_compat: int):
+    """C_J(s) for every percept (Eq. 14): sorted ids ``int32[n, max_compat]`` padded with the
+    leaf capacity, and counts ``int32[n]`` (a count above ``max_compat`` means overflow)."""
+    return jax.vmap(_compatible_list, in_axes=(None, 0, 0, None, None))(
+        tree, bits, real, stack_cap, max_compat
+    )
+
+
+def _best_compatible(tree, values, bits_row, real_row, stack_cap: int):
+    """Eq. (15) for one percept: (max value, argmax leaf) over C_J(s), ties to the lowest id."""
+
+    def visit(carry, leaf):
+        best_v, best_l = carry
+        v = values[leaf]
+        better = (v > best_v) | ((v == best_v) & (leaf < best_l))
+        return jnp.where(better, v, best_v), jnp.where(better, leaf, best_l)
+
+    init = (jnp.float32(-jnp.inf), jnp.int32(tree.node_of_leaf.shape[0]))
+    return _fold_compatible(tree, bits_row, real_row, stack_cap, init, visit)
+
+
+@partial(jax.jit, static_argnames=("stack_cap",))
+def best_compatible(tree: TreeArrays, values, bits, real, stack_cap: int):
+    """``(value float32[n], leaf int32[n])``: the best compatible leaf of each percept."""
+    return jax.vmap(_best_compatible, in_axes=(None, None, 0, 0, None))(
+        tree, values, bits, real, stack_cap
+    )

@@ -1,0 +1,172 @@
+"""Closed-loop evaluation of a maze policy against the random and the fine-reference policies.
+
+``evaluate(policy)`` runs ``n_starts`` episodes (default 1000) from a fixed, seeded set of uniform
+free start positions, with the same rollout key for every policy (common random numbers), and
+reports:
+
+- ``J``: mean discounted return ``sum_t gamma^t r_{t+1}`` (``gamma = 0.9``);
+- ``success_rate``: fraction of episodes that entered an exit within ``horizon`` moves;
+- ``mean_steps``: mean number of moves to the exit, over successful episodes (NaN if none);
+- ``score = (J - J_random) / (J_reference - J_random)``: 0 for uniformly random headings, 1 for
+  the fine reference policy (``rljc_jax.envs.ground_truth.fine_reference``), on the same starts.
+
+The random and reference numbers are cached in memory per (maze, seed, n_starts, horizon, gamma,
+reference settings), so repeated calls only roll out the policy under test.
+
+Measured on ``paper_maze()`` (seed 0, 1000 starts, horizon 100, reference 100 x 100 x 64 x 16):
+the reference reaches an exit from every start (success rate 1.0, J = 36.37, 12.8 moves on
+average) while uniformly random headings reach one in 15.7 % of episodes (J = 4.52).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax
+import numpy as np
+
+from rljc_jax.envs.ground_truth import _params_key, fine_reference
+from rljc_jax.envs.maze import (
+    GAMMA,
+    MazeParams,
+    paper_maze,
+    random_policy,
+    rollout,
+    sample_free_positions,
+)
+
+__all__ = ["ReferenceSettings", "EpisodeStats", "EvalResult", "evaluate", "baselines"]
+
+
+@dataclass(frozen=True)
+class ReferenceSettings:
+    """Resolution of the fine reference used for the normalized score."""
+
+    grid: int = 100
+    """Grid points per axis."""
+    headings: int = 64
+    """Number of headings."""
+    samples: int = 16
+    """Noise samples per heading."""
+
+
+@dataclass(frozen=True)
+class EpisodeStats:
+    """Summary of a batch of episodes."""
+
+    J: float
+    """Mean discounted return."""
+    success_rate: float
+    """Fraction of episodes that reached an exit within the horizon."""
+    mean_steps: float
+    """Mean moves to the exit over successful episodes (NaN if none)."""
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Result of ``evaluate``: the policy's numbers, its normalized score and the baselines."""
+
+    J: float
+    success_rate: float
+    mean_steps: float
+    score: float
+    """``(J - J_random) / (J_reference - J_random)``."""
+    random: EpisodeStats
+    reference: EpisodeStats
+    n_starts: int
+    horizon: int
+    seed: int
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+_BASELINE_CACHE: dict = {}
+
+
+def _starts_and_key(params: MazeParams, n_starts: int, seed: int):
+    base = jax.random.PRNGKey(seed)
+    starts = sample_free_positions(base, params, n_starts)
+    return starts, jax.random.fold_in(base, 1)
+
+
+def _stats(result) -> EpisodeStats:
+    ret = np.asarray(result.discounted_return, np.float64)
+    success = np.asarray(result.success)
+    steps = np.asarray(result.steps)
+    mean_steps = float(steps[success].mean()) if success.any() else math.nan
+    return EpisodeStats(float(ret.mean()), float(success.mean()), mean_steps)
+
+
+def baselines(
+    params: MazeParams,
+    n_starts: int = 1000,
+    horizon: int = 100,
+    seed: int = 0,
+    gamma: float = GAMMA,
+    reference: ReferenceSettings = ReferenceSettings(),  # noqa: B008 (frozen, immutable)
+) -> tuple[EpisodeStats, EpisodeStats]:
+    """``(random, reference)`` episode statistics on the evaluation starts (cached)."""
+    key = (_params_key(params), n_starts, horizon, seed, gamma, reference)
+    if key not in _BASELINE_CACHE:
+        starts, rkey = _starts_and_key(params, n_starts, seed)
+        ref = fine_reference(
+            params, grid=reference.grid, headings=reference.headings, samples=reference.samples,
+            gamma=gamma,
+        )  # fmt: skip
+        rnd = rollout(rkey, params, random_policy, starts, horizon, gamma, policy_takes_key=True)
+        best = rollout(rkey, params, ref.policy, starts, horizon, gamma)
+        _BASELINE_CACHE[key] = (_stats(rnd), _stats(best))
+    return _BASELINE_CACHE[key]
+
+
+def evaluate(
+    policy: Callable,
+    params: MazeParams | None = None,
+    n_starts: int = 1000,
+    horizon: int = 100,
+    seed: int = 0,
+    gamma: float = GAMMA,
+    policy_takes_key: bool = False,
+    reference: ReferenceSettings = ReferenceSettings(),  # noqa: B008 (frozen, immutable)
+) -> EvalResult:
+    """Evaluate ``policy`` in closed loop (see module docstring).
+
+    Args:
+      policy: jittable ``positions float32[m, 2] -> headings float32[m]`` (degrees), or
+        ``(positions, key) -> headings`` with ``policy_takes_key=True``. Reuse the same function
+        object across calls to avoid recompiling.
+      params: the maze (default ``paper_maze()``).
+      n_starts: number of fixed start positions (uniform free positions drawn from ``seed``).
+      horizon: maximum moves per episode.
+      seed: seeds the start positions and the rollout noise (shared with the baselines).
+      reference: resolution of the fine reference policy.
+    Returns:
+      ``EvalResult``.
+    """
+    if params is None:
+        params = paper_maze()
+    if n_starts < 1 or horizon < 1:
+        raise ValueError("evaluate needs n_starts >= 1 and horizon >= 1")
+    random_stats, reference_stats = baselines(params, n_starts, horizon, seed, gamma, reference)
+    starts, rkey = _starts_and_key(params, n_starts, seed)
+    result = rollout(
+        rkey, params, policy, starts, horizon, gamma, policy_takes_key=policy_takes_key
+    )
+    stats = _stats(result)
+    span = reference_stats.J - random_stats.J
+    score = (stats.J - random_stats.J) / span if span != 0 else math.nan
+    return EvalResult(
+        J=stats.J,
+        success_rate=stats.success_rate,
+        mean_steps=stats.mean_steps,
+        score=float(score),
+        random=random_stats,
+        reference=reference_stats,
+        n_starts=n_starts,
+        horizon=horizon,
+        seed=seed,
+    )

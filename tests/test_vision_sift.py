@@ -41,7 +41,9 @@ def test_keypoint_ids_are_every_feature_within_epsilon(tapestry, vocab):
     ids = vocab.keypoint_ids
     n = (ids >= 0).sum(1)
     assert (n >= 1).all()  # every keypoint exhibits at least one feature
-    assert all((np.diff(r[r >= 0]) > 0).all() and (r[k:] == -1).all() for r, k in zip(ids, n))
+    assert all(
+        (np.diff(r[r >= 0]) > 0).all() and (r[k:] == -1).all() for r, k in zip(ids, n, strict=True)
+    )
     # Every id is used, and the leaders (the keypoints whose descriptor is a feature) carry theirs.
     assert set(np.unique(ids[ids >= 0])) == set(range(vocab.size))
     d = np.linalg.norm(desc[:, None, :] - vocab.descriptors[None, :200, :], axis=2)

@@ -128,8 +128,8 @@ def group_by_compatible_set(rows):
     n, m = rows.shape
     w = jax.random.bits(jax.random.key(0), (2, m), jnp.uint32) | jnp.uint32(1)
     u = rows.astype(jnp.uint32)
-    h1 = jnp.sum(u * w[0], axis=1, dtype=jnp.uint32)
-    h2 = jnp.sum((u + jnp.uint32(0x9E3779B9)) * w[1], axis=1, dtype=jnp.uint32)
+    h1 = jnp.sum(u * w[0][None, :], axis=1, dtype=jnp.uint32)
+    h2 = jnp.sum((u + jnp.uint32(0x9E3779B9)) * w[1][None, :], axis=1, dtype=jnp.uint32)
     order = jnp.lexsort((h2, h1))
     sorted_rows = rows[order]
     new = jnp.concatenate(

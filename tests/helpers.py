@@ -1,0 +1,39 @@
+"""Random trees and databases for the oracle tests (fixed shapes: no recompilation)."""
+
+import numpy as np
+
+from rljc_jax import Percepts, Transitions
+from rljc_jax.tree import ACTION, BIT, REAL, JointTree
+
+N, K, VOCAB, D, A = 48, 4, 12, 2, 2
+CAPACITY = 64
+
+
+def random_tree(rng, n_splits: int, kinds=(BIT, REAL, ACTION)) -> JointTree:
+    tree = JointTree.root(np.zeros(A), np.ones(A), capacity=CAPACITY)
+    for _ in range(n_splits):
+        leaf = int(rng.integers(tree.n_leaves))
+        kind = int(rng.choice(kinds))
+        if kind == BIT:
+            tree.split(leaf, BIT, int(rng.integers(VOCAB)), 0.0)
+        else:
+            idx = int(rng.integers(D if kind == REAL else A))
+            tree.split(leaf, kind, idx, float(np.round(rng.uniform(0.1, 0.9), 2)))
+    return tree
+
+
+def random_percepts(rng, n=N) -> Percepts:
+    bits = rng.integers(-1, VOCAB, (n, K)).astype(np.int32)
+    # sort and blank duplicates, as the sensor would hand them over
+    bits = np.sort(bits, axis=1)
+    bits[:, 1:][bits[:, 1:] == bits[:, :-1]] = -1
+    real = np.round(rng.uniform(0, 1, (n, D)), 2).astype(np.float32)  # ties on purpose
+    return Percepts(bits=bits, real=real)
+
+
+def random_data(rng, n=N, terminal=0.2) -> Transitions:
+    obs, next_obs = random_percepts(rng, n), random_percepts(rng, n)
+    action = np.round(rng.uniform(0, 1, (n, A)), 2).astype(np.float32)
+    reward = rng.normal(0, 1, n).astype(np.float32) * (rng.uniform(size=n) < 0.5)
+    done = rng.uniform(size=n) < terminal
+    return Transitions(obs, action, reward.astype(np.float32), next_obs, done)

@@ -49,7 +49,7 @@ Chosen from two distributions measured on ``make_tapestry(0)`` (docs/vision.md h
   original, 85 % within 56, 90 % within 117, 95 % within 223;
 - *unrelated*: the nearest-neighbour distance between the 4,783 tapestry descriptors, bimodal:
   ~23 % near 0 (the recurring motifs, the same pattern twice) and a broad mode over 40..400
-  (median ~150).
+  (median ~140).
 
 Epsilon = 200 (~0.4 of the descriptor norm) recognises ~94 % of the re-observed keypoints and
 merges near-duplicates into one feature, giving 2,266 distinct features for 4,783 keypoints, a ratio

@@ -10,6 +10,8 @@ Grid convention (both solvers): value arrays are indexed ``values[iy, ix]`` with
    reward 0) when it leaves the grid or the closed segment between the two centres touches a wall
    (same ``segments_intersect`` as the simulator). A cell whose centre lies in a closed exit box is
    an *exit cell*: terminal, value 0; moving into one earns 100. ``V = max_a r + gamma V'``.
+   A cell whose centre lies exactly on a wall cannot move at all (value 0); the shipped layouts
+   keep walls off the grid centres.
 
 2. ``fine_reference`` (continuous task): ``grid x grid`` cell centres (default 100 x 100), ``K``
    headings ``360 k / K`` (default 64), ``S`` fixed antithetic noise samples (default 16, the same
@@ -149,15 +151,15 @@ def _corner_weights(points, g: int, walls):
     do not leak through walls. If every corner is hidden, the plain weights are used.
     """
     idx, fx, fy = _bilinear_corners(points, g)
-    dx = jnp.array(_CORNER_OFFSETS[0], jnp.int32)
-    dy = jnp.array(_CORNER_OFFSETS[1], jnp.int32)
+    lead = (1,) * (points.ndim - 1)
+    dx = jnp.array(_CORNER_OFFSETS[0], jnp.int32).reshape(lead + (4,))
+    dy = jnp.array(_CORNER_OFFSETS[1], jnp.int32).reshape(lead + (4,))
     corners = idx[..., None] + dy * g + dx  # [..., 4]
     wx = jnp.where(dx == 1, fx[..., None], 1.0 - fx[..., None])
     wy = jnp.where(dy == 1, fy[..., None], 1.0 - fy[..., None])
     plain = wx * wy  # [..., 4]
     cy, cx = jnp.divmod(corners, g)
     corner_pos = (jnp.stack([cx, cy], axis=-1).astype(jnp.float32) + 0.5) / g  # [..., 4, 2]
-    lead = (1,) * (points.ndim - 1)
     p = points[..., None, None, :]  # [..., 1, 1, 2]
     q = corner_pos[..., None, :]  # [..., 4, 1, 2]
     w = jnp.reshape(walls, lead + (1,) + walls.shape)  # [..., 1, W, 4]
@@ -310,8 +312,8 @@ def fine_reference(
         q=q.reshape(grid, grid, headings),
         headings=heading_values,
         iterations=int(it),
-        policy=policy,
-        value_at=value_at,
+        policy=jax.jit(policy),
+        value_at=jax.jit(value_at),
     )
     _FINE_CACHE[key] = ref
     return ref

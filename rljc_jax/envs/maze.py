@@ -190,14 +190,17 @@ def paper_maze(step: float = 0.05, noise: float = 0.01) -> MazeParams:
     horizontal wall under exit A (reach it through the gap on the right), a vertical wall that
     splits the bottom half, a shelf over exit B (reach it from the left) and two baffles. Which
     exit is better depends on where the agent stands.
+
+    Wall coordinates avoid the cell centres of the 50 x 50 and 100 x 100 ground-truth grids (odd
+    multiples of 0.01 and 0.005), so no grid point lies on a wall.
     """
     walls = [
-        [0.00, 0.75, 0.60, 0.75],  # shelf under exit A; gap x in (0.60, 1]
-        [0.45, 0.00, 0.45, 0.45],  # vertical divider of the bottom half
-        [0.70, 0.25, 1.00, 0.25],  # shelf over exit B; reach it from the left, below y = 0.25
-        [0.75, 0.50, 0.75, 0.95],  # vertical baffle right of the gap
-        [0.15, 0.45, 0.30, 0.60],  # diagonal baffle on the left
-        [0.55, 0.60, 0.90, 0.60],  # ledge under the right gap
+        [0.00, 0.76, 0.60, 0.76],  # shelf under exit A; gap x in (0.60, 1]
+        [0.46, 0.00, 0.46, 0.46],  # vertical divider of the bottom half
+        [0.70, 0.24, 1.00, 0.24],  # shelf over exit B; reach it from the left, below y = 0.24
+        [0.76, 0.50, 0.76, 0.94],  # vertical baffle right of the gap
+        [0.16, 0.465, 0.30, 0.605],  # diagonal baffle on the left
+        [0.56, 0.60, 0.90, 0.60],  # ledge under the right gap
     ]
     exits = [
         [0.00, 0.88, 0.12, 1.00],  # exit A, top-left

@@ -1,0 +1,54 @@
+"""evaluate(): normalized score 0 for random headings, 1 for the reference; caching."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import jax.numpy as jnp
+import pytest
+
+from rljc_jax.envs.ground_truth import fine_reference
+from rljc_jax.envs.maze import paper_maze, random_policy
+from rljc_jax.evaluate import EvalResult, baselines, evaluate
+
+
+def east(positions):
+    return jnp.zeros(positions.shape[:1], jnp.float32)
+
+
+def test_reference_scores_one_and_random_zero():
+    ref = fine_reference(paper_maze())
+    best = evaluate(ref.policy)
+    print(
+        f"reference: J {best.J:.3f}, success {best.success_rate:.3f}, steps {best.mean_steps:.2f}; "
+        f"random: J {best.random.J:.3f}, success {best.random.success_rate:.3f}, "
+        f"steps {best.random.mean_steps:.2f}"
+    )
+    assert isinstance(best, EvalResult) and best.n_starts == 1000 and best.horizon == 100
+    assert best.score == pytest.approx(1.0, abs=1e-9)
+    assert best.J == best.reference.J and best.success_rate >= 0.99
+    assert 5 < best.mean_steps < 30
+    rnd = evaluate(random_policy, policy_takes_key=True)
+    assert rnd.score == pytest.approx(0.0, abs=1e-9)
+    assert rnd.J < 0.3 * best.J and rnd.success_rate < 0.5
+    assert rnd.mean_steps > best.mean_steps
+    const = evaluate(east)
+    assert const.score < 0.5 and const.J < best.J
+    d = const.as_dict()
+    assert set(d) >= {"J", "success_rate", "mean_steps", "score", "random", "reference"}
+
+
+def test_baselines_are_cached():
+    params = paper_maze()
+    evaluate(east, params=params, n_starts=200, horizon=50, seed=3)
+    t0 = time.perf_counter()
+    r = evaluate(east, params=paper_maze(), n_starts=200, horizon=50, seed=3)
+    assert time.perf_counter() - t0 < 1.0  # neither the reference nor the baselines rerun
+    assert baselines(params, 200, 50, 3) is baselines(paper_maze(), 200, 50, 3)
+    assert math.isfinite(r.score)
+
+
+def test_evaluate_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="n_starts"):
+        evaluate(east, n_starts=0)

@@ -1,0 +1,112 @@
+"""Ground truth: grid value iteration against hand-computed values; the fine reference."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rljc_jax.envs.ground_truth import (
+    fine_reference,
+    grid_centres,
+    grid_value_iteration,
+)
+from rljc_jax.envs.maze import make_maze, paper_maze, rollout, sample_free_positions
+
+G = 0.9
+
+
+def test_grid_vi_open_room_is_discounted_manhattan_distance():
+    # 5 x 5 grid; the exit box contains only the centre of cell (iy, ix) = (4, 4).
+    params = make_maze(np.zeros((0, 4)), [[0.8, 0.8, 1.0, 1.0]])
+    res = grid_value_iteration(params, n=5)
+    iy, ix = np.meshgrid(np.arange(5), np.arange(5), indexing="ij")
+    d = (4 - iy) + (4 - ix)
+    want = np.where(d == 0, 0.0, 100.0 * G ** np.maximum(d - 1, 0))
+    np.testing.assert_allclose(np.asarray(res.values), want, rtol=1e-5)
+    is_exit = np.asarray(res.is_exit)
+    assert is_exit.sum() == 1 and is_exit[4, 4]
+    policy = np.asarray(res.policy)
+    assert np.all(np.isin(policy[~is_exit], [0, 1]))  # right or up
+
+
+def test_grid_vi_wall_forces_detour():
+    # 3 x 3 grid, exit = cell (2, 2). Wall x = 1/3, y in [0.34, 1]: blocks ix 0 <-> 1 on rows 1, 2.
+    params = make_maze([[1 / 3, 0.34, 1 / 3, 1.0]], [[2 / 3, 2 / 3, 1.0, 1.0]])
+    res = grid_value_iteration(params, n=3)
+    want = np.array(
+        [
+            [72.9, 81.0, 90.0],  # iy = 0 (bottom row)
+            [65.61, 90.0, 100.0],  # iy = 1
+            [59.049, 100.0, 0.0],  # iy = 2: (2, 0) must go down twice, around the wall
+        ]
+    )
+    np.testing.assert_allclose(np.asarray(res.values), want, rtol=1e-5)
+    assert int(res.policy[2, 0]) == 3 and int(res.policy[1, 0]) == 3  # down, down
+    assert int(res.policy[0, 0]) == 0  # then right
+
+
+def test_grid_vi_paper_maze_50():
+    params = paper_maze()
+    res = grid_value_iteration(params)
+    v, is_exit = np.asarray(res.values), np.asarray(res.is_exit)
+    assert v.shape == (50, 50) and int(res.iterations) < 2000
+    assert np.all(v[is_exit] == 0) and is_exit.sum() == 36 + 30  # 6 x 6 and 5 x 6 centres
+    assert v.max() == pytest.approx(100.0) and v[~is_exit].min() > 0  # every cell reaches an exit
+    # Bellman optimality holds at the fixed point: V = max_a (r + gamma V')
+    again = grid_value_iteration(params, tol=1e-6)
+    np.testing.assert_allclose(v, np.asarray(again.values), atol=1e-3)
+    # the shelf under exit A: the cell just below it is worth less than the one just above it
+    assert v[37, 2] < 0.01 * v[38, 2]  # y = 0.75 vs 0.77 (wall at 0.76), x = 0.05
+
+
+@pytest.fixture(scope="module")
+def paper_reference():
+    return fine_reference(paper_maze())  # cached for the whole session (also used by evaluate)
+
+
+def test_fine_reference_shapes_and_jittable_interpolants(paper_reference):
+    ref = paper_reference
+    assert ref.values.shape == (100, 100) and ref.q.shape == (100, 100, 64)
+    assert ref.headings.shape == (64,) and 0 < ref.iterations < 1000
+    centres = grid_centres(100).reshape(-1, 2)
+    v = jax.jit(ref.value_at)(centres)
+    np.testing.assert_allclose(np.asarray(v), np.asarray(ref.values).reshape(-1), atol=1e-3)
+    pts = jax.random.uniform(jax.random.PRNGKey(0), (500, 2))
+    np.testing.assert_allclose(
+        np.asarray(jax.jit(ref.value_at)(pts)), np.asarray(ref.value_at(pts)), atol=1e-4
+    )
+    h = np.asarray(jax.jit(ref.policy)(pts))
+    assert h.shape == (500,) and h.dtype == np.float32 and np.all((h >= 0) & (h < 360))
+    assert fine_reference(paper_maze()) is ref  # cached
+    # does not leak through the shelf under exit A (wall y = 0.76, x in [0, 0.6])
+    below, above = ref.value_at(jnp.array([[0.05, 0.755], [0.05, 0.765]]))
+    assert float(below) < 0.2 * float(above)
+
+
+def test_fine_reference_policy_succeeds_and_matches_its_values(paper_reference):
+    ref, params = paper_reference, paper_maze()
+    starts = sample_free_positions(jax.random.PRNGKey(123), params, 1000)
+    res = rollout(jax.random.PRNGKey(7), params, ref.policy, starts, 100)
+    success = float(np.mean(np.asarray(res.success)))
+    ret = float(np.mean(np.asarray(res.discounted_return)))
+    predicted = float(jnp.mean(ref.value_at(starts)))
+    print(f"fine reference on paper maze: success {success:.3f}, J {ret:.2f}, V {predicted:.2f}")
+    assert success >= 0.99
+    assert abs(ret - predicted) < 0.05 * predicted  # the values are what the policy earns
+
+
+def test_fine_reference_small_and_hard_mazes_fast_settings():
+    from rljc_jax.envs.maze import hard_maze, small_maze
+
+    for params in (small_maze(), hard_maze()):
+        ref = fine_reference(params, grid=64, headings=32, samples=8)
+        starts = sample_free_positions(jax.random.PRNGKey(1), params, 300)
+        res = rollout(jax.random.PRNGKey(2), params, ref.policy, starts, 100)
+        assert float(np.mean(np.asarray(res.success))) >= 0.97
+
+
+def test_fine_reference_rejects_bad_settings():
+    with pytest.raises(ValueError, match="headings"):
+        fine_reference(paper_maze(), headings=2)

@@ -14,8 +14,8 @@ The random and reference numbers are cached in memory per (maze, seed, n_starts,
 reference settings), so repeated calls only roll out the policy under test.
 
 Measured on ``paper_maze()`` (seed 0, 1000 starts, horizon 100, reference 100 x 100 x 64 x 16):
-the reference reaches an exit from every start (success rate 1.0, J = 36.37, 12.8 moves on
-average) while uniformly random headings reach one in 15.7 % of episodes (J = 4.52).
+the reference reaches an exit from every start (success rate 1.0, J = 35.86, 12.95 moves on
+average) while uniformly random headings reach one in 15.2 % of episodes (J = 4.64, 29.6 moves).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 The ``learn`` oracle of section 3.3 averages targets over the joint classes, so one FQI sweep is
 
     V[g]    = max_{l in C_J(g)} r[l]                                   (Eq. 15)
-    r'[l]   = mean_{t : J(s_t, a_t) = l} ( r_{t+1} + gamma * (1 - done_t) * V[g(s_{t+1})] )  (Eq. 16)
+    r'[l]   = mean_{t : J(s_t, a_t) = l} (r_{t+1} + gamma (1 - done_t) V[g(s_{t+1})])  (Eq. 16)
 
 where ``g`` indexes the *groups* of next percepts with identical compatible sets (computed once
 per tree). Terminal transitions are not bootstrapped. A sweep costs ``O(G * M + nnz)`` where

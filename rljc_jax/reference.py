@@ -16,8 +16,16 @@ from scipy import stats
 from .tree import ACTION, BIT, LEAF, REAL, JointTree
 from .types import RLJCConfig, Transitions, validate_transitions
 
-__all__ = ["test", "assign_leaves", "compatible_leaves", "fqi", "residuals", "best_split",
-           "fit", "ReferenceModel"]
+__all__ = [
+    "test",
+    "assign_leaves",
+    "compatible_leaves",
+    "fqi",
+    "residuals",
+    "best_split",
+    "fit",
+    "ReferenceModel",
+]
 
 
 def test(tree: JointTree, node: int, bits_row, real_row, action_row) -> bool:
@@ -78,7 +86,7 @@ def fqi(tree, data: Transitions, gamma, tol, max_iter, r0=None):
     n_leaves = tree.n_leaves
     r = np.zeros(n_leaves) if r0 is None else np.array(r0[:n_leaves], np.float64)
     sweeps = 0
-    for sweeps in range(1, max_iter + 1):
+    for sweeps in range(1, max_iter + 1):  # noqa: B007 (returned)
         v = _v_next(r, compat)
         sums, counts = np.zeros(n_leaves), np.zeros(n_leaves)
         for t in range(len(leaf)):
@@ -97,8 +105,12 @@ def residuals(tree, data: Transitions, r, gamma) -> np.ndarray:
     """Eq. (17), sample by sample."""
     leaf = assign_leaves(tree, data.obs.bits, data.obs.real, data.action)
     v = _v_next(r, compatible_leaves(tree, data.next_obs.bits, data.next_obs.real))
-    return np.array([r[leaf[t]] - data.reward[t] - (0.0 if data.done[t] else gamma * v[t])
-                     for t in range(len(leaf))])
+    return np.array(
+        [
+            r[leaf[t]] - data.reward[t] - (0.0 if data.done[t] else gamma * v[t])
+            for t in range(len(leaf))
+        ]
+    )
 
 
 def _sse(x):
@@ -118,9 +130,17 @@ def best_split(res, bits, real, action, config: RLJCConfig):
     """
     n = len(res)
     var = float(np.var(res)) if n else 0.0
-    out = {"aliased": var > config.tau and n >= 2 * config.min_leaf_size, "accept": False,
-           "kind": LEAF, "index": 0, "threshold": 0.0, "score": 0.0, "p_value": 1.0,
-           "n_candidates": 0, "variance": var}
+    out = {
+        "aliased": var > config.tau and n >= 2 * config.min_leaf_size,
+        "accept": False,
+        "kind": LEAF,
+        "index": 0,
+        "threshold": 0.0,
+        "score": 0.0,
+        "p_value": 1.0,
+        "n_candidates": 0,
+        "variance": var,
+    }
     if not out["aliased"]:
         return out
     total = _sse(res)
@@ -136,7 +156,7 @@ def best_split(res, bits, real, action, config: RLJCConfig):
         columns += [(ACTION, i, action[:, i]) for i in range(action.shape[1])]
     for kind, i, x in columns:
         values = np.unique(x.astype(np.float32))
-        for lo, hi in zip(values[:-1], values[1:]):
+        for lo, hi in zip(values[:-1], values[1:], strict=True):
             t = _threshold(lo, hi)
             cands.append((kind, i, t, x.astype(np.float32) < np.float32(t)))
     best = None
@@ -193,12 +213,23 @@ def fit(data: Transitions, config: RLJCConfig, action_low, action_high) -> Refer
         decisions = []
         for lf in range(tree.n_leaves):
             idx = np.flatnonzero(leaf == lf)
-            sub = best_split(res[idx], _take(data.obs.bits, idx), _take(data.obs.real, idx),
-                             data.action[idx], config)
+            sub = best_split(
+                res[idx],
+                _take(data.obs.bits, idx),
+                _take(data.obs.real, idx),
+                data.action[idx],
+                config,
+            )
             if sub["accept"]:
                 decisions.append((sub["score"], lf, sub))
-        history.append({"iteration": k, "n_leaves": tree.n_leaves, "splits": len(decisions),
-                        "fqi_iterations": sweeps})
+        history.append(
+            {
+                "iteration": k,
+                "n_leaves": tree.n_leaves,
+                "splits": len(decisions),
+                "fqi_iterations": sweeps,
+            }
+        )
         room = config.max_leaves - tree.n_leaves
         decisions.sort(key=lambda d: (-d[0], d[1]))
         decisions = sorted(decisions[:room], key=lambda d: d[1])

@@ -8,6 +8,7 @@ All per-sample work runs in jitted kernels; only the growth of the tree runs on 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -52,6 +53,7 @@ class IterationStats:
     residual_variance: float  # pooled within-class variance of the residuals
     n_groups: int  # distinct compatible sets among the next percepts
     seconds: float
+    stage_seconds: dict = field(default_factory=dict)  # assign, compatible, fqi, split, grow
 
 
 def _bucket(x: int, lo: int) -> int:
@@ -90,11 +92,18 @@ class _Kernels:
 
 
 def _evaluate_tree(prep, tree: JointTree, r0, config: RLJCConfig, max_compat: int):
+    """Leaf assignment, compatible groups, FQI and residuals for one tree (timed per stage)."""
+    times = {}
+    t = time.perf_counter()
     ta = tree.as_arrays()
-    leaf = assign_leaves(ta, prep.bits, prep.real, prep.action)
+    leaf = jax.block_until_ready(assign_leaves(ta, prep.bits, prep.real, prep.action))
+    times["assign"] = time.perf_counter() - t
+    t = time.perf_counter()
     group, table, n_groups, max_compat = compatible_groups(
         tree, prep.next_bits, prep.next_real, max_compat
     )
+    times["compatible"] = time.perf_counter() - t
+    t = time.perf_counter()
     g_cap = min(_bucket(n_groups, 64), table.shape[0])
     problem = build_problem(
         leaf,
@@ -110,9 +119,10 @@ def _evaluate_tree(prep, tree: JointTree, r0, config: RLJCConfig, max_compat: in
     res = residuals(
         r, leaf, group, problem.group_leaves, prep.reward, prep.done, jnp.float32(config.gamma)
     )
-    return _Kernels(
-        leaf, group, problem.group_leaves, r, int(sweeps), float(delta), res, n_groups
-    ), max_compat
+    sweeps, delta = int(sweeps), float(delta)
+    times["fqi"] = time.perf_counter() - t
+    out = _Kernels(leaf, group, problem.group_leaves, r, sweeps, delta, res, n_groups)
+    return out, max_compat, times
 
 
 def _initial_capacity(n: int, config: RLJCConfig) -> int:
@@ -187,7 +197,8 @@ def fit(
     while True:
         k = len(history)
         t0 = time.perf_counter()
-        out, max_compat = _evaluate_tree(prep, tree, jnp.asarray(r), config, max_compat)
+        out, max_compat, times = _evaluate_tree(prep, tree, jnp.asarray(r), config, max_compat)
+        t_split = time.perf_counter()
         choice = choose_splits(
             out.res,
             out.leaf,
@@ -204,6 +215,8 @@ def fit(
             bonferroni=config.bonferroni,
         )
         r = np.array(out.r)
+        jax.block_until_ready(choice)
+        times["split"] = time.perf_counter() - t_split
         room = config.max_leaves - tree.n_leaves
         last = k >= config.max_iterations
         chosen = [] if last else _select(choice, tree.n_leaves, room)
@@ -226,7 +239,8 @@ def fit(
             seconds=0.0,
         )
         r = _grow(tree, r, decisions)
-        stats = IterationStats(**{**asdict(stats), "seconds": time.perf_counter() - t0})
+        times["grow"] = time.perf_counter() - t_split - times["split"]
+        stats = dataclasses.replace(stats, seconds=time.perf_counter() - t0, stage_seconds=times)
         history.append(stats)
         if verbose:
             print(_progress_line(stats), flush=True)

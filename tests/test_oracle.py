@@ -2,7 +2,7 @@
 
 import jax.numpy as jnp
 import numpy as np
-from helpers import A, CAPACITY, random_data, random_percepts, random_tree
+from helpers import A, random_data, random_percepts, random_tree
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -24,13 +24,17 @@ def test_leaf_assignment_matches_pointer_walk(seed, n_splits):
     tree = random_tree(rng, n_splits)
     p = random_percepts(rng)
     action = rng.uniform(0, 1, (p.n, A)).astype(np.float32)
-    got = assign_leaves(tree.as_arrays(), jnp.asarray(p.bits), jnp.asarray(p.real),
-                        jnp.asarray(action))
+    got = assign_leaves(
+        tree.as_arrays(), jnp.asarray(p.bits), jnp.asarray(p.real), jnp.asarray(action)
+    )
     want = reference.assign_leaves(tree, p.bits, p.real, action)
     np.testing.assert_array_equal(np.asarray(got), want)
     # the decision path ends at the same leaf and only descends
-    path = np.asarray(decision_path(tree.as_arrays(), jnp.asarray(p.bits), jnp.asarray(p.real),
-                                    jnp.asarray(action), 16))
+    path = np.asarray(
+        decision_path(
+            tree.as_arrays(), jnp.asarray(p.bits), jnp.asarray(p.real), jnp.asarray(action), 16
+        )
+    )
     last = np.array([row[row >= 0][-1] for row in path])
     np.testing.assert_array_equal(tree.leaf_id[last], want)
     assert all(np.all(np.diff(row[row >= 0]) > 0) for row in path)
@@ -42,8 +46,9 @@ def test_compatible_sets_match_depth_first_search(seed, n_splits):
     rng = np.random.default_rng(seed)
     tree = random_tree(rng, n_splits)
     p = random_percepts(rng)
-    group, table, n_groups, m = compatible_groups(tree, jnp.asarray(p.bits), jnp.asarray(p.real),
-                                                  max_compat=2)
+    group, table, n_groups, m = compatible_groups(
+        tree, jnp.asarray(p.bits), jnp.asarray(p.real), max_compat=2
+    )
     want = reference.compatible_leaves(tree, p.bits, p.real)
     table = np.asarray(table)
     got = [sorted(x for x in table[g] if x < tree.leaf_capacity) for g in np.asarray(group)]
@@ -55,7 +60,7 @@ def test_compatible_sets_match_depth_first_search(seed, n_splits):
 def _fit_pieces(tree, data, config):
     prep, _ = prepare(data)
     r0 = np.zeros(tree.leaf_capacity, np.float32)
-    out, _ = _evaluate_tree(prep, tree, jnp.asarray(r0), config, 4)
+    out, _, _ = _evaluate_tree(prep, tree, jnp.asarray(r0), config, 4)
     return prep, out
 
 
@@ -70,8 +75,9 @@ def test_fqi_fixed_point_and_residuals(seed, n_splits, gamma):
     r_ref, _ = reference.fqi(tree, data, gamma, 1e-9, 10000)
     np.testing.assert_allclose(np.asarray(out.r)[: tree.n_leaves], r_ref, atol=2e-5)
     np.testing.assert_array_equal(
-        np.asarray(out.leaf), reference.assign_leaves(tree, data.obs.bits, data.obs.real,
-                                                      data.action))
+        np.asarray(out.leaf),
+        reference.assign_leaves(tree, data.obs.bits, data.obs.real, data.action),
+    )
     res_ref = reference.residuals(tree, data, r_ref, gamma)
     np.testing.assert_allclose(np.asarray(out.res), res_ref, atol=5e-5)
 
@@ -103,10 +109,18 @@ def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured):
     res = res.astype(np.float32)
     config = RLJCConfig(min_leaf_size=min_leaf)
     prep, _ = prepare(data)
-    choice = choose_splits(jnp.asarray(res), jnp.asarray(leaf, jnp.int32), prep.bits, prep.real,
-                           prep.action, num_segments=tree.leaf_capacity,
-                           vocab_size=prep.vocab_size, tau=config.tau, alpha=config.alpha,
-                           min_leaf_size=config.min_leaf_size)
+    choice = choose_splits(
+        jnp.asarray(res),
+        jnp.asarray(leaf, jnp.int32),
+        prep.bits,
+        prep.real,
+        prep.action,
+        num_segments=tree.leaf_capacity,
+        vocab_size=prep.vocab_size,
+        tau=config.tau,
+        alpha=config.alpha,
+        min_leaf_size=config.min_leaf_size,
+    )
     res64 = res.astype(np.float64)
     for lf in range(tree.n_leaves):
         idx = np.flatnonzero(leaf == lf)
@@ -124,17 +138,16 @@ def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured):
         assert kind in (BIT, REAL, ACTION)
         # the kernel's split, re-scored exactly, is as good as the oracle's best
         mask = _mask_of(kind, int(choice.index[lf]), float(choice.threshold[lf]), b, r, a)
-        np.testing.assert_allclose(_partition_score(res64[idx], mask), want["score"],
-                                   rtol=1e-3, atol=1e-4)
-        np.testing.assert_allclose(float(choice.score[lf]), want["score"], rtol=1e-3,
-                                   atol=1e-4)
+        np.testing.assert_allclose(
+            _partition_score(res64[idx], mask), want["score"], rtol=1e-3, atol=1e-4
+        )
+        np.testing.assert_allclose(float(choice.score[lf]), want["score"], rtol=1e-3, atol=1e-4)
         np.testing.assert_allclose(int(choice.n_true[lf]), mask.sum())
         level = config.alpha / max(want["n_candidates"], 1)
         if abs(np.log(max(want["p_value"], 1e-300)) - np.log(level)) > 0.05:
             assert bool(choice.accept[lf]) == want["accept"]
             if want["p_value"] > 1e-30:
-                np.testing.assert_allclose(float(choice.p_value[lf]), want["p_value"],
-                                           rtol=2e-2)
+                np.testing.assert_allclose(float(choice.p_value[lf]), want["p_value"], rtol=2e-2)
 
 
 def test_threshold_partition_survives_float32_rounding():
@@ -144,9 +157,18 @@ def test_threshold_partition_survives_float32_rounding():
     hi = np.nextafter(lo, np.float32(2.0))
     x = np.array([[lo], [hi]] * 10, np.float32)
     res = np.array([0.0, 1.0] * 10, np.float32)
-    choice = choose_splits(jnp.asarray(res), jnp.zeros(20, jnp.int32), None, None,
-                           jnp.asarray(x), num_segments=2, vocab_size=0, tau=1e-6, alpha=0.05,
-                           min_leaf_size=1)
+    choice = choose_splits(
+        jnp.asarray(res),
+        jnp.zeros(20, jnp.int32),
+        None,
+        None,
+        jnp.asarray(x),
+        num_segments=2,
+        vocab_size=0,
+        tau=1e-6,
+        alpha=0.05,
+        min_leaf_size=1,
+    )
     t = np.float32(choice.threshold[0])
     assert int(choice.kind[0]) == ACTION and bool(choice.accept[0])
     assert lo < t and not hi < t
@@ -164,8 +186,7 @@ def test_full_fit_matches_oracle_on_a_small_task():
     bits2 = np.where(np.arange(5)[None] == s2[:, None], np.arange(5)[None], -1).astype(np.int32)
     from rljc_jax import Percepts, Transitions, fit
 
-    data = Transitions(Percepts(bits=bits), a, done.astype(np.float32), Percepts(bits=bits2),
-                       done)
+    data = Transitions(Percepts(bits=bits), a, done.astype(np.float32), Percepts(bits=bits2), done)
     config = RLJCConfig(min_leaf_size=3)
     model = fit(data, config, [0.0], [1.0])
     ref = reference.fit(data, config, [0.0], [1.0])
@@ -177,6 +198,7 @@ def test_full_fit_matches_oracle_on_a_small_task():
     q_ref = ref.values[reference.assign_leaves(ref.tree, bits, None, a)]
     np.testing.assert_allclose(model.q(data.obs, a), q_ref, atol=1e-4)
     live = ~done  # a terminal percept (state 4) is never bootstrapped: its value is arbitrary
-    np.testing.assert_allclose(model.value(data.next_obs)[live],
-                               ref.value(data.next_obs)[live], atol=1e-4)
+    np.testing.assert_allclose(
+        model.value(data.next_obs)[live], ref.value(data.next_obs)[live], atol=1e-4
+    )
     np.testing.assert_allclose(np.sort(model.leaf_values), np.sort(ref.values), atol=1e-4)

@@ -29,6 +29,8 @@ from .tree import (
     assign_leaves,
     best_compatible,
     compatible_leaves,
+    refine_compatible,
+    refine_leaves,
     stack_capacity,
 )
 from .types import RLJCConfig, Transitions
@@ -60,8 +62,8 @@ def _bucket(x: int, lo: int) -> int:
     return max(lo, 1 << (max(int(x), 1) - 1).bit_length())
 
 
-def compatible_groups(tree: JointTree, bits, real, max_compat: int = 16):
-    """Compatible sets of a batch of percepts, grouped: ``(group[n], table[G, M], G, M)``.
+def full_compatible(tree: JointTree, bits, real, max_compat: int = 16):
+    """Compatible sets (Eq. 14) of a batch of percepts from scratch: ``(rows[n, M], M)``.
 
     ``M`` (the padded list width) doubles until no percept overflows it.
     """
@@ -71,10 +73,47 @@ def compatible_groups(tree: JointTree, bits, real, max_compat: int = 16):
         rows, counts = compatible_leaves(ta, bits, real, cap, max_compat)
         top = int(jnp.max(counts))
         if top <= max_compat:
-            break
+            return rows, max_compat
         max_compat = _bucket(top, max_compat)
+
+
+def compatible_groups(tree: JointTree, bits, real, max_compat: int = 16):
+    """Compatible sets of a batch of percepts, grouped: ``(group[n], table[G, M], G, M)``."""
+    rows, max_compat = full_compatible(tree, bits, real, max_compat)
     group, table, n_groups = group_by_compatible_set(rows)
     return group, table, int(n_groups), max_compat
+
+
+@dataclass
+class _Assignment:
+    """Per-sample structure of the current tree, kept on the device and updated in place of
+    being recomputed: the leaf of every (s_t, a_t) and the compatible set of every s_{t+1}."""
+
+    leaf: jax.Array  # int32[n]
+    rows: jax.Array  # int32[n, M], sorted, padded with the leaf capacity
+    leaf_capacity: int
+
+    @classmethod
+    def compute(cls, prep, tree: JointTree) -> _Assignment:
+        leaf = assign_leaves(tree.as_arrays(), prep.bits, prep.real, prep.action)
+        rows, _ = full_compatible(tree, prep.next_bits, prep.next_real)
+        return cls(leaf, rows, tree.leaf_capacity)
+
+    def refine(self, prep, tree: JointTree, split_node: np.ndarray, new_leaf: np.ndarray):
+        """Apply one iteration's splits (``split_node[l]`` = node that replaced leaf ``l``)."""
+        if tree.leaf_capacity != self.leaf_capacity:  # capacity doubled: sentinels changed
+            return _Assignment.compute(prep, tree)
+        ta = tree.as_arrays()
+        split_node, new_leaf = jnp.asarray(split_node), jnp.asarray(new_leaf)
+        leaf = refine_leaves(ta, split_node, new_leaf, self.leaf, prep.bits, prep.real, prep.action)
+        rows, counts = refine_compatible(
+            ta, split_node, new_leaf, self.rows, prep.next_bits, prep.next_real
+        )
+        width = self.rows.shape[1]
+        top = int(jnp.max(counts))
+        if top > width:
+            width = _bucket(top, width)
+        return _Assignment(leaf, rows[:, :width], self.leaf_capacity)
 
 
 @dataclass
@@ -91,17 +130,13 @@ class _Kernels:
     n_groups: int
 
 
-def _evaluate_tree(prep, tree: JointTree, r0, config: RLJCConfig, max_compat: int):
-    """Leaf assignment, compatible groups, FQI and residuals for one tree (timed per stage)."""
+def _evaluate_tree(prep, tree: JointTree, r0, config: RLJCConfig, assignment: _Assignment):
+    """Compatible groups, FQI and residuals for one tree (timed per stage)."""
     times = {}
     t = time.perf_counter()
-    ta = tree.as_arrays()
-    leaf = jax.block_until_ready(assign_leaves(ta, prep.bits, prep.real, prep.action))
-    times["assign"] = time.perf_counter() - t
-    t = time.perf_counter()
-    group, table, n_groups, max_compat = compatible_groups(
-        tree, prep.next_bits, prep.next_real, max_compat
-    )
+    leaf = assignment.leaf
+    group, table, n_groups = group_by_compatible_set(assignment.rows)
+    n_groups = int(n_groups)
     times["compatible"] = time.perf_counter() - t
     t = time.perf_counter()
     g_cap = min(_bucket(n_groups, 64), table.shape[0])
@@ -122,7 +157,7 @@ def _evaluate_tree(prep, tree: JointTree, r0, config: RLJCConfig, max_compat: in
     sweeps, delta = int(sweeps), float(delta)
     times["fqi"] = time.perf_counter() - t
     out = _Kernels(leaf, group, problem.group_leaves, r, sweeps, delta, res, n_groups)
-    return out, max_compat, times
+    return out, times
 
 
 def _initial_capacity(n: int, config: RLJCConfig) -> int:
@@ -144,16 +179,25 @@ def _select(choice, n_leaves: int, room: int) -> list[int]:
     return [int(x) for x in leaves]
 
 
-def _grow(tree: JointTree, r: np.ndarray, decisions) -> np.ndarray:
-    """Apply ``decisions = [(leaf, kind, index, threshold)]``; new leaves inherit values."""
+def _grow(tree: JointTree, r: np.ndarray, decisions):
+    """Apply ``decisions = [(leaf, kind, index, threshold)]``; new leaves inherit values.
+
+    Returns the values and ``new_leaf[l]``, the false child's leaf id of each split leaf.
+    """
+    new_leaf = np.zeros(tree.leaf_capacity, np.int32)
     for leaf, kind, index, threshold in decisions:
         _, new = tree.split(leaf, kind, index, threshold)
+        if new_leaf.shape[0] < tree.leaf_capacity:
+            new_leaf = np.concatenate(
+                [new_leaf, np.zeros(tree.leaf_capacity - new_leaf.shape[0], np.int32)]
+            )
+        new_leaf[leaf] = new
         if r.shape[0] < tree.leaf_capacity:
             r = np.concatenate(
                 [r, np.zeros((tree.leaf_capacity - r.shape[0],) + r.shape[1:], r.dtype)]
             )
         r[new] = r[leaf]
-    return r
+    return r, new_leaf
 
 
 def fit(
@@ -193,11 +237,11 @@ def fit(
         r = np.zeros(tree.leaf_capacity, np.float32)
         r[0] = float(np.mean(host.reward))
         history = []
-    max_compat = 16
+    assignment = _Assignment.compute(prep, tree)
     while True:
         k = len(history)
         t0 = time.perf_counter()
-        out, max_compat, times = _evaluate_tree(prep, tree, jnp.asarray(r), config, max_compat)
+        out, times = _evaluate_tree(prep, tree, jnp.asarray(r), config, assignment)
         t_split = time.perf_counter()
         choice = choose_splits(
             out.res,
@@ -238,8 +282,16 @@ def fit(
             n_groups=out.n_groups,
             seconds=0.0,
         )
-        r = _grow(tree, r, decisions)
-        times["grow"] = time.perf_counter() - t_split - times["split"]
+        split_node = np.full(tree.leaf_capacity, -1, np.int32)
+        for d in decisions:
+            split_node[d[0]] = tree.node_of_leaf[d[0]]
+        r, new_leaf = _grow(tree, r, decisions)
+        t_assign = time.perf_counter()
+        if decisions:
+            assignment = assignment.refine(prep, tree, split_node, new_leaf)
+            jax.block_until_ready(assignment.rows)
+        times["assign"] = time.perf_counter() - t_assign
+        times["grow"] = t_assign - t_split - times["split"]
         stats = dataclasses.replace(stats, seconds=time.perf_counter() - t0, stage_seconds=times)
         history.append(stats)
         if verbose:

@@ -389,3 +389,49 @@ def best_compatible(tree: TreeArrays, values, bits, real, stack_cap: int):
     return jax.vmap(_best_compatible, in_axes=(None, None, 0, 0, None))(
         tree, values, bits, real, stack_cap
     )
+
+
+# --------------------------------------------------------------------------- incremental updates
+def _refine_leaf(tree: TreeArrays, split_node, new_leaf, leaf, bits_row, real_row, action_row):
+    """Leaf of one sample after the splits of one iteration, from its leaf before them.
+
+    ``split_node[l]`` is the node that replaced leaf ``l`` (or -1), ``new_leaf[l]`` the leaf id
+    of its false child (the true child keeps ``l``).
+    """
+    node = split_node[leaf]
+    go_true = _test(tree, jnp.maximum(node, 0), bits_row, real_row, action_row)
+    return jnp.where((node >= 0) & ~go_true, new_leaf[leaf], leaf)
+
+
+@jax.jit
+def refine_leaves(tree: TreeArrays, split_node, new_leaf, leaf, bits, real, action):
+    """Incremental leaf assignment: equals :func:`assign_leaves` on the grown tree."""
+    return jax.vmap(_refine_leaf, in_axes=(None, None, None, 0, 0, 0, 0))(
+        tree, split_node, new_leaf, leaf, bits, real, action
+    )
+
+
+def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
+    """Compatible set of one percept after one iteration's splits (Eq. 14, incrementally):
+    a leaf split on a percept test is replaced by the child the percept satisfies, a leaf
+    split on an action test by both children. ``row`` is sorted and sentinel-padded."""
+    sentinel = tree.node_of_leaf.shape[0]
+    valid = row < sentinel
+    safe = jnp.where(valid, row, 0)
+    node = jnp.where(valid, split_node[safe], -1)
+    split = node >= 0
+    percept = jax.vmap(lambda nd: _is_percept_test(tree, nd))(jnp.maximum(node, 0))
+    go_true = jax.vmap(lambda nd: _test(tree, nd, bits_row, real_row, None))(jnp.maximum(node, 0))
+    main = jnp.where(split & percept & ~go_true, new_leaf[safe], row)
+    extra = jnp.where(split & ~percept, new_leaf[safe], sentinel)
+    both = jnp.sort(jnp.concatenate([main, extra]))
+    return both, jnp.sum(both < sentinel)
+
+
+@jax.jit
+def refine_compatible(tree: TreeArrays, split_node, new_leaf, rows, bits, real):
+    """Incremental :func:`compatible_leaves`: rows ``int32[n, M]`` -> ``int32[n, 2M]`` and
+    counts (callers trim the sentinel columns)."""
+    return jax.vmap(_refine_row, in_axes=(None, None, None, 0, 0, 0))(
+        tree, split_node, new_leaf, rows, bits, real
+    )

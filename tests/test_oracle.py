@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from rljc_jax import RLJCConfig, reference
 from rljc_jax._prep import prepare
-from rljc_jax.rljc import _evaluate_tree, compatible_groups
+from rljc_jax.rljc import _Assignment, _evaluate_tree, compatible_groups
 from rljc_jax.splits import choose_splits
 from rljc_jax.tree import ACTION, BIT, LEAF, REAL, assign_leaves, decision_path
 
@@ -60,7 +60,7 @@ def test_compatible_sets_match_depth_first_search(seed, n_splits):
 def _fit_pieces(tree, data, config):
     prep, _ = prepare(data)
     r0 = np.zeros(tree.leaf_capacity, np.float32)
-    out, _, _ = _evaluate_tree(prep, tree, jnp.asarray(r0), config, 4)
+    out, _ = _evaluate_tree(prep, tree, jnp.asarray(r0), config, _Assignment.compute(prep, tree))
     return prep, out
 
 
@@ -202,3 +202,29 @@ def test_full_fit_matches_oracle_on_a_small_task():
         model.value(data.next_obs)[live], ref.value(data.next_obs)[live], atol=1e-4
     )
     np.testing.assert_allclose(np.sort(model.leaf_values), np.sort(ref.values), atol=1e-4)
+
+
+@SETTINGS
+@given(seeds, splits, st.integers(1, 6))
+def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new):
+    """The fit updates leaves and compatible sets split by split; they must equal a fresh walk."""
+    rng = np.random.default_rng(seed)
+    tree = random_tree(rng, n_splits)
+    data = random_data(rng)
+    prep, _ = prepare(data)
+    state = _Assignment.compute(prep, tree)
+    split_node = np.full(tree.leaf_capacity, -1, np.int32)
+    new_leaf = np.zeros(tree.leaf_capacity, np.int32)
+    for leaf in rng.choice(tree.n_leaves, size=min(n_new, tree.n_leaves), replace=False):
+        kind = int(rng.choice([BIT, REAL, ACTION]))
+        node = tree.node_of_leaf[leaf]
+        index = int(rng.integers(12)) if kind == BIT else int(rng.integers(2))
+        _, new = tree.split(int(leaf), kind, index, float(rng.uniform(0.1, 0.9)))
+        split_node[leaf], new_leaf[leaf] = node, new
+    got = state.refine(prep, tree, split_node, new_leaf)
+    want = _Assignment.compute(prep, tree)
+    np.testing.assert_array_equal(np.asarray(got.leaf), np.asarray(want.leaf))
+    cap = tree.leaf_capacity
+    got_sets = [sorted(x for x in row if x < cap) for row in np.asarray(got.rows)]
+    want_sets = [sorted(x for x in row if x < cap) for row in np.asarray(want.rows)]
+    assert got_sets == want_sets

@@ -13,6 +13,8 @@ import json
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import partial
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +22,7 @@ import numpy as np
 
 from . import _prep
 from .fqi import build_problem, fqi, group_by_compatible_set, residuals
-from .splits import choose_splits
+from .splits import choose_splits, segment_stats
 from .tree import (
     ACTION,
     BIT,
@@ -168,12 +170,69 @@ def _initial_capacity(n: int, config: RLJCConfig) -> int:
     return max(64, 2 * (1 << (leaves - 1).bit_length()))
 
 
+@partial(jax.jit, static_argnames=("num_segments",))
+def _aliased(res, leaf, tau, min_leaf_size, num_segments: int):
+    count, _, _, sse = segment_stats(res, leaf, num_segments)
+    variance = sse / jnp.maximum(count, 1.0)
+    return count, variance, (variance > tau) & (count >= 2.0 * min_leaf_size)
+
+
+def split_aliased(prep, config: RLJCConfig, res, leaf, leaf_capacity: int) -> SimpleNamespace:
+    """Split search restricted to the aliased classes (section 3.4), as host arrays per leaf.
+
+    The aliased classes are packed into ``A`` consecutive segments (``A`` bucketed to a power
+    of two, the rest of the data in one ignored segment), so the ``(segment, word)``
+    accumulators cost ``O(A * vocabulary)`` instead of ``O(leaves * vocabulary)``.
+    """
+    count, variance, aliased = _aliased(
+        res, leaf, jnp.float32(config.tau), jnp.float32(config.min_leaf_size), leaf_capacity
+    )
+    aliased = np.asarray(aliased)
+    out = SimpleNamespace(
+        count=np.asarray(count),
+        variance=np.asarray(variance),
+        aliased=aliased,
+        accept=np.zeros(leaf_capacity, bool),
+        kind=np.zeros(leaf_capacity, np.int32),
+        index=np.zeros(leaf_capacity, np.int32),
+        threshold=np.zeros(leaf_capacity, np.float32),
+        score=np.zeros(leaf_capacity, np.float32),
+        p_value=np.ones(leaf_capacity, np.float32),
+    )
+    ids = np.flatnonzero(aliased)
+    if len(ids) == 0:
+        return out
+    a_cap = min(_bucket(len(ids), 8), leaf_capacity)
+    slot = np.full(leaf_capacity, a_cap, np.int32)
+    slot[ids] = np.arange(len(ids), dtype=np.int32)
+    choice = choose_splits(
+        res,
+        jnp.asarray(slot)[leaf],
+        prep.bits,
+        prep.real,
+        prep.action,
+        num_segments=a_cap + 1,
+        vocab_size=prep.vocab_size,
+        tau=config.tau,
+        alpha=config.alpha,
+        min_leaf_size=config.min_leaf_size,
+        percept_splits=config.percept_splits,
+        action_splits=config.action_splits,
+        bonferroni=config.bonferroni,
+    )
+    at = np.arange(len(ids))
+    for name in ("accept", "kind", "index", "threshold", "score", "p_value"):
+        getattr(out, name)[ids] = np.asarray(getattr(choice, name))[at]
+    out.accept &= aliased
+    return out
+
+
 def _select(choice, n_leaves: int, room: int) -> list[int]:
     """Leaves to split: accepted ones, best scores first when ``room`` limits them."""
-    accept = np.asarray(choice.accept)[:n_leaves]
+    accept = choice.accept[:n_leaves]
     leaves = np.flatnonzero(accept)
     if len(leaves) > room:
-        score = np.asarray(choice.score)[leaves]
+        score = choice.score[leaves]
         keep = np.lexsort((leaves, -score))[:room]  # score descending, then leaf id
         leaves = np.sort(leaves[keep])
     return [int(x) for x in leaves]
@@ -243,37 +302,20 @@ def fit(
         t0 = time.perf_counter()
         out, times = _evaluate_tree(prep, tree, jnp.asarray(r), config, assignment)
         t_split = time.perf_counter()
-        choice = choose_splits(
-            out.res,
-            out.leaf,
-            prep.bits,
-            prep.real,
-            prep.action,
-            num_segments=tree.leaf_capacity,
-            vocab_size=prep.vocab_size,
-            tau=config.tau,
-            alpha=config.alpha,
-            min_leaf_size=config.min_leaf_size,
-            percept_splits=config.percept_splits,
-            action_splits=config.action_splits,
-            bonferroni=config.bonferroni,
-        )
+        choice = split_aliased(prep, config, out.res, out.leaf, tree.leaf_capacity)
         r = np.array(out.r)
-        jax.block_until_ready(choice)
         times["split"] = time.perf_counter() - t_split
         room = config.max_leaves - tree.n_leaves
         last = k >= config.max_iterations
         chosen = [] if last else _select(choice, tree.n_leaves, room)
-        kind, index = np.asarray(choice.kind), np.asarray(choice.index)
-        threshold = np.asarray(choice.threshold)
+        kind, index, threshold = choice.kind, choice.index, choice.threshold
         decisions = [(l, int(kind[l]), int(index[l]), float(threshold[l])) for l in chosen]
         n_leaves = tree.n_leaves
-        count = np.asarray(choice.count)[:n_leaves]
-        var = np.asarray(choice.variance)[:n_leaves]
+        count, var = choice.count[:n_leaves], choice.variance[:n_leaves]
         stats = IterationStats(
             iteration=k,
             n_leaves=n_leaves,
-            n_aliased=int(np.asarray(choice.aliased)[:n_leaves].sum()),
+            n_aliased=int(choice.aliased[:n_leaves].sum()),
             splits_percept=sum(d[1] in (BIT, REAL) for d in decisions),
             splits_action=sum(d[1] == ACTION for d in decisions),
             fqi_iterations=out.sweeps,

@@ -24,8 +24,13 @@ def chain(n, rng, slip=0.0, discrete=False, n_states=10):
     s2 = np.clip(np.where(right, s + 1, s - 1), 0, n_states - 1)
     done = s2 == n_states - 1
     action = (a[:, 0] >= 0.5).astype(np.int32) if discrete else a
-    return Transitions(Percepts(bits=one_hot(s, n_states)), action, done.astype(np.float32),
-                       Percepts(bits=one_hot(s2, n_states)), done)
+    return Transitions(
+        Percepts(bits=one_hot(s, n_states)),
+        action,
+        done.astype(np.float32),
+        Percepts(bits=one_hot(s2, n_states)),
+        done,
+    )
 
 
 def test_one_state_bandit_finds_the_threshold():
@@ -59,8 +64,9 @@ def test_deterministic_chain_values_are_powers_of_gamma():
 def test_stochastic_chain_values():
     """Moves slip with probability 0.2: V(s) = max_a E[gamma V(s')]; solved by value iteration."""
     slip = 0.2
-    model = fit(chain(20000, np.random.default_rng(2), slip=slip), RLJCConfig(gamma=GAMMA),
-                [0.0], [1.0])
+    model = fit(
+        chain(20000, np.random.default_rng(2), slip=slip), RLJCConfig(gamma=GAMMA), [0.0], [1.0]
+    )
     v_true = np.zeros(10)  # state 9 is terminal: value 0, reward 1 on entering it
     for _ in range(500):
         up = np.append(v_true[1:], 0.0)
@@ -81,8 +87,9 @@ def test_irrelevant_action_components_get_no_test():
     a = rng.uniform(-1, 1, (n, 3)).astype(np.float32)
     r = (a[:, 1] > 0.2).astype(np.float32)  # only component 1 matters
     obs = Percepts(real=np.zeros((n, 1), np.float32))
-    model = fit(Transitions(obs, a, r, obs, np.ones(n, bool)), RLJCConfig(), -np.ones(3),
-                np.ones(3))
+    model = fit(
+        Transitions(obs, a, r, obs, np.ones(n, bool)), RLJCConfig(), -np.ones(3), np.ones(3)
+    )
     nodes = model.tree.n_nodes
     tested = model.tree.index[:nodes][model.tree.kind[:nodes] == ACTION]
     assert model.n_action_tests >= 1 and set(tested.tolist()) == {1}
@@ -111,14 +118,19 @@ def test_without_bonferroni_noise_does_get_split():
     a = rng.uniform(0, 1, (n, 2)).astype(np.float32)
     obs = Percepts(bits=rng.integers(-1, 50, (n, 6)).astype(np.int32))
     r = rng.normal(0, 1, n).astype(np.float32)
-    model = fit(Transitions(obs, a, r, obs, np.ones(n, bool)),
-                RLJCConfig(bonferroni=False, max_iterations=5), [0, 0], [1, 1])
+    model = fit(
+        Transitions(obs, a, r, obs, np.ones(n, bool)),
+        RLJCConfig(bonferroni=False, max_iterations=5),
+        [0, 0],
+        [1, 1],
+    )
     assert model.n_leaves > 1
 
 
 def test_rlvc_on_the_discrete_chain():
-    model = fit_rlvc(chain(4000, np.random.default_rng(4), discrete=True), 2,
-                     RLJCConfig(gamma=GAMMA))
+    model = fit_rlvc(
+        chain(4000, np.random.default_rng(4), discrete=True), 2, RLJCConfig(gamma=GAMMA)
+    )
     states = np.arange(9)
     obs = Percepts(bits=one_hot(states, 10))
     np.testing.assert_allclose(model.value(obs), GAMMA ** (8 - states), atol=1e-4)

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import _prep
 from .fqi import build_problem, fqi, group_by_compatible_set, residuals
-from .splits import choose_splits, segment_stats
+from .splits import accept_splits, choose_splits, segment_stats
 from .tree import (
     ACTION,
     BIT,
@@ -202,7 +202,7 @@ def split_aliased(prep, config: RLJCConfig, res, leaf, leaf_capacity: int) -> Si
     ids = np.flatnonzero(aliased)
     if len(ids) == 0:
         return out
-    a_cap = min(_bucket(len(ids), 8), leaf_capacity)
+    a_cap = min(_bucket(len(ids), 64), leaf_capacity)
     slot = np.full(leaf_capacity, a_cap, np.int32)
     slot[ids] = np.arange(len(ids), dtype=np.int32)
     choice = choose_splits(
@@ -219,12 +219,32 @@ def split_aliased(prep, config: RLJCConfig, res, leaf, leaf_capacity: int) -> Si
         percept_splits=config.percept_splits,
         action_splits=config.action_splits,
         bonferroni=config.bonferroni,
+        with_test=False,
+    )
+    # scatter the packed segments back to leaves, then t-test on the fixed [leaf capacity] shape
+    ids_dev = jnp.asarray(ids)
+
+    def per_leaf(x, fill=0):
+        return jnp.full((leaf_capacity,), fill, x.dtype).at[ids_dev].set(x[: len(ids)])
+
+    p, accept = _accept(
+        per_leaf(choice.accept),
+        per_leaf(choice.n_true),
+        per_leaf(choice.count - choice.n_true),
+        per_leaf(choice.mean_diff),
+        per_leaf(choice.within_ss),
+        per_leaf(choice.n_candidates),
+        jnp.float32(config.alpha),
+        config.bonferroni,
     )
     at = np.arange(len(ids))
-    for name in ("accept", "kind", "index", "threshold", "score", "p_value"):
+    for name in ("kind", "index", "threshold", "score"):
         getattr(out, name)[ids] = np.asarray(getattr(choice, name))[at]
-    out.accept &= aliased
+    out.p_value, out.accept = np.asarray(p), np.asarray(accept) & aliased
     return out
+
+
+_accept = jax.jit(accept_splits, static_argnames=("bonferroni",))
 
 
 def _select(choice, n_leaves: int, room: int) -> list[int]:

@@ -54,6 +54,8 @@ class SplitChoice:
     p_value: jax.Array  # float32, two-sided t-test
     n_candidates: jax.Array  # int32, m for the Bonferroni correction
     n_true: jax.Array  # float32, samples on the test's true side
+    mean_diff: jax.Array  # float32, mean residual on the true side minus the false side
+    within_ss: jax.Array  # float32, pooled within-sides sum of squared deviations
 
 
 def segment_stats(residual, segment, num_segments: int):
@@ -167,7 +169,14 @@ def t_test_pvalue(n_true, n_false, mean_diff, within_ss):
 
 @partial(
     jax.jit,
-    static_argnames=("num_segments", "vocab_size", "percept_splits", "action_splits", "bonferroni"),
+    static_argnames=(
+        "num_segments",
+        "vocab_size",
+        "percept_splits",
+        "action_splits",
+        "bonferroni",
+        "with_test",
+    ),
 )
 def choose_splits(
     residual,
@@ -184,6 +193,7 @@ def choose_splits(
     percept_splits: bool = True,
     action_splits: bool = True,
     bonferroni: bool = True,
+    with_test: bool = True,
 ) -> SplitChoice:
     """Score every candidate feature of every aliased segment and pick the best (Eq. 19).
 
@@ -247,6 +257,8 @@ def choose_splits(
             jnp.ones_like(zeros),
             n_cand,
             zeros,
+            zeros,
+            zeros,
         )
 
     score_m = jnp.stack(scores, axis=1)
@@ -264,9 +276,12 @@ def choose_splits(
         n_false, 1.0
     )
     within = jnp.maximum(sse - score, 0.0)
-    p = jnp.where(has, t_test_pvalue(n_true, n_false, mean_diff, within), 1.0)
-    level = alpha / jnp.maximum(n_cand, 1).astype(jnp.float32) if bonferroni else alpha
-    accept = has & (p < level)
+    if with_test:
+        p, accept = accept_splits(
+            has, n_true, n_false, mean_diff, within, n_cand, alpha, bonferroni
+        )
+    else:  # the caller runs accept_splits itself (on a fixed shape: one compilation)
+        p, accept = jnp.ones_like(score), has
     return SplitChoice(
         count=count,
         variance=variance,
@@ -279,4 +294,15 @@ def choose_splits(
         p_value=p,
         n_candidates=n_cand,
         n_true=n_true,
+        mean_diff=mean_diff,
+        within_ss=within,
     )
+
+
+def accept_splits(
+    has, n_true, n_false, mean_diff, within_ss, n_candidates, alpha, bonferroni: bool = True
+):
+    """The t-test gate: ``(p_value, accept)`` per segment, Bonferroni-corrected."""
+    p = jnp.where(has, t_test_pvalue(n_true, n_false, mean_diff, within_ss), 1.0)
+    level = alpha / jnp.maximum(n_candidates, 1).astype(jnp.float32) if bonferroni else alpha
+    return p, has & (p < level)

@@ -64,6 +64,14 @@ def _bucket(x: int, lo: int) -> int:
     return max(lo, 1 << (max(int(x), 1) - 1).bit_length())
 
 
+def _bucket4(x: int) -> int:
+    """Powers of four from 256: few group-count buckets, so few FQI recompilations."""
+    b = 256
+    while b < x:
+        b *= 4
+    return b
+
+
 def full_compatible(tree: JointTree, bits, real, max_compat: int = 16):
     """Compatible sets (Eq. 14) of a batch of percepts from scratch: ``(rows[n, M], M)``.
 
@@ -141,7 +149,7 @@ def _evaluate_tree(prep, tree: JointTree, r0, config: RLJCConfig, assignment: _A
     n_groups = int(n_groups)
     times["compatible"] = time.perf_counter() - t
     t = time.perf_counter()
-    g_cap = min(_bucket(n_groups, 64), table.shape[0])
+    g_cap = min(_bucket4(n_groups), table.shape[0])
     problem = build_problem(
         leaf,
         group,
@@ -221,20 +229,26 @@ def split_aliased(prep, config: RLJCConfig, res, leaf, leaf_capacity: int) -> Si
         bonferroni=config.bonferroni,
         with_test=False,
     )
-    # scatter the packed segments back to leaves, then t-test on the fixed [leaf capacity] shape
-    ids_dev = jnp.asarray(ids)
+    # scatter the packed segments back to leaves (host: tiny arrays, varying lengths), then
+    # t-test on the fixed [leaf capacity] shape, compiled once per fit
+    packed = {
+        k: np.asarray(getattr(choice, k))[: len(ids)]
+        for k in ("accept", "n_true", "count", "mean_diff", "within_ss", "n_candidates")
+    }
 
-    def per_leaf(x, fill=0):
-        return jnp.full((leaf_capacity,), fill, x.dtype).at[ids_dev].set(x[: len(ids)])
+    def per_leaf(x):
+        full = np.zeros(leaf_capacity, x.dtype)
+        full[ids] = x
+        return full
 
     p, accept = _accept(
-        per_leaf(choice.accept),
-        per_leaf(choice.n_true),
-        per_leaf(choice.count - choice.n_true),
-        per_leaf(choice.mean_diff),
-        per_leaf(choice.within_ss),
-        per_leaf(choice.n_candidates),
-        jnp.float32(config.alpha),
+        per_leaf(packed["accept"]),
+        per_leaf(packed["n_true"]),
+        per_leaf(packed["count"] - packed["n_true"]),
+        per_leaf(packed["mean_diff"]),
+        per_leaf(packed["within_ss"]),
+        per_leaf(packed["n_candidates"]),
+        np.float32(config.alpha),
         config.bonferroni,
     )
     at = np.arange(len(ids))

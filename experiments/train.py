@@ -218,21 +218,27 @@ class Checkpointer:
             raise KeyboardInterrupt
 
 
+def check_resume_settings(cfg: TrainConfig, folder: Path) -> None:
+    """Exit with a message if the run state in ``folder`` was made with other settings."""
+    state_path = folder / STATE
+    if not state_path.exists():
+        return
+    saved = json.loads(state_path.read_text())["config"]
+    now = cfg.result_fields()
+    diff = {k: (saved.get(k), v) for k, v in now.items() if saved.get(k) != v}
+    if diff:
+        raise SystemExit(f"--resume: the checkpoint in {folder} was made with other settings "
+                         f"(checkpoint, now): {diff}")  # fmt: skip
+
+
 def _load_resume(cfg: TrainConfig, folder: Path):
     """``(model or None, prior learning seconds)`` from the output folder's checkpoint."""
     ckpt, state_path = folder / CHECKPOINT, folder / STATE
     if not (ckpt.exists() and state_path.exists()):
         print(f"--resume: no checkpoint in {folder}; starting from scratch", flush=True)
         return None, 0.0
+    check_resume_settings(cfg, folder)
     state = json.loads(state_path.read_text())
-    if state["config"] != cfg.result_fields():
-        diff = {
-            k: (state["config"].get(k), v)
-            for k, v in cfg.result_fields().items()
-            if state["config"].get(k) != v
-        }
-        raise SystemExit(f"--resume: the checkpoint in {folder} was made with other settings "
-                         f"(checkpoint, now): {diff}")  # fmt: skip
     model = rj.load(ckpt)
     print(
         f"resuming from {ckpt}: iteration {model.history[-1].iteration}, "
@@ -360,6 +366,8 @@ def run(cfg: TrainConfig) -> dict:
     t_total = time.perf_counter()
     folder = Path(cfg.out)
     folder.mkdir(parents=True, exist_ok=True)
+    if cfg.resume:
+        check_resume_settings(cfg, folder)  # fail fast, before any work
     timer = Timer()
     params = get_maze(cfg.maze)
     print(f"rljc train: {cfg.n_interactions} interactions, maze {cfg.maze!r}, seed {cfg.seed}, "

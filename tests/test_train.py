@@ -1,0 +1,148 @@
+"""End-to-end test of ``rljc train`` (experiments/train.py) with a tiny budget, as a subprocess."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "--n-interactions", "1500",
+    "--max-iterations", "4",
+    "--n-eval-starts", "40",
+    "--horizon", "30",
+    "--reference-grid", "40",
+    "--value-grid", "20",
+]  # fmt: skip
+FILES = [
+    "metrics.json",
+    "policy.png",
+    "values.png",
+    "growth.png",
+    "tapestry.png",
+    "model.npz",
+    "rlvc_model.npz",
+    "checkpoint.npz",
+    "state.json",
+]
+SCORES = ["normalized_score", "success_rate", "mean_return", "steps_to_exit", "value_correlation"]
+STAGES = ["tapestry_sift", "collection", "learning", "evaluation", "rlvc", "figures", "total"]
+
+
+def _train(out: Path, *extra: str, env_extra: dict | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, **(env_extra or {}))
+    env.setdefault("RLJC_CACHE_DIR", str(out.parent / "cache"))
+    cmd = [sys.executable, "-m", "experiments.train", *TINY, "--out", str(out), *extra]
+    return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "full"
+    proc = _train(out)
+    assert proc.returncode == 0, proc.stderr
+    return out, proc
+
+
+def _comparable(metrics: dict) -> dict:
+    """Metrics without wall-clock seconds and run bookkeeping."""
+    m = {k: v for k, v in metrics.items() if k not in ("seconds", "resumed", "config")}
+    m["rlvc"] = {k: v for k, v in m["rlvc"].items() if k != "seconds"}
+    return m
+
+
+def test_every_output_file(full_run):
+    out, proc = full_run
+    for name in FILES:
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    for name in ("policy.png", "values.png", "growth.png", "tapestry.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert "iter    0 | joint classes" in proc.stdout  # one progress line per iteration
+
+
+def test_metrics_keys_and_ranges(full_run):
+    out, _ = full_run
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interactions"] == 1500 and m["seed"] == 0
+    assert 0 <= m["iterations"] <= 4
+    assert m["joint_classes"] == 1 + m["visual_tests"] + m["action_tests"]
+    assert all(isinstance(m[k], int) for k in ("joint_classes", "visual_tests", "action_tests"))
+    assert set(STAGES) <= set(m["seconds"])
+    assert all(m["seconds"][s] >= 0 for s in STAGES)
+    assert m["seconds"]["total"] >= m["seconds"]["evaluation"]
+    for block in (m, m["rlvc"]):
+        for k in SCORES:
+            assert k in block
+        assert 0.0 <= block["success_rate"] <= 1.0
+        assert 0.0 <= block["mean_return"] <= 100.0
+        assert -1.0 <= block["value_correlation"] <= 1.0
+        assert math.isfinite(block["normalized_score"])
+    rlvc = m["rlvc"]
+    assert rlvc["n_values"] == 4 * rlvc["classes"] and rlvc["interactions"] == 1500
+    assert m["reference"]["success_rate"] >= 0.9  # the fine reference solves the maze
+    assert m["random"]["mean_return"] < m["reference"]["mean_return"]
+    assert set(m["versions"]) >= {"python", "jax", "numpy", "opencv"}
+    assert m["paper"]["joint_classes"] == 896
+
+
+def test_model_loads(full_run):
+    import numpy as np
+
+    import rljc_jax as rj
+
+    out, _ = full_run
+    m = json.loads((out / "metrics.json").read_text())
+    model = rj.load(out / "model.npz")
+    assert model.complete and model.n_leaves == m["joint_classes"]
+    assert model.n_action_tests == m["action_tests"]
+    np.testing.assert_array_equal(model.action_low, [0.0])
+    np.testing.assert_array_equal(model.action_high, [360.0])
+
+
+def test_interrupt_then_resume_equals_uninterrupted(full_run, tmp_path):
+    full, _ = full_run
+    out = tmp_path / "resumed"
+    stopped = _train(out, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER": "1"})
+    assert stopped.returncode == 130, stopped.stderr
+    assert "interrupted" in stopped.stderr and "--resume" in stopped.stderr
+    state = json.loads((out / "state.json").read_text())
+    assert state["iteration"] == 1 and not state["complete"]
+    assert not (out / "metrics.json").exists()
+
+    resumed = _train(out, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming from" in resumed.stdout
+    assert "iter    1 |" not in resumed.stdout  # iterations 0 and 1 are not redone
+    a = json.loads((full / "metrics.json").read_text())
+    b = json.loads((out / "metrics.json").read_text())
+    assert b["resumed"] is True
+    assert _comparable(a) == _comparable(b)
+
+
+def test_resume_refuses_other_settings(full_run):
+    out, _ = full_run
+    proc = _train(out, "--resume", "--alpha", "0.01")
+    assert proc.returncode != 0
+    assert "other settings" in proc.stderr
+
+
+def test_cli_help_and_validation():
+    proc = subprocess.run(
+        [sys.executable, "-c", "from experiments.train import main; main(['train', '--help'])"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0 and "--n-interactions" in proc.stdout and "--resume" in proc.stdout
+    from experiments.config import TrainConfig
+
+    with pytest.raises(ValueError, match="n_interactions"):
+        TrainConfig(n_interactions=0)
+    with pytest.raises(ValueError, match="maze"):
+        TrainConfig(maze="nowhere")
+    with pytest.raises(ValueError, match="alpha"):
+        TrainConfig(alpha=2.0)

@@ -185,69 +185,87 @@ def _aliased(res, leaf, tau, min_leaf_size, num_segments: int):
     return count, variance, (variance > tau) & (count >= 2.0 * min_leaf_size)
 
 
-def split_aliased(prep, config: RLJCConfig, res, leaf, leaf_capacity: int) -> SimpleNamespace:
-    """Split search restricted to the aliased classes (section 3.4), as host arrays per leaf.
+def split_aliased_segments(
+    prep,
+    config: RLJCConfig,
+    res,
+    segment,
+    num_segments: int,
+    action,
+    *,
+    percept_splits: bool | None = None,
+    action_splits: bool | None = None,
+) -> SimpleNamespace:
+    """Split search restricted to the aliased segments (section 3.4), as host arrays of shape
+    ``[num_segments]``.
 
-    The aliased classes are packed into ``A`` consecutive segments (``A`` bucketed to a power
-    of two, the rest of the data in one ignored segment), so the ``(segment, word)``
-    accumulators cost ``O(A * vocabulary)`` instead of ``O(leaves * vocabulary)``.
+    A segment is a joint class for RLJC (``segment = leaf``, ``action`` the continuous
+    actions) and a (perceptual class, action) pair for RLVC (``segment = leaf * m + a``,
+    ``action=None``). The aliased segments are packed into ``A`` consecutive segments (``A``
+    bucketed to a power of two from 64, the rest of the data in one ignored segment), so the
+    ``(segment, word)`` accumulators cost ``O(A * vocabulary)`` instead of
+    ``O(num_segments * vocabulary)``; the t-test then runs on the fixed ``[num_segments]``
+    shape (compiled once per fit). ``percept_splits`` / ``action_splits`` default to the
+    config's.
     """
+    percept_splits = config.percept_splits if percept_splits is None else percept_splits
+    action_splits = config.action_splits if action_splits is None else action_splits
     count, variance, aliased = _aliased(
-        res, leaf, jnp.float32(config.tau), jnp.float32(config.min_leaf_size), leaf_capacity
+        res, segment, jnp.float32(config.tau), jnp.float32(config.min_leaf_size), num_segments
     )
     aliased = np.asarray(aliased)
     out = SimpleNamespace(
         count=np.asarray(count),
         variance=np.asarray(variance),
         aliased=aliased,
-        accept=np.zeros(leaf_capacity, bool),
-        kind=np.zeros(leaf_capacity, np.int32),
-        index=np.zeros(leaf_capacity, np.int32),
-        threshold=np.zeros(leaf_capacity, np.float32),
-        score=np.zeros(leaf_capacity, np.float32),
-        p_value=np.ones(leaf_capacity, np.float32),
+        accept=np.zeros(num_segments, bool),
+        kind=np.zeros(num_segments, np.int32),
+        index=np.zeros(num_segments, np.int32),
+        threshold=np.zeros(num_segments, np.float32),
+        score=np.zeros(num_segments, np.float32),
+        p_value=np.ones(num_segments, np.float32),
     )
     ids = np.flatnonzero(aliased)
     if len(ids) == 0:
         return out
-    a_cap = min(_bucket(len(ids), 64), leaf_capacity)
-    slot = np.full(leaf_capacity, a_cap, np.int32)
+    a_cap = min(_bucket(len(ids), 64), num_segments)
+    slot = np.full(num_segments, a_cap, np.int32)
     slot[ids] = np.arange(len(ids), dtype=np.int32)
     choice = choose_splits(
         res,
-        jnp.asarray(slot)[leaf],
+        jnp.asarray(slot)[segment],
         prep.bits,
         prep.real,
-        prep.action,
+        action,
         num_segments=a_cap + 1,
         vocab_size=prep.vocab_size,
         tau=config.tau,
         alpha=config.alpha,
         min_leaf_size=config.min_leaf_size,
-        percept_splits=config.percept_splits,
-        action_splits=config.action_splits,
+        percept_splits=percept_splits,
+        action_splits=action_splits,
         bonferroni=config.bonferroni,
         with_test=False,
     )
-    # scatter the packed segments back to leaves (host: tiny arrays, varying lengths), then
-    # t-test on the fixed [leaf capacity] shape, compiled once per fit
+    # scatter the packed segments back (host: tiny arrays, varying lengths), then t-test on
+    # the fixed [num_segments] shape, compiled once per fit
     packed = {
         k: np.asarray(getattr(choice, k))[: len(ids)]
         for k in ("accept", "n_true", "count", "mean_diff", "within_ss", "n_candidates")
     }
 
-    def per_leaf(x):
-        full = np.zeros(leaf_capacity, x.dtype)
+    def scatter(x):
+        full = np.zeros(num_segments, x.dtype)
         full[ids] = x
         return full
 
     p, accept = _accept(
-        per_leaf(packed["accept"]),
-        per_leaf(packed["n_true"]),
-        per_leaf(packed["count"] - packed["n_true"]),
-        per_leaf(packed["mean_diff"]),
-        per_leaf(packed["within_ss"]),
-        per_leaf(packed["n_candidates"]),
+        scatter(packed["accept"]),
+        scatter(packed["n_true"]),
+        scatter(packed["count"] - packed["n_true"]),
+        scatter(packed["mean_diff"]),
+        scatter(packed["within_ss"]),
+        scatter(packed["n_candidates"]),
         np.float32(config.alpha),
         config.bonferroni,
     )
@@ -336,7 +354,9 @@ def fit(
         t0 = time.perf_counter()
         out, times = _evaluate_tree(prep, tree, jnp.asarray(r), config, assignment)
         t_split = time.perf_counter()
-        choice = split_aliased(prep, config, out.res, out.leaf, tree.leaf_capacity)
+        choice = split_aliased_segments(
+            prep, config, out.res, out.leaf, tree.leaf_capacity, prep.action
+        )
         r = np.array(out.r)
         times["split"] = time.perf_counter() - t_split
         room = config.max_leaves - tree.n_leaves

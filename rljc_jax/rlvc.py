@@ -20,13 +20,14 @@ from . import _prep
 from .rljc import (
     IterationStats,
     _checksum,
+    _grow,
     _initial_capacity,
     _load_npz,
     _progress_line,
     _save_npz,
+    split_aliased_segments,
 )
-from .splits import choose_splits
-from .tree import BIT, REAL, JointTree, assign_leaves
+from .tree import BIT, REAL, JointTree, assign_leaves, refine_leaves
 from .types import RLJCConfig, Transitions
 
 __all__ = ["fit_rlvc", "RLVCModel", "load_rlvc"]
@@ -112,12 +113,12 @@ def fit_rlvc(
     r[0] = float(np.mean(host.reward))
     history = []
     action = jnp.asarray(host.action)
+    assignment = _Leaves.compute(prep, tree)
     while True:
         k = len(history)
         t0 = time.perf_counter()
-        ta = tree.as_arrays()
-        leaf = assign_leaves(ta, prep.bits, prep.real, None)
-        next_leaf = assign_leaves(ta, prep.next_bits, prep.next_real, None)
+        times = {}
+        leaf, next_leaf = assignment.leaf, assignment.next_leaf
         tol = jnp.float32(config.fqi_tol * prep.reward_scale)
         r_dev, sweeps, delta, res, count = rlvc_fqi(
             leaf,
@@ -132,47 +133,51 @@ def fit_rlvc(
             n_actions=n_actions,
             n_leaves_cap=tree.leaf_capacity,
         )
-        choice = choose_splits(
+        sweeps, delta = int(sweeps), float(delta)
+        t_split = time.perf_counter()
+        times["fqi"] = t_split - t0
+        # segments (class, action); only the aliased ones are searched (packed buckets)
+        choice = split_aliased_segments(
+            prep,
+            config,
             res,
-            leaf * n_actions + action,
-            prep.bits,
-            prep.real,
+            _cells(leaf, action, n_actions),
+            tree.leaf_capacity * n_actions,
             None,
-            num_segments=tree.leaf_capacity * n_actions,
-            vocab_size=prep.vocab_size,
-            tau=config.tau,
-            alpha=config.alpha,
-            min_leaf_size=config.min_leaf_size,
             percept_splits=True,
             action_splits=False,
-            bonferroni=config.bonferroni,
         )
         r = np.array(r_dev)
+        times["split"] = time.perf_counter() - t_split
         n_leaves = tree.n_leaves
         decisions = []
         if k < config.max_iterations:
             decisions = _decide(choice, n_leaves, n_actions, config.max_leaves - n_leaves)
-        seg_count = np.asarray(choice.count)[: n_leaves * n_actions]
-        seg_var = np.asarray(choice.variance)[: n_leaves * n_actions]
-        aliased = np.asarray(choice.aliased)[: n_leaves * n_actions].reshape(n_leaves, -1)
-        for leaf_id, kind, index, threshold in decisions:
-            _, new = tree.split(leaf_id, kind, index, threshold)
-            if r.shape[0] < tree.leaf_capacity:
-                r = np.concatenate(
-                    [r, np.zeros((tree.leaf_capacity - r.shape[0], n_actions), np.float32)]
-                )
-            r[new] = r[leaf_id]
+        seg_count = choice.count[: n_leaves * n_actions]
+        seg_var = choice.variance[: n_leaves * n_actions]
+        aliased = choice.aliased[: n_leaves * n_actions].reshape(n_leaves, -1)
+        split_node = np.full(tree.leaf_capacity, -1, np.int32)
+        for d in decisions:
+            split_node[d[0]] = tree.node_of_leaf[d[0]]
+        r, new_leaf = _grow(tree, r, decisions)
+        t_assign = time.perf_counter()
+        if decisions:
+            assignment = assignment.refine(prep, tree, split_node, new_leaf)
+            jax.block_until_ready(assignment.next_leaf)
+        times["assign"] = time.perf_counter() - t_assign
+        times["grow"] = t_assign - t_split - times["split"]
         stats = IterationStats(
             iteration=k,
             n_leaves=n_leaves,
             n_aliased=int(aliased.any(axis=1).sum()),
             splits_percept=len(decisions),
             splits_action=0,
-            fqi_iterations=int(sweeps),
-            fqi_delta=float(delta),
+            fqi_iterations=sweeps,
+            fqi_delta=delta,
             residual_variance=float((seg_count * seg_var).sum() / max(seg_count.sum(), 1.0)),
             n_groups=n_leaves,
             seconds=time.perf_counter() - t0,
+            stage_seconds=times,
         )
         history.append(stats)
         if verbose:
@@ -193,6 +198,42 @@ def fit_rlvc(
             callback(model)
         if not decisions:
             return model
+
+
+@partial(jax.jit, static_argnames=("n_actions",))
+def _cells(leaf, action, n_actions: int):
+    """Segment ``(class, action)`` of every interaction (Eq. 9)."""
+    return leaf * n_actions + action
+
+
+@dataclass
+class _Leaves:
+    """The perceptual class of every ``s_t`` and ``s_{t+1}``, kept on the device and refined
+    after each iteration's splits in place of being recomputed (RLVC trees have no action
+    tests: the descent ignores actions)."""
+
+    leaf: jax.Array  # int32[n]
+    next_leaf: jax.Array  # int32[n]
+    leaf_capacity: int
+
+    @classmethod
+    def compute(cls, prep, tree: JointTree) -> _Leaves:
+        ta = tree.as_arrays()
+        leaf = assign_leaves(ta, prep.bits, prep.real, None)
+        next_leaf = assign_leaves(ta, prep.next_bits, prep.next_real, None)
+        return cls(leaf, next_leaf, tree.leaf_capacity)
+
+    def refine(self, prep, tree: JointTree, split_node: np.ndarray, new_leaf: np.ndarray):
+        """Apply one iteration's splits (``split_node[l]`` = node that replaced leaf ``l``)."""
+        if tree.leaf_capacity != self.leaf_capacity:  # capacity doubled: recompute
+            return _Leaves.compute(prep, tree)
+        ta = tree.as_arrays()
+        split_node, new_leaf = jnp.asarray(split_node), jnp.asarray(new_leaf)
+        leaf = refine_leaves(ta, split_node, new_leaf, self.leaf, prep.bits, prep.real, None)
+        next_leaf = refine_leaves(
+            ta, split_node, new_leaf, self.next_leaf, prep.next_bits, prep.next_real, None
+        )
+        return _Leaves(leaf, next_leaf, self.leaf_capacity)
 
 
 def _decide(choice, n_leaves, n_actions, room):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -70,21 +71,31 @@ class Prepared:
 
 
 def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transitions]:
+    """Validate on the host, then place the canonical arrays on the device.
+
+    A field given as a ``jax.Array`` keeps its placement (e.g. the database sharded over
+    devices on the sample axis, DESIGN section 8): the kernels then run partitioned.
+    """
     host = validate_transitions(data, discrete=discrete)
     bits = dedupe_bits(host.obs.bits)
     next_bits = dedupe_bits(host.next_obs.bits)
 
-    def dev(x):
-        return None if x is None else jnp.asarray(x)
+    def dev(x, given):
+        if x is None:
+            return None
+        if isinstance(given, jax.Array):
+            return jax.device_put(x, given.sharding)
+        return jnp.asarray(x)
 
+    obs, next_obs = data.obs, data.next_obs
     prep = Prepared(
-        bits=dev(bits),
-        real=dev(host.obs.real),
-        action=dev(host.action),
-        reward=dev(host.reward),
-        done=dev(host.done),
-        next_bits=dev(next_bits),
-        next_real=dev(host.next_obs.real),
+        bits=dev(bits, obs.bits),
+        real=dev(host.obs.real, obs.real),
+        action=dev(host.action, data.action),
+        reward=dev(host.reward, data.reward),
+        done=dev(host.done, data.done),
+        next_bits=dev(next_bits, next_obs.bits),
+        next_real=dev(host.next_obs.real, next_obs.real),
         n=host.n,
         vocab_size=vocab_size_of(bits, next_bits),
         real_dim=0 if host.obs.real is None else int(host.obs.real.shape[1]),

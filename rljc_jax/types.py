@@ -10,6 +10,11 @@ Shapes (documented once, here):
 
 Either ``bits`` or ``real`` may be absent (``None``), not both. Both classes are registered as
 JAX pytrees, so they pass through ``jit`` and ``vmap`` unchanged.
+
+Fields may be NumPy or JAX arrays. ``fit`` and ``fit_rlvc`` validate a host copy, then place the
+canonical arrays where a ``jax.Array`` field already was: a database sharded over devices on the
+sample axis (``jax.device_put(x, NamedSharding(mesh, PartitionSpec('data')))``) is fitted with
+partitioned kernels (DESIGN section 8, ``tests/test_sharding.py``).
 """
 
 from __future__ import annotations

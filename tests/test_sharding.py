@@ -1,0 +1,126 @@
+"""Scale-out (DESIGN section 8): a fit with the database sharded over 2 devices equals the
+single-device fit.
+
+The fit runs in a subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` (the
+flag must be set before JAX starts). Every database array is placed with
+``NamedSharding(Mesh(devices, ('data',)), PartitionSpec('data'))``, split on the sample axis;
+``fit`` keeps the placement of arrays given as ``jax.Array`` (``_prep.prepare``), so every
+per-sample kernel runs partitioned and the per-leaf sums become cross-device reductions.
+
+Two databases:
+
+- ``exact``: rewards in eighths, every interaction terminal, so every float32 sum (counts, means,
+  residuals, split statistics) is exact whatever the order of its terms. The sharded model
+  equals the single-device one bit for bit: tree arrays and values.
+- ``general``: Gaussian reward noise and bootstrapped values. XLA sums the two shards' partial
+  sums in another order than the single-device reduction, so the values differ in the last
+  float32 bits (about 5e-7 here). The tree is still identical (no split decision sits on a
+  rounding-level tie for this seed) and the values agree to ``atol=1e-5``.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCRIPT = textwrap.dedent(
+    """
+    import json
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    import rljc_jax as rj
+    from rljc_jax import _prep
+    from rljc_jax.tree import assign_leaves
+
+    assert jax.device_count() == 2, jax.devices()
+    mesh = Mesh(np.array(jax.devices()), ("data",))
+    sharding = NamedSharding(mesh, PartitionSpec("data"))  # the sample axis
+    config = rj.RLJCConfig(min_leaf_size=8, max_iterations=10)
+
+
+    def database(exact, n=512, k=3, vocab=8):
+        rng = np.random.default_rng(0)
+
+        def percepts():
+            bits = np.sort(rng.integers(-1, vocab, (n, k)), axis=1).astype(np.int32)
+            bits[:, 1:][bits[:, 1:] == bits[:, :-1]] = -1
+            real = np.round(rng.uniform(0, 1, (n, 1)), 2).astype(np.float32)
+            return rj.Percepts(bits=bits, real=real)
+
+        obs, next_obs = percepts(), percepts()
+        action = np.round(rng.uniform(0, 1, (n, 1)), 2).astype(np.float32)
+        word = (obs.bits == 2).any(axis=1)
+        reward = 2.0 * (word & (action[:, 0] < 0.5)) + 1.0 * (obs.real[:, 0] < 0.4)
+        if exact:  # eighths, all terminal: every float32 sum is exact in any order
+            reward = reward + rng.integers(-1, 2, n) / 8.0
+            done = np.ones(n, bool)
+        else:
+            reward = reward + rng.normal(0, 0.3, n)
+            done = rng.uniform(size=n) < 0.3
+        return rj.Transitions(obs, action, reward.astype(np.float32), next_obs, done)
+
+
+    out = {}
+    for case in ("exact", "general"):
+        data = database(case == "exact")
+        sharded = jax.tree.map(lambda x: jax.device_put(x, sharding), data)
+        prep, _ = _prep.prepare(sharded)
+        fields = (prep.bits, prep.real, prep.action, prep.reward, prep.done, prep.next_bits)
+        root = rj.JointTree.root([0.0], [1.0]).as_arrays()
+        leaf = assign_leaves(root, prep.bits, prep.real, prep.action)
+        single = rj.fit(data, config, [0.0], [1.0])
+        multi = rj.fit(sharded, config, [0.0], [1.0])
+        out[case] = {
+            "placed": all(len(x.sharding.device_set) == 2 for x in fields),
+            "kernel_devices": len(leaf.sharding.device_set),
+            "n_leaves": [single.n_leaves, multi.n_leaves],
+            "iterations": [len(single.history), len(multi.history)],
+            "tree_equal": {
+                name: bool(np.array_equal(getattr(single.tree, name), getattr(multi.tree, name)))
+                for name in rj.JointTree.ARRAY_FIELDS
+            },
+            "values": [single.values.tolist(), multi.values.tolist()],
+        }
+    print("RESULT " + json.dumps(out))
+    """
+)
+
+
+def test_sharded_fit_equals_single_device_fit():
+    env = dict(os.environ)
+    flags = env.get("XLA_FLAGS", "")
+    env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count=2".strip()
+    env["JAX_PLATFORMS"] = "cpu"
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    proc = subprocess.run(
+        [sys.executable, "-c", SCRIPT],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")][-1]
+    results = json.loads(line[len("RESULT ") :])
+    for case, out in results.items():
+        assert out["placed"], f"{case}: the prepared database is not sharded over 2 devices"
+        assert out["kernel_devices"] == 2, f"{case}: the leaf assignment did not run partitioned"
+        single, multi = out["n_leaves"]
+        assert single > 2, f"{case}: the fit should grow a tree"
+        assert single == multi, case
+        assert out["iterations"][0] == out["iterations"][1], case
+        assert all(out["tree_equal"].values()), (case, out["tree_equal"])
+        v_single, v_multi = (np.asarray(v, np.float32) for v in out["values"])
+        if case == "exact":
+            np.testing.assert_array_equal(v_multi, v_single)
+        else:  # float32 sums of the two shards in another order: last-bit differences
+            np.testing.assert_allclose(v_multi, v_single, rtol=0, atol=1e-5)

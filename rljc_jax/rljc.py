@@ -106,7 +106,7 @@ class _Assignment:
     @classmethod
     def compute(cls, prep, tree: JointTree) -> _Assignment:
         leaf = assign_leaves(tree.as_arrays(), prep.bits, prep.real, prep.action)
-        rows, _ = full_compatible(tree, prep.next_bits, prep.next_real)
+        rows, _ = full_compatible(tree, prep.next_bits, prep.next_real, max_compat=32)
         return cls(leaf, rows, tree.leaf_capacity)
 
     def refine(self, prep, tree: JointTree, split_node: np.ndarray, new_leaf: np.ndarray):
@@ -228,31 +228,46 @@ def split_aliased_segments(
     ids = np.flatnonzero(aliased)
     if len(ids) == 0:
         return out
-    a_cap = min(_bucket(len(ids), 64), num_segments)
-    slot = np.full(num_segments, a_cap, np.int32)
-    slot[ids] = np.arange(len(ids), dtype=np.int32)
-    choice = choose_splits(
-        res,
-        jnp.asarray(slot)[segment],
-        prep.bits,
-        prep.real,
-        action,
-        num_segments=a_cap + 1,
-        vocab_size=prep.vocab_size,
-        tau=config.tau,
-        alpha=config.alpha,
-        min_leaf_size=config.min_leaf_size,
-        percept_splits=percept_splits,
-        action_splits=action_splits,
-        bonferroni=config.bonferroni,
-        with_test=False,
+    # fixed chunks of aliased segments: one compilation of the split kernel per fit
+    a_cap = min(SPLIT_CHUNK, num_segments)
+    fields = (
+        "accept",
+        "n_true",
+        "count",
+        "mean_diff",
+        "within_ss",
+        "n_candidates",
+        "kind",
+        "index",
+        "threshold",
+        "score",
     )
-    # scatter the packed segments back (host: tiny arrays, varying lengths), then t-test on
+    parts = {k: [] for k in fields}
+    for start in range(0, len(ids), a_cap):
+        chunk = ids[start : start + a_cap]
+        slot = np.full(num_segments, a_cap, np.int32)
+        slot[chunk] = np.arange(len(chunk), dtype=np.int32)
+        choice = choose_splits(
+            res,
+            jnp.asarray(slot)[segment],
+            prep.bits,
+            prep.real,
+            action,
+            num_segments=a_cap + 1,
+            vocab_size=prep.vocab_size,
+            tau=config.tau,
+            alpha=config.alpha,
+            min_leaf_size=config.min_leaf_size,
+            percept_splits=percept_splits,
+            action_splits=action_splits,
+            bonferroni=config.bonferroni,
+            with_test=False,
+        )
+        for k in fields:
+            parts[k].append(np.asarray(getattr(choice, k))[: len(chunk)])
+    # scatter the packed segments back (host: small arrays of varying length), then t-test on
     # the fixed [num_segments] shape, compiled once per fit
-    packed = {
-        k: np.asarray(getattr(choice, k))[: len(ids)]
-        for k in ("accept", "n_true", "count", "mean_diff", "within_ss", "n_candidates")
-    }
+    packed = {k: np.concatenate(v) for k, v in parts.items()}
 
     def scatter(x):
         full = np.zeros(num_segments, x.dtype)
@@ -269,14 +284,14 @@ def split_aliased_segments(
         np.float32(config.alpha),
         config.bonferroni,
     )
-    at = np.arange(len(ids))
     for name in ("kind", "index", "threshold", "score"):
-        getattr(out, name)[ids] = np.asarray(getattr(choice, name))[at]
+        getattr(out, name)[ids] = packed[name]
     out.p_value, out.accept = np.asarray(p), np.asarray(accept) & aliased
     return out
 
 
 _accept = jax.jit(accept_splits, static_argnames=("bonferroni",))
+SPLIT_CHUNK = 128  # aliased segments scored per call of the split kernel
 
 
 def _select(choice, n_leaves: int, room: int) -> list[int]:

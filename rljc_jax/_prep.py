@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .tree import canonical_bits_host
 from .types import Percepts, Transitions, validate_percepts, validate_transitions
 
 
@@ -79,6 +80,9 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
     host = validate_transitions(data, discrete=discrete)
     bits = dedupe_bits(host.obs.bits)
     next_bits = dedupe_bits(host.next_obs.bits)
+    vocab_size = vocab_size_of(bits, next_bits)
+    # canonical rows (ascending ids, padding last): the BIT test is a binary search
+    bits, next_bits = canonical_bits_host(bits), canonical_bits_host(next_bits)
 
     def dev(x, given):
         if x is None:
@@ -97,7 +101,7 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
         next_bits=dev(next_bits, next_obs.bits),
         next_real=dev(host.next_obs.real, next_obs.real),
         n=host.n,
-        vocab_size=vocab_size_of(bits, next_bits),
+        vocab_size=vocab_size,
         real_dim=0 if host.obs.real is None else int(host.obs.real.shape[1]),
         reward_scale=float(max(1.0, np.abs(host.reward).max())),
     )

@@ -81,7 +81,7 @@ def _bit_candidates(
     """Best BIT candidate per segment: (score, word, n_true, n_valid)."""
     n, k = bits.shape
     flat = segment[:, None] * vocab_size + bits  # int32[n, k]
-    ok = (bits >= 0) & live[segment][:, None]
+    ok = (bits >= 0) & (bits < vocab_size) & live[segment][:, None]  # padding: -1 or PAD_KEY
     flat = jnp.where(ok, flat, num_segments * vocab_size)  # out of range: dropped
     size = num_segments * vocab_size
     cnt = jnp.zeros((size,), jnp.float32).at[flat.reshape(-1)].add(1.0, mode="drop")

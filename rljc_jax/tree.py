@@ -247,6 +247,27 @@ def stack_capacity(depth: int) -> int:
 
 
 # --------------------------------------------------------------------------- the shared test
+PAD_KEY = np.iinfo(np.int32).max  # padding in canonical rows: sorts after every id
+
+
+def canonical_bits(bits):
+    """Rows of word ids sorted ascending with padding last, as ``PAD_KEY`` (jittable).
+
+    Every walk over the tree expects this form (the BIT test is a binary search); the public
+    kernels below apply it themselves, so callers may pass ids in any order with -1 padding.
+    """
+    if bits is None:
+        return None
+    return jnp.sort(jnp.where(bits < 0, PAD_KEY, bits), axis=1)
+
+
+def canonical_bits_host(bits):
+    """NumPy twin of :func:`canonical_bits`."""
+    if bits is None:
+        return None
+    return np.sort(np.where(bits < 0, PAD_KEY, bits), axis=1).astype(np.int32)
+
+
 def _test(tree: TreeArrays, node, bits_row, real_row, action_row):
     """Eq. (12): does the sample satisfy the test at ``node``? (``False`` at leaves).
 
@@ -256,7 +277,13 @@ def _test(tree: TreeArrays, node, bits_row, real_row, action_row):
     kind = tree.kind[node]
     idx = tree.index[node]
     thr = tree.threshold[node]
-    bit = jnp.any(bits_row == idx) if bits_row is not None and bits_row.shape[0] else False
+    if bits_row is not None and bits_row.shape[0]:
+        # canonical rows (see canonical_bits): binary search, O(log k) instead of O(k)
+        k = bits_row.shape[0]
+        pos = jnp.searchsorted(bits_row, idx, method="scan_unrolled")
+        bit = (bits_row[jnp.minimum(pos, k - 1)] == idx) & (idx >= 0)
+    else:
+        bit = False
     if real_row is not None and real_row.shape[0]:
         real = real_row[jnp.clip(idx, 0, real_row.shape[0] - 1)] < thr
     else:
@@ -288,7 +315,7 @@ def _leaf_of(tree: TreeArrays, bits_row, real_row, action_row):
 @jax.jit
 def assign_leaves(tree: TreeArrays, bits, real, action):
     """Leaf id ``int32[n]`` of every (percept, action) pair; vmapped descent."""
-    return jax.vmap(_leaf_of, in_axes=(None, 0, 0, 0))(tree, bits, real, action)
+    return jax.vmap(_leaf_of, in_axes=(None, 0, 0, 0))(tree, canonical_bits(bits), real, action)
 
 
 def _path_of(tree: TreeArrays, bits_row, real_row, action_row, max_depth: int):
@@ -313,7 +340,9 @@ def _path_of(tree: TreeArrays, bits_row, real_row, action_row, max_depth: int):
 @partial(jax.jit, static_argnames=("max_depth",))
 def decision_path(tree: TreeArrays, bits, real, action, max_depth: int):
     """Nodes on each sample's root-to-leaf path, ``int32[n, max_depth + 1]``, -1 padded."""
-    return jax.vmap(_path_of, in_axes=(None, 0, 0, 0, None))(tree, bits, real, action, max_depth)
+    return jax.vmap(_path_of, in_axes=(None, 0, 0, 0, None))(
+        tree, canonical_bits(bits), real, action, max_depth
+    )
 
 
 # --------------------------------------------------------------------------- compatible leaves
@@ -366,7 +395,7 @@ def compatible_leaves(tree: TreeArrays, bits, real, stack_cap: int, max_compat: 
     """C_J(s) for every percept (Eq. 14): sorted ids ``int32[n, max_compat]`` padded with the
     leaf capacity, and counts ``int32[n]`` (a count above ``max_compat`` means overflow)."""
     return jax.vmap(_compatible_list, in_axes=(None, 0, 0, None, None))(
-        tree, bits, real, stack_cap, max_compat
+        tree, canonical_bits(bits), real, stack_cap, max_compat
     )
 
 
@@ -387,7 +416,7 @@ def _best_compatible(tree, values, bits_row, real_row, stack_cap: int):
 def best_compatible(tree: TreeArrays, values, bits, real, stack_cap: int):
     """``(value float32[n], leaf int32[n])``: the best compatible leaf of each percept."""
     return jax.vmap(_best_compatible, in_axes=(None, None, 0, 0, None))(
-        tree, values, bits, real, stack_cap
+        tree, values, canonical_bits(bits), real, stack_cap
     )
 
 
@@ -405,7 +434,10 @@ def _refine_leaf(tree: TreeArrays, split_node, new_leaf, leaf, bits_row, real_ro
 
 @jax.jit
 def refine_leaves(tree: TreeArrays, split_node, new_leaf, leaf, bits, real, action):
-    """Incremental leaf assignment: equals :func:`assign_leaves` on the grown tree."""
+    """Incremental leaf assignment: equals :func:`assign_leaves` on the grown tree.
+
+    ``bits`` must already be canonical (:func:`canonical_bits`): this runs every iteration.
+    """
     return jax.vmap(_refine_leaf, in_axes=(None, None, None, 0, 0, 0, 0))(
         tree, split_node, new_leaf, leaf, bits, real, action
     )
@@ -431,7 +463,7 @@ def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
 @jax.jit
 def refine_compatible(tree: TreeArrays, split_node, new_leaf, rows, bits, real):
     """Incremental :func:`compatible_leaves`: rows ``int32[n, M]`` -> ``int32[n, 2M]`` and
-    counts (callers trim the sentinel columns)."""
+    counts (callers trim the sentinel columns). ``bits`` must already be canonical."""
     return jax.vmap(_refine_row, in_axes=(None, None, None, 0, 0, 0))(
         tree, split_node, new_leaf, rows, bits, real
     )

@@ -10,6 +10,8 @@ between equal scores go to BIT, then REAL, then ACTION, then the lower index and
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy import stats
 
@@ -179,7 +181,9 @@ def best_split(res, bits, real, action, config: RLJCConfig):
     elif _sse(a) + _sse(b) <= 1e-12 * total:  # both sides constant: exact decision
         p = 0.0 if abs(a.mean() - b.mean()) > 0 else 1.0
     else:
-        p = float(stats.ttest_ind(a, b, equal_var=True).pvalue)
+        with warnings.catch_warnings():  # nearly constant sides: scipy warns, the p is fine
+            warnings.simplefilter("ignore", RuntimeWarning)
+            p = float(stats.ttest_ind(a, b, equal_var=True).pvalue)
     level = config.alpha / max(m, 1) if config.bonferroni else config.alpha
     out.update(kind=kind, index=i, threshold=t, score=score, p_value=p, accept=p < level)
     return out

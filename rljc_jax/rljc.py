@@ -326,6 +326,23 @@ def _grow(tree: JointTree, r: np.ndarray, decisions):
     return r, new_leaf
 
 
+def apply_splits(prep, tree: JointTree, r: np.ndarray, decisions, assignment, times: dict):
+    """Grow the tree by one iteration's decisions and refine the per-sample assignment
+    (``_Assignment`` for RLJC, ``rlvc._Leaves`` for RLVC); records ``grow``/``assign`` times."""
+    t = time.perf_counter()
+    split_node = np.full(tree.leaf_capacity, -1, np.int32)
+    for leaf, *_ in decisions:
+        split_node[leaf] = tree.node_of_leaf[leaf]
+    r, new_leaf = _grow(tree, r, decisions)
+    times["grow"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if decisions:
+        assignment = assignment.refine(prep, tree, split_node, new_leaf)
+        jax.block_until_ready([v for v in vars(assignment).values() if isinstance(v, jax.Array)])
+    times["assign"] = time.perf_counter() - t
+    return r, assignment
+
+
 def fit(
     data: Transitions,
     config: RLJCConfig | None = None,
@@ -393,16 +410,7 @@ def fit(
             n_groups=out.n_groups,
             seconds=0.0,
         )
-        split_node = np.full(tree.leaf_capacity, -1, np.int32)
-        for d in decisions:
-            split_node[d[0]] = tree.node_of_leaf[d[0]]
-        r, new_leaf = _grow(tree, r, decisions)
-        t_assign = time.perf_counter()
-        if decisions:
-            assignment = assignment.refine(prep, tree, split_node, new_leaf)
-            jax.block_until_ready(assignment.rows)
-        times["assign"] = time.perf_counter() - t_assign
-        times["grow"] = t_assign - t_split - times["split"]
+        r, assignment = apply_splits(prep, tree, r, decisions, assignment, times)
         stats = dataclasses.replace(stats, seconds=time.perf_counter() - t0, stage_seconds=times)
         history.append(stats)
         if verbose:

@@ -20,11 +20,11 @@ from . import _prep
 from .rljc import (
     IterationStats,
     _checksum,
-    _grow,
     _initial_capacity,
     _load_npz,
     _progress_line,
     _save_npz,
+    apply_splits,
     split_aliased_segments,
 )
 from .tree import BIT, REAL, JointTree, assign_leaves, refine_leaves
@@ -156,16 +156,7 @@ def fit_rlvc(
         seg_count = choice.count[: n_leaves * n_actions]
         seg_var = choice.variance[: n_leaves * n_actions]
         aliased = choice.aliased[: n_leaves * n_actions].reshape(n_leaves, -1)
-        split_node = np.full(tree.leaf_capacity, -1, np.int32)
-        for d in decisions:
-            split_node[d[0]] = tree.node_of_leaf[d[0]]
-        r, new_leaf = _grow(tree, r, decisions)
-        t_assign = time.perf_counter()
-        if decisions:
-            assignment = assignment.refine(prep, tree, split_node, new_leaf)
-            jax.block_until_ready(assignment.next_leaf)
-        times["assign"] = time.perf_counter() - t_assign
-        times["grow"] = t_assign - t_split - times["split"]
+        r, assignment = apply_splits(prep, tree, r, decisions, assignment, times)
         stats = IterationStats(
             iteration=k,
             n_leaves=n_leaves,

@@ -228,3 +228,28 @@ def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new):
     got_sets = [sorted(x for x in row if x < cap) for row in np.asarray(got.rows)]
     want_sets = [sorted(x for x in row if x < cap) for row in np.asarray(want.rows)]
     assert got_sets == want_sets
+
+
+def test_t_test_is_clean_at_zero_variance():
+    """Deterministic residuals: exact decisions (0 or 1), never NaN; otherwise scipy's p."""
+    from scipy import stats
+
+    from rljc_jax.splits import t_test_pvalue
+
+    n1 = jnp.asarray([5.0, 5.0, 1.0, 30.0])
+    n2 = jnp.asarray([7.0, 7.0, 1.0, 40.0])
+    diff = jnp.asarray([2.0, 0.0, 1.0, 0.5])
+    within = jnp.asarray([0.0, 0.0, 0.0, 12.0])
+    p = np.asarray(t_test_pvalue(n1, n2, diff, within))
+    assert not np.isnan(p).any()
+    assert p[0] == 0.0 and p[1] == 1.0 and p[2] == 1.0  # df = 0: no evidence
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(0.5, 1, 30), rng.normal(0, 1, 40)
+    want = stats.ttest_ind(a, b, equal_var=True).pvalue
+    ss = ((a - a.mean()) ** 2).sum() + ((b - b.mean()) ** 2).sum()
+    got = float(
+        t_test_pvalue(
+            jnp.float32(30), jnp.float32(40), jnp.float32(a.mean() - b.mean()), jnp.float32(ss)
+        )
+    )
+    np.testing.assert_allclose(got, want, rtol=1e-3)

@@ -47,9 +47,12 @@ class TrainConfig:
 
     def __post_init__(self):
         positive = ("n_interactions", "window", "max_leaves", "n_eval_starts", "horizon")
-        for name in positive + ("min_leaf_size", "reference_grid", "value_grid"):
+        for name in positive + ("min_leaf_size",):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("reference_grid", "value_grid"):  # interpolation / correlation need 2
+            if getattr(self, name) < 2:
+                raise ValueError(f"TrainConfig.{name} must be >= 2, got {getattr(self, name)}")
         if self.max_iterations < 0:
             raise ValueError(f"TrainConfig.max_iterations must be >= 0, got {self.max_iterations}")
         if self.maze not in MAZES:
@@ -78,8 +81,16 @@ class TrainConfig:
         return d
 
 
-NON_RESULT_FIELDS = ("out", "resume")
-"""Fields that do not change what a run computes."""
+NON_RESULT_FIELDS = (
+    "out",
+    "resume",
+    "rlvc",
+    "n_eval_starts",
+    "horizon",
+    "reference_grid",
+    "value_grid",
+)
+"""Fields that do not change the learnt RLJC model (a resumed run may change them)."""
 
 
 def _base_type(tp):

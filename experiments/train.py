@@ -460,7 +460,7 @@ def _figures(folder, cfg, params, tapestry, model, policy, ref, positions, is_ex
     headings = np.asarray(policy(jnp.asarray(points)))
     figures.save_policy(folder / "policy.png", points, headings, params,
                         f"RLJC greedy heading ({model.n_leaves} joint classes)")  # fmt: skip
-    grid = np.asarray(grid_value_iteration(params, cfg.value_grid).values)
+    grid = np.asarray(grid_value_iteration(params, cfg.value_grid, gamma=cfg.gamma).values)
     masked = np.where(is_exit, np.nan, rljc_map)
     ref_map = np.asarray(ref.value_at(positions)).reshape(is_exit.shape)
     figures.save_values(

@@ -21,6 +21,7 @@ average) while uniformly random headings reach one in 15.2 % of episodes (J = 4.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -87,10 +88,18 @@ class EvalResult:
 _BASELINE_CACHE: dict = {}
 
 
-def _starts_and_key(params: MazeParams, n_starts: int, seed: int):
-    base = jax.random.PRNGKey(seed)
-    starts = sample_free_positions(base, params, n_starts)
-    return starts, jax.random.fold_in(base, 1)
+_EVAL_STREAM = 0x6576616C  # "eval": keeps evaluation keys apart from data-collection keys
+
+
+@functools.partial(jax.jit, static_argnames=("n_starts",))
+def _starts_and_key(params: MazeParams, n_starts: int, seed):
+    """Fixed start positions and rollout key of an evaluation (compiled once per size).
+
+    The keys come from ``fold_in(PRNGKey(seed), "eval")``, so an evaluation never reuses the
+    random numbers that ``collect_random(PRNGKey(seed), ...)`` drew for the training data.
+    """
+    k_starts, k_roll = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), _EVAL_STREAM))
+    return sample_free_positions(k_starts, params, n_starts), k_roll
 
 
 def _stats(result) -> EpisodeStats:

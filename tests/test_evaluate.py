@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import jax.numpy as jnp
 import pytest
@@ -39,14 +38,20 @@ def test_reference_scores_one_and_random_zero():
     assert set(d) >= {"J", "success_rate", "mean_steps", "score", "random", "reference"}
 
 
-def test_baselines_are_cached():
+def test_baselines_are_cached_per_setting():
     params = paper_maze()
-    evaluate(east, params=params, n_starts=200, horizon=50, seed=3)
-    t0 = time.perf_counter()
-    r = evaluate(east, params=paper_maze(), n_starts=200, horizon=50, seed=3)
-    assert time.perf_counter() - t0 < 1.0  # neither the reference nor the baselines rerun
-    assert baselines(params, 200, 50, 3) is baselines(paper_maze(), 200, 50, 3)
+    r = evaluate(east, params=params, n_starts=200, horizon=50, seed=3)
+    cached = baselines(params, 200, 50, 3)
+    assert baselines(paper_maze(), 200, 50, 3) is cached  # equal parameters: no rerun
     assert math.isfinite(r.score)
+    # any parameter that changes the numbers gives a new entry, never the stale one
+    for other in (
+        baselines(params, 200, 60, 3),
+        baselines(params, 200, 50, 4),
+        baselines(paper_maze(noise=0.02), 200, 50, 3),
+    ):
+        assert other is not cached
+        assert other[0].J != cached[0].J
 
 
 def test_evaluate_rejects_bad_arguments():

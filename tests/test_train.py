@@ -146,3 +146,5 @@ def test_cli_help_and_validation():
         TrainConfig(maze="nowhere")
     with pytest.raises(ValueError, match="alpha"):
         TrainConfig(alpha=2.0)
+    with pytest.raises(ValueError, match="reference_grid must be >= 2"):
+        TrainConfig(reference_grid=1)

@@ -94,6 +94,13 @@ def test_determinism_and_no_retrace(vocab, sense):
     assert sense._cache_size() == before
 
 
+def test_bad_positions_get_a_clear_error(sense):
+    with pytest.raises(ValueError, match=r"shape \(m, 2\)"):
+        sense(np.zeros((4, 3), np.float32))
+    one = np.asarray(sense(np.array([0.5, 0.5], np.float32)).bits)
+    assert one.shape == (1, sense.k_max)
+
+
 def test_composes_with_scan(sense):
     """sense inside lax.scan, as in a rollout with a policy."""
 
@@ -152,13 +159,13 @@ def test_observability(sense):
     tapestry edge); pairs 0.001 apart (1.3 px) are identical 50 % of the time (small displacements
     are not observable, as the paper says).
     """
-    key1, key2, key3 = jax.random.split(jax.random.key(11), 3)
+    key1, key2, key3, key4 = jax.random.split(jax.random.key(11), 4)
     n = 40000
     a = jax.random.uniform(key1, (n, 2))
     b = jax.random.uniform(key2, (n, 2))
     far = jnp.linalg.norm(a - b, axis=1) > STEP
     ang = jax.random.uniform(key3, (n,)) * 2 * jnp.pi
-    r = STEP * (1 + jax.random.uniform(key3, (n,)))
+    r = STEP * (1 + jax.random.uniform(key4, (n,)))
     c = jnp.clip(a + r[:, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], 1), 0, 1)
     near = jnp.linalg.norm(a - c, axis=1) > STEP
     sa, sb, sc = (np.asarray(sense(x).bits) for x in (a, b, c))

@@ -75,6 +75,8 @@ def test_coil_loader_errors(tmp_path):
     _write(tmp_path / "obj1__0.png", (1, 2, 3))
     with pytest.raises(FileNotFoundError, match="obj2__0.png"):
         load_coil_montage(tmp_path, require_all=True)
+    with pytest.raises(FileNotFoundError, match=r"no picture at angle 45 .*angles found: \[0\]"):
+        load_coil_montage(tmp_path, angle=45)
     (tmp_path / "obj3__0.png").write_bytes(b"\x89PNG garbage")
     with pytest.raises(ValueError, match="obj3__0.png"):
         load_coil_montage(tmp_path)

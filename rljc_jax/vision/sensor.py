@@ -35,7 +35,8 @@ __all__ = ["DEFAULT_WINDOW", "make_sensor", "window_origin", "max_pairs_in_windo
 _BATCH = 1024  # positions vmapped at once inside sense
 DEFAULT_WINDOW = 192
 """Window side in pixels. Tiles are 128 px and objects leave black margins of 14..60 px, so the
-largest blank stretch between two objects is about 120 px; a 192 px window (1.5 tiles, 3 maze
+largest blank stretch between two objects is about 120 px (less where a shared motif's plate
+overhangs a silhouette); a 192 px window (1.5 tiles, 3 maze
 steps of 64 px) always overlaps at least one object (the minimum over the tapestry is reported in
 docs/vision.md), and windows one step apart share two thirds of their area."""
 
@@ -160,11 +161,19 @@ def make_sensor(
         return jnp.sum(_sorted_ids(position)[1], dtype=jnp.int32)
 
     @jax.jit
-    def sense(positions) -> Percepts:
-        positions = jnp.asarray(positions, jnp.float32).reshape(-1, 2)
+    def _sense(positions) -> Percepts:
         # vmap over chunks of positions (keeps the [chunk, L] temporaries in cache).
         return Percepts(bits=jax.lax.map(single, positions, batch_size=_BATCH))
 
+    def sense(positions) -> Percepts:
+        """``positions float32[m, 2]`` (or ``[2]``) -> ``Percepts(bits=int32[m, K])``."""
+        if jnp.ndim(positions) == 1:
+            positions = jnp.reshape(positions, (1, -1))
+        if jnp.ndim(positions) != 2 or jnp.shape(positions)[-1] != 2:
+            raise ValueError(f"sense: positions must have shape (m, 2), got {jnp.shape(positions)}")
+        return _sense(jnp.asarray(positions, jnp.float32))
+
+    sense._cache_size = _sense._cache_size  # compilation guard used by the tests
     sense.single = jax.jit(single)
     sense.count = jax.jit(jax.vmap(count_single))
     sense.k_max = k

@@ -143,7 +143,9 @@ def _object(rng: np.random.Generator, bank: np.ndarray) -> np.ndarray:
     colour = base * (1 - amount * tex) + accent * amount * tex
     img = colour * shade[..., None] * (mask[..., None] / 255.0)
     img = np.clip(img, 0, 255).astype(np.uint8)
-    # Shared motifs, pasted fully inside the body (same scale and orientation everywhere).
+    # Shared motifs: a MOTIF-px plate centred on a body pixel (same scale and orientation
+    # everywhere); a plate near the silhouette may overhang onto the black margin, by at most
+    # MOTIF / 2 px, which narrows the blank areas (DEFAULT_WINDOW in sensor.py allows for it).
     ys, xs = np.nonzero(inside)
     for _ in range(int(rng.integers(1, 4))):
         k = int(rng.integers(N_MOTIFS))
@@ -198,6 +200,11 @@ def load_coil_montage(folder, angle: int | None = None, require_all: bool = Fals
             found.setdefault(int(m.group(1)), {})[int(m.group(2))] = p
     if not found:
         raise FileNotFoundError(f"load_coil_montage: no obj{{i}}__{{angle}}.png files in {folder}")
+    if angle is not None and not any(int(angle) in a for a in found.values()):
+        have = sorted({a for angles in found.values() for a in angles})
+        raise FileNotFoundError(
+            f"load_coil_montage: no picture at angle {angle} in {folder} (angles found: {have})"
+        )
     tiles = np.zeros((GRID * GRID, TILE, TILE, 3), np.uint8)
     for i in range(1, GRID * GRID + 1):
         angles = found.get(i, {})

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tree import canonical_bits_host
+from .tree import PAD_KEY, canonical_bits_host
 from .types import Percepts, Transitions, validate_percepts, validate_transitions
 
 
@@ -22,6 +22,14 @@ def dedupe_bits(bits: np.ndarray | None) -> np.ndarray | None:
         dup[:, 1:] = (s[:, 1:] == s[:, :-1]) & (s[:, 1:] >= 0)
         s = np.where(dup, -1, s)
     return s.astype(np.int32)
+
+
+def _trim(bits: np.ndarray | None) -> np.ndarray | None:
+    """Drop the all-padding columns at the end of canonical rows (every kernel costs O(k))."""
+    if bits is None:
+        return None
+    width = max(1, int((bits < PAD_KEY).sum(axis=1).max()))
+    return np.ascontiguousarray(bits[:, :width])
 
 
 def vocab_size_of(*bits: np.ndarray | None) -> int:
@@ -82,7 +90,7 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
     next_bits = dedupe_bits(host.next_obs.bits)
     vocab_size = vocab_size_of(bits, next_bits)
     # canonical rows (ascending ids, padding last): the BIT test is a binary search
-    bits, next_bits = canonical_bits_host(bits), canonical_bits_host(next_bits)
+    bits, next_bits = _trim(canonical_bits_host(bits)), _trim(canonical_bits_host(next_bits))
 
     def dev(x, given):
         if x is None:

@@ -228,8 +228,9 @@ def split_aliased_segments(
     ids = np.flatnonzero(aliased)
     if len(ids) == 0:
         return out
-    # fixed chunks of aliased segments: one compilation of the split kernel per fit
-    a_cap = min(SPLIT_CHUNK, num_segments)
+    # aliased segments per call: a power of two in [SPLIT_CHUNK, MAX_SPLIT_CHUNK] (a few
+    # compilations per fit); more than MAX_SPLIT_CHUNK are done in chunks (each pass is O(n k))
+    a_cap = min(max(SPLIT_CHUNK, _bucket(len(ids), SPLIT_CHUNK)), MAX_SPLIT_CHUNK, num_segments)
     fields = (
         "accept",
         "n_true",
@@ -291,7 +292,8 @@ def split_aliased_segments(
 
 
 _accept = jax.jit(accept_splits, static_argnames=("bonferroni",))
-SPLIT_CHUNK = 128  # aliased segments scored per call of the split kernel
+SPLIT_CHUNK = 128  # smallest number of aliased segments scored per call of the split kernel
+MAX_SPLIT_CHUNK = 1024
 
 
 def _select(choice, n_leaves: int, room: int) -> list[int]:

@@ -1,9 +1,17 @@
 """RLJC's outer loop J_0, J_1, ... (paper section 3) and the fitted model.
 
-Each outer iteration ``k``: assign every interaction to its joint class, group the next percepts
-by compatible set (Eq. 14), run Fitted Q Iteration to convergence (Eq. 16), compute the Bellman
-residuals (Eq. 17) and split every aliased class that has a significant candidate (section 3.4).
-All per-sample work runs in jitted kernels; only the growth of the tree runs on the host.
+Each outer iteration ``k``: group the next percepts by compatible set (Eq. 14), run Fitted Q
+Iteration to convergence (Eq. 16), compute the Bellman residuals (Eq. 17) and split every
+aliased class that has a significant candidate (section 3.4). All per-sample work runs in
+jitted kernels; only the growth of the tree runs on the host. What keeps an iteration cheap:
+
+- the node capacity is sized once from the data (``n / min_leaf_size`` leaves at most, capped
+  by ``max_leaves``), so kernel shapes do not change while the tree grows;
+- the leaf of every interaction and the compatible set of every next percept are *refined*
+  after each round of splits (``_Assignment.refine``) instead of recomputed from the root;
+- FQI iterates on per-leaf aggregates (``fqi.build_problem``), not on samples;
+- the split search scores only the aliased classes, packed into a few segments, and the t-test
+  runs once per iteration on a fixed shape.
 """
 
 from __future__ import annotations

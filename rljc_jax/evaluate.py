@@ -14,8 +14,8 @@ The random and reference numbers are cached in memory per (maze, seed, n_starts,
 reference settings), so repeated calls only roll out the policy under test.
 
 Measured on ``paper_maze()`` (seed 0, 1000 starts, horizon 100, reference 100 x 100 x 64 x 16):
-the reference reaches an exit from every start (success rate 1.0, J = 35.86, 12.95 moves on
-average) while uniformly random headings reach one in 15.2 % of episodes (J = 4.64, 29.6 moves).
+the reference reaches an exit from every start (success rate 1.0, J = 34.26, 13.19 moves on
+average) while uniformly random headings reach one in 14.4 % of episodes (J = 3.16, 38.8 moves).
 """
 
 from __future__ import annotations

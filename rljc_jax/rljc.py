@@ -467,8 +467,26 @@ def _check_resume(model, prep, low, high):
 
 
 # ------------------------------------------------------------------------------------ model
+class TreeModel:
+    """Structure counts shared by the RLJC and RLVC models (both hold a ``tree``)."""
+
+    tree: JointTree
+
+    @property
+    def n_leaves(self) -> int:
+        return self.tree.n_leaves
+
+    @property
+    def n_percept_tests(self) -> int:
+        return self.tree.n_tests((BIT, REAL))
+
+    @property
+    def n_action_tests(self) -> int:
+        return self.tree.n_tests((ACTION,))
+
+
 @dataclass
-class RLJCModel:
+class RLJCModel(TreeModel):
     """A joint classifier J_k with its piecewise-constant Q function ``r`` (Eq. 13)."""
 
     tree: JointTree
@@ -483,18 +501,6 @@ class RLJCModel:
     complete: bool = True  # False for a checkpoint of a run in progress
 
     # --------------------------------------------------------------- structure
-    @property
-    def n_leaves(self) -> int:
-        return self.tree.n_leaves
-
-    @property
-    def n_percept_tests(self) -> int:
-        return self.tree.n_tests((BIT, REAL))
-
-    @property
-    def n_action_tests(self) -> int:
-        return self.tree.n_tests((ACTION,))
-
     @property
     def action_dim(self) -> int:
         return int(self.action_low.shape[0])

@@ -19,6 +19,7 @@ import numpy as np
 from . import _prep
 from .rljc import (
     IterationStats,
+    TreeModel,
     _checksum,
     _initial_capacity,
     _load_npz,
@@ -252,7 +253,7 @@ def _decide(choice, n_leaves, n_actions, room):
 
 
 @dataclass
-class RLVCModel:
+class RLVCModel(TreeModel):
     """A perceptual classifier C_k with its Q table ``r[class, action]`` (Eq. 4)."""
 
     tree: JointTree
@@ -265,18 +266,6 @@ class RLVCModel:
     has_bits: bool
     history: list = field(default_factory=list)
     complete: bool = True
-
-    @property
-    def n_leaves(self) -> int:
-        return self.tree.n_leaves
-
-    @property
-    def n_percept_tests(self) -> int:
-        return self.tree.n_tests((BIT, REAL))
-
-    @property
-    def n_action_tests(self) -> int:
-        return 0
 
     @property
     def n_values(self) -> int:

@@ -484,6 +484,47 @@ class TreeModel:
     def n_action_tests(self) -> int:
         return self.tree.n_tests((ACTION,))
 
+    def _write(self, path, fmt: str, arrays: dict, meta: dict) -> None:
+        """Save the tree, ``arrays`` and the metadata common to both models (atomic)."""
+        arrays = {**{f"tree_{k}": getattr(self.tree, k) for k in JointTree.ARRAY_FIELDS}, **arrays}
+        meta = {
+            "format": fmt,
+            "version": FORMAT_VERSION,
+            "config": asdict(self.config),
+            "vocab_size": self.vocab_size,
+            "real_dim": self.real_dim,
+            "has_bits": self.has_bits,
+            "n_nodes": self.tree.n_nodes,
+            "n_leaves": self.tree.n_leaves,
+            "complete": self.complete,
+            "history": [asdict(h) for h in self.history],
+            **meta,
+        }
+        meta["checksum"] = _checksum(arrays)
+        _save_npz(path, arrays, meta)
+
+
+def _read(path, fmt: str, full_low=None, full_high=None):
+    """``(arrays, tree, common model fields)`` of a file written by ``TreeModel._write``."""
+    arrays, meta = _load_npz(path, fmt)
+    tree = JointTree(
+        **{k: arrays[f"tree_{k}"] for k in JointTree.ARRAY_FIELDS},
+        full_low=arrays["full_low"] if full_low is None else full_low,
+        full_high=arrays["full_high"] if full_high is None else full_high,
+        n_nodes=int(meta["n_nodes"]),
+        n_leaves=int(meta["n_leaves"]),
+    )
+    common = dict(
+        tree=tree,
+        config=RLJCConfig(**meta["config"]),
+        vocab_size=int(meta["vocab_size"]),
+        real_dim=int(meta["real_dim"]),
+        has_bits=bool(meta["has_bits"]),
+        history=[IterationStats(**h) for h in meta["history"]],
+        complete=bool(meta["complete"]),
+    )
+    return arrays, meta, common
+
 
 @dataclass
 class RLJCModel(TreeModel):
@@ -586,28 +627,18 @@ class RLJCModel(TreeModel):
     # --------------------------------------------------------------- persistence
     def save(self, path) -> None:
         """Write the model to ``path`` (``.npz``; exact round trip with :func:`load`)."""
-        arrays = {f"tree_{k}": getattr(self.tree, k) for k in JointTree.ARRAY_FIELDS}
-        arrays.update(
-            values=self.values,
-            action_low=self.action_low,
-            action_high=self.action_high,
-            full_low=self.tree.full_low,
-            full_high=self.tree.full_high,
+        self._write(
+            path,
+            FORMAT,
+            {
+                "values": self.values,
+                "action_low": self.action_low,
+                "action_high": self.action_high,
+                "full_low": self.tree.full_low,
+                "full_high": self.tree.full_high,
+            },
+            {},
         )
-        meta = {
-            "format": FORMAT,
-            "version": FORMAT_VERSION,
-            "config": asdict(self.config),
-            "vocab_size": self.vocab_size,
-            "real_dim": self.real_dim,
-            "has_bits": self.has_bits,
-            "n_nodes": self.tree.n_nodes,
-            "n_leaves": self.tree.n_leaves,
-            "complete": self.complete,
-            "history": [asdict(h) for h in self.history],
-            "checksum": _checksum(arrays),
-        }
-        _save_npz(path, arrays, meta)
 
 
 def _checksum(arrays: dict) -> str:
@@ -681,23 +712,10 @@ def load(path):
 
 
 def load_rljc(path) -> RLJCModel:
-    arrays, meta = _load_npz(path, FORMAT)
-    tree = JointTree(
-        **{k: arrays[f"tree_{k}"] for k in JointTree.ARRAY_FIELDS},
-        full_low=arrays["full_low"],
-        full_high=arrays["full_high"],
-        n_nodes=int(meta["n_nodes"]),
-        n_leaves=int(meta["n_leaves"]),
-    )
+    arrays, _, common = _read(path, FORMAT)
     return RLJCModel(
-        tree=tree,
         values=arrays["values"],
-        config=RLJCConfig(**meta["config"]),
         action_low=arrays["action_low"],
         action_high=arrays["action_high"],
-        vocab_size=int(meta["vocab_size"]),
-        real_dim=int(meta["real_dim"]),
-        has_bits=bool(meta["has_bits"]),
-        history=[IterationStats(**h) for h in meta["history"]],
-        complete=bool(meta["complete"]),
+        **common,
     )

@@ -9,7 +9,7 @@ are left out of the max of Eq. (8).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from functools import partial
 
 import jax
@@ -20,11 +20,9 @@ from . import _prep
 from .rljc import (
     IterationStats,
     TreeModel,
-    _checksum,
     _initial_capacity,
-    _load_npz,
     _progress_line,
-    _save_npz,
+    _read,
     apply_splits,
     split_aliased_segments,
 )
@@ -315,44 +313,20 @@ class RLVCModel(TreeModel):
         return policy
 
     def save(self, path) -> None:
-        arrays = {f"tree_{k}": getattr(self.tree, k) for k in JointTree.ARRAY_FIELDS}
-        arrays.update(values=self.values, counts=self.counts)
-        meta = {
-            "format": FORMAT,
-            "version": 1,
-            "config": asdict(self.config),
-            "n_actions": self.n_actions,
-            "vocab_size": self.vocab_size,
-            "real_dim": self.real_dim,
-            "has_bits": self.has_bits,
-            "n_nodes": self.tree.n_nodes,
-            "n_leaves": self.tree.n_leaves,
-            "complete": self.complete,
-            "history": [asdict(h) for h in self.history],
-            "checksum": _checksum(arrays),
-        }
-        _save_npz(path, arrays, meta)
+        self._write(
+            path,
+            FORMAT,
+            {"values": self.values, "counts": self.counts},
+            {"n_actions": self.n_actions},
+        )
 
 
 def load_rlvc(path) -> RLVCModel:
-    arrays, meta = _load_npz(path, FORMAT)
     empty = np.zeros((0,), np.float32)
-    tree = JointTree(
-        **{k: arrays[f"tree_{k}"] for k in JointTree.ARRAY_FIELDS},
-        full_low=empty,
-        full_high=empty,
-        n_nodes=int(meta["n_nodes"]),
-        n_leaves=int(meta["n_leaves"]),
-    )
+    arrays, meta, common = _read(path, FORMAT, full_low=empty, full_high=empty)
     return RLVCModel(
-        tree=tree,
         values=arrays["values"],
         counts=arrays["counts"],
         n_actions=int(meta["n_actions"]),
-        config=RLJCConfig(**meta["config"]),
-        vocab_size=int(meta["vocab_size"]),
-        real_dim=int(meta["real_dim"]),
-        has_bits=bool(meta["has_bits"]),
-        history=[IterationStats(**h) for h in meta["history"]],
-        complete=bool(meta["complete"]),
+        **common,
     )

@@ -3,5 +3,22 @@ import os
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+
+@pytest.fixture(scope="session")
+def tapestry():
+    """The default procedural tapestry (shared by the vision tests)."""
+    from rljc_jax.vision import make_tapestry
+
+    return make_tapestry(0)
+
+
+@pytest.fixture(scope="session")
+def vocab(tapestry):
+    """Its SIFT vocabulary, built once per session without the disk cache."""
+    from rljc_jax.vision import build_vocabulary
+
+    return build_vocabulary(tapestry, cache=False)

@@ -7,26 +7,14 @@ import pytest
 
 from rljc_jax.types import Percepts
 from rljc_jax.vision import (
-    build_vocabulary,
     crop_window,
     make_sensor,
-    make_tapestry,
     max_pairs_in_window,
     percepts_from_images,
     window_origin,
 )
 
 STEP = 0.05
-
-
-@pytest.fixture(scope="module")
-def tapestry():
-    return make_tapestry(0)
-
-
-@pytest.fixture(scope="module")
-def vocab(tapestry):
-    return build_vocabulary(tapestry, cache=False)
 
 
 @pytest.fixture(scope="module")

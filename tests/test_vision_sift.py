@@ -7,22 +7,11 @@ from rljc_jax.vision import (
     DEFAULT_EPSILON,
     build_vocabulary,
     cache_dir,
-    make_tapestry,
     match_descriptors,
     percepts_from_images,
     sift_features,
 )
 from rljc_jax.vision import sift as sift_mod
-
-
-@pytest.fixture(scope="module")
-def tapestry():
-    return make_tapestry(0)
-
-
-@pytest.fixture(scope="module")
-def vocab(tapestry):
-    return build_vocabulary(tapestry, cache=False)
 
 
 def test_statistics(vocab):

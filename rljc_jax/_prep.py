@@ -32,6 +32,19 @@ def _trim(bits: np.ndarray | None) -> np.ndarray | None:
     return np.ascontiguousarray(bits[:, :width])
 
 
+def _entries(bits: np.ndarray):
+    """The present ``(sample, word)`` pairs of canonical rows, padded (word -1) to a quarter of
+    ``n * k``: the length then depends on the shape (and the fill), not on the exact count, so a
+    fit on other data of the same shape compiles nothing new."""
+    sample, column = np.nonzero((bits >= 0) & (bits < PAD_KEY))
+    dense = max(bits.size, 1)
+    cap = dense * int(np.ceil(4 * max(sample.size, 1) / dense)) // 4
+    pad = cap - sample.size
+    sample = np.concatenate([sample, np.zeros(pad, np.int64)]).astype(np.int32)
+    word = np.concatenate([bits[sample[: sample.size - pad], column], np.full(pad, -1)])
+    return jnp.asarray(sample), jnp.asarray(word.astype(np.int32))
+
+
 def vocab_size_of(*bits: np.ndarray | None) -> int:
     """1 + the largest word id present (0 when there are no ids)."""
     top = -1
@@ -77,6 +90,8 @@ class Prepared:
     vocab_size: int
     real_dim: int
     reward_scale: float
+    entry_sample: object = None  # int32[E] the (sample, word) entries of ``bits`` without
+    entry_word: object = None  # int32[E]   the padding (rows are about half padding)
 
 
 def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transitions]:
@@ -100,6 +115,9 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
         return jnp.asarray(x)
 
     obs, next_obs = data.obs, data.next_obs
+    entry_sample = entry_word = None
+    if bits is not None:  # the split search scores the present ids only
+        entry_sample, entry_word = _entries(bits)
     prep = Prepared(
         bits=dev(bits, obs.bits),
         real=dev(host.obs.real, obs.real),
@@ -112,6 +130,8 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
         vocab_size=vocab_size,
         real_dim=0 if host.obs.real is None else int(host.obs.real.shape[1]),
         reward_scale=float(max(1.0, np.abs(host.reward).max())),
+        entry_sample=entry_sample,
+        entry_word=entry_word,
     )
     return prep, host
 

@@ -237,8 +237,9 @@ def split_aliased_segments(
     if len(ids) == 0:
         return out
     # aliased segments per call: a power of two in [SPLIT_CHUNK, MAX_SPLIT_CHUNK] (a few
-    # compilations per fit); more than MAX_SPLIT_CHUNK are done in chunks (each pass is O(n k))
+    # compilations per fit); more are done in chunks (each pass is O(entries + n))
     a_cap = min(max(SPLIT_CHUNK, _bucket(len(ids), SPLIT_CHUNK)), MAX_SPLIT_CHUNK, num_segments)
+    entries = None if prep.entry_word is None else (prep.entry_sample, prep.entry_word)
     fields = (
         "accept",
         "n_true",
@@ -271,6 +272,7 @@ def split_aliased_segments(
             action_splits=action_splits,
             bonferroni=config.bonferroni,
             with_test=False,
+            entries=entries,
         )
         for k in fields:
             parts[k].append(np.asarray(getattr(choice, k))[: len(chunk)])
@@ -301,7 +303,7 @@ def split_aliased_segments(
 
 _accept = jax.jit(accept_splits, static_argnames=("bonferroni",))
 SPLIT_CHUNK = 128  # smallest number of aliased segments scored per call of the split kernel
-MAX_SPLIT_CHUNK = 1024
+MAX_SPLIT_CHUNK = 4096  # most aliased segments per call ((segment, word) accumulators)
 
 
 def _select(choice, n_leaves: int, room: int) -> list[int]:

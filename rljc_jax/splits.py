@@ -11,7 +11,8 @@ by the CART rule: the reduction of the residuals' sum of squared deviations,
 large sums of squares). Candidates:
 
 - ``BIT`` features: every visual word present in at least one of the segment's percepts; counts
-  and sums are scatter-added into ``(segment, word)`` accumulators from the ``n x k`` id lists.
+  and sums are scatter-added into ``(segment, word)`` accumulators from the list of present
+  ``(sample, word)`` entries (the ``n x k`` id rows, or a sparse list without their padding).
 - ``REAL`` / ``ACTION`` thresholds: per component, the samples are sorted by (segment, value);
   segmented prefix sums give every split between consecutive distinct values. The threshold is
   their float32 midpoint, or the upper value when the midpoint rounds onto the lower one, so that
@@ -35,7 +36,7 @@ from jax.scipy.special import betainc
 
 from .tree import ACTION, BIT, LEAF, REAL
 
-__all__ = ["SplitChoice", "segment_stats", "choose_splits", "t_test_pvalue"]
+__all__ = ["SplitChoice", "segment_stats", "choose_splits", "bit_entries", "t_test_pvalue"]
 
 
 @jax.tree_util.register_dataclass
@@ -75,23 +76,31 @@ def _between_ss(n_true, sum_true, n, seg_sum):
     return n_true * n_false / jnp.maximum(n, 1.0) * (m_true - m_false) ** 2
 
 
-def _bit_candidates(
-    centred, segment, bits, count, seg_sum, live, num_segments, vocab_size, min_leaf
-):
-    """Best BIT candidate per segment: (score, word, n_true, n_valid)."""
+def bit_entries(bits):
+    """The ``(sample, word)`` entries of ``n x k`` id rows, ``int32[n * k]`` each; padding
+    (``-1`` or any id outside the vocabulary) is kept and ignored by :func:`_bit_candidates`."""
     n, k = bits.shape
-    flat = segment[:, None] * vocab_size + bits  # int32[n, k]
-    ok = (bits >= 0) & (bits < vocab_size) & live[segment][:, None]  # padding: -1 or PAD_KEY
-    flat = jnp.where(ok, flat, num_segments * vocab_size)  # out of range: dropped
+    sample = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], (n, k)).reshape(-1)
+    return sample, bits.reshape(-1)
+
+
+def _bit_candidates(
+    centred, segment, entry_sample, entry_word, count, seg_sum, live, num_segments, vocab_size,
+    min_leaf,
+):  # fmt: skip
+    """Best BIT candidate per segment: (score, word, n_true, sum_true, n_valid).
+
+    ``entry_sample[e]`` has word ``entry_word[e]`` (a sparse list of the present features; words
+    outside ``[0, vocab_size)`` are padding). Counts and residual sums go into ``(segment,
+    word)`` accumulators in one scatter."""
+    seg = segment[entry_sample]
+    ok = (entry_word >= 0) & (entry_word < vocab_size) & live[seg]
     size = num_segments * vocab_size
-    cnt = jnp.zeros((size,), jnp.float32).at[flat.reshape(-1)].add(1.0, mode="drop")
-    sm = (
-        jnp.zeros((size,), jnp.float32)
-        .at[flat.reshape(-1)]
-        .add(jnp.broadcast_to(centred[:, None], (n, k)).reshape(-1), mode="drop")
-    )
-    cnt = cnt.reshape(num_segments, vocab_size)
-    sm = sm.reshape(num_segments, vocab_size)
+    flat = jnp.where(ok, seg * vocab_size + entry_word, size)  # out of range: dropped
+    upd = jnp.stack([jnp.ones_like(entry_word, jnp.float32), centred[entry_sample]], axis=1)
+    acc = jnp.zeros((size, 2), jnp.float32).at[flat].add(upd, mode="drop")
+    cnt = acc[:, 0].reshape(num_segments, vocab_size)
+    sm = acc[:, 1].reshape(num_segments, vocab_size)
     total = count[:, None]
     valid = (cnt >= min_leaf) & (total - cnt >= min_leaf) & live[:, None]
     score = jnp.where(valid, _between_ss(cnt, sm, total, seg_sum[:, None]), -jnp.inf)
@@ -194,6 +203,7 @@ def choose_splits(
     action_splits: bool = True,
     bonferroni: bool = True,
     with_test: bool = True,
+    entries=None,
 ) -> SplitChoice:
     """Score every candidate feature of every aliased segment and pick the best (Eq. 19).
 
@@ -202,6 +212,9 @@ def choose_splits(
       segment: int32[n] segment of each interaction, in ``[0, num_segments)``.
       bits: int32[n, k] word ids (-1 padding, no duplicates in a row) or None.
       real: float32[n, d] or None. action: float32[n, a] or None (RLVC).
+      entries: optional ``(entry_sample int32[E], entry_word int32[E])``, the present words as
+        a sparse list (what :func:`bit_entries` makes of ``bits``, without the padding); given,
+        it replaces ``bits`` for the scoring (``bits`` then only says that words exist).
     """
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, sse = segment_stats(residual, segment, num_segments)
@@ -211,9 +224,11 @@ def choose_splits(
     scores, kinds, indices, thresholds, n_trues, sum_trues = [], [], [], [], [], []
     n_cand = jnp.zeros((num_segments,), jnp.int32)
     if percept_splits and bits is not None and bits.shape[1] and vocab_size > 0:
+        e_sample, e_word = bit_entries(bits) if entries is None else entries
         s, w, nt, st, nv = _bit_candidates(
-            centred, segment, bits, count, seg_sum, aliased, num_segments, vocab_size, min_leaf
-        )
+            centred, segment, e_sample, e_word, count, seg_sum, aliased, num_segments,
+            vocab_size, min_leaf,
+        )  # fmt: skip
         scores.append(s)
         kinds.append(jnp.full_like(w, BIT))
         indices.append(w)

@@ -150,6 +150,30 @@ def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured):
                 np.testing.assert_allclose(float(choice.p_value[lf]), want["p_value"], rtol=2e-2)
 
 
+@settings(max_examples=25, deadline=None)
+@given(seeds, splits, st.sampled_from([1, 3]))
+def test_sparse_entries_give_the_dense_rows_choice(seed, n_splits, min_leaf):
+    """The fit scores BIT candidates from ``prepare``'s padded (sample, word) entry list; it
+    must choose exactly what the dense ``n x k`` rows give."""
+    rng = np.random.default_rng(seed)
+    tree = random_tree(rng, n_splits)
+    data = random_data(rng)
+    leaf = reference.assign_leaves(tree, data.obs.bits, data.obs.real, data.action)
+    res = (rng.normal(0, 1, len(leaf)) + 1.5 * (data.obs.bits == 3).any(1)).astype(np.float32)
+    prep, _ = prepare(data)
+    assert prep.entry_word.shape[0] <= prep.bits.size  # never longer than the dense rows
+    kwargs = dict(
+        num_segments=tree.leaf_capacity, vocab_size=prep.vocab_size, tau=1e-6, alpha=0.05,
+        min_leaf_size=min_leaf,
+    )  # fmt: skip
+    args = (jnp.asarray(res), jnp.asarray(leaf, jnp.int32), prep.bits, prep.real, prep.action)
+    dense = choose_splits(*args, **kwargs)
+    sparse = choose_splits(*args, **kwargs, entries=(prep.entry_sample, prep.entry_word))
+    for name in ("accept", "kind", "index", "n_candidates", "n_true"):
+        np.testing.assert_array_equal(getattr(sparse, name), getattr(dense, name), err_msg=name)
+    np.testing.assert_allclose(sparse.score, dense.score, rtol=1e-5, atol=1e-6)
+
+
 def test_threshold_partition_survives_float32_rounding():
     """Two adjacent float32 values: the midpoint rounds onto the lower one; the kernel must use
     the upper value so that ``x < t`` puts exactly the lower sample on the true side."""

@@ -1,0 +1,72 @@
+"""experiments/data_scaling.py: the same interactions through two percepts, scored, resumable."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments import data_scaling as D
+from experiments.config import TrainConfig
+from rljc_jax.tree import REAL
+
+TINY = TrainConfig(max_iterations=6, n_eval_starts=30, horizon=30, reference_grid=30,
+                   value_grid=12)  # fmt: skip
+
+
+def test_both_percepts_see_the_same_interactions(tmp_path, monkeypatch):
+    monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
+    from experiments import train as T
+    from rljc_jax.envs import get_maze
+
+    params = get_maze("paper")
+    _, _, sense = T.build_sensor(TINY)
+    d = D.datasets(TINY, params, sense, 300, seed=1)
+    vis, pos = d["visual"], d["position"]
+    np.testing.assert_array_equal(vis.action, pos.action)
+    np.testing.assert_array_equal(vis.reward, pos.reward)
+    np.testing.assert_array_equal(vis.done, pos.done)
+    # the visual percepts are those the sensor sees at the recorded positions
+    np.testing.assert_array_equal(vis.obs.bits, np.asarray(sense(pos.obs.real).bits))
+    np.testing.assert_array_equal(vis.next_obs.bits, np.asarray(sense(pos.next_obs.real).bits))
+
+
+def test_sweep_writes_results_and_resumes(tmp_path, monkeypatch):
+    monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
+    out = tmp_path / "ds"
+    results = D.run([800], seeds=[0], out=out, base=TINY)
+    rows = json.loads((out / "results.json").read_text())
+    assert [(r["percepts"], r["n"], r["seed"]) for r in rows] == [
+        ("visual", 800, 0),
+        ("position", 800, 0),
+    ]
+    assert (out / "scaling.png").stat().st_size > 0
+    for r in results:
+        assert 0.0 <= r.success_rate <= 1.0 and np.isfinite(r.normalized_score)
+        assert r.fit_seconds > 0 and r.iterations >= 1
+        assert r.joint_classes == 1 + r.percept_tests + r.action_tests
+    # a second call with resume finds nothing to do and keeps the rows
+    again = D.run([800], seeds=[0], out=out, base=TINY, resume=True)
+    assert [D.asdict(r) for r in again] == rows
+    assert json.loads((out / "results.json").read_text()) == rows
+
+
+def test_position_percepts_are_split_by_real_tests():
+    import rljc_jax as rj
+    from experiments import train as T
+    from rljc_jax.envs import get_maze
+
+    params = get_maze("paper")
+    _, _, sense = T.build_sensor(TINY)
+    data = D.datasets(TINY, params, sense, 2000, seed=0)["position"]
+    model = rj.fit(data, TINY.rljc_config(), [0.0], [360.0])
+    kinds = model.tree.kind[: model.tree.n_nodes]
+    assert model.n_percept_tests == int(np.sum(kinds == REAL)) > 0
+
+
+def test_bad_arguments_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="unknown percepts"):
+        D.run([100], percepts=["pixels"], out=tmp_path)
+    with pytest.raises(ValueError, match="sizes"):
+        D.run([], out=tmp_path)

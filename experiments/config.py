@@ -34,6 +34,7 @@ class TrainConfig:
     gamma: float = _opt(0.9, "discount factor")
     tau: float = _opt(1e-6, "residual variance above which a class is aliased")
     alpha: float = _opt(0.05, "significance of the (Bonferroni-corrected) t-test of a split")
+    bonferroni: bool = _opt(True, "Bonferroni-correct the t-test for the candidates of a class")
     min_leaf_size: int = _opt(10, "minimum interactions on each side of a split")
     max_iterations: int = _opt(200, "maximum outer iterations k")
     max_leaves: int = _opt(4096, "maximum joint classes")
@@ -68,6 +69,7 @@ class TrainConfig:
             tau=self.tau,
             alpha=self.alpha,
             min_leaf_size=self.min_leaf_size,
+            bonferroni=self.bonferroni,
             max_iterations=self.max_iterations,
             max_leaves=self.max_leaves,
             seed=self.seed,

@@ -45,6 +45,9 @@ class TrainConfig:
     reference_grid: int = _opt(100, "grid points per axis of the fine continuous reference")
     value_grid: int = _opt(50, "grid points per axis for value_correlation and values.png")
     rlvc: bool = _opt(True, "also fit RLVC on the 4-action version of the task")
+    compile_cache: bool = _opt(
+        True, "keep compiled XLA kernels in $RLJC_CACHE_DIR/xla (later runs skip compilation)"
+    )
 
     def __post_init__(self):
         positive = ("n_interactions", "window", "max_leaves", "n_eval_starts", "horizon")
@@ -91,6 +94,7 @@ NON_RESULT_FIELDS = (
     "horizon",
     "reference_grid",
     "value_grid",
+    "compile_cache",
 )
 """Fields that do not change the learnt RLJC model (a resumed run may change them)."""
 

@@ -32,6 +32,7 @@ import numpy as np
 import rljc_jax as rj
 from experiments import train as T
 from experiments.config import TrainConfig
+from rljc_jax.cache import enable_compilation_cache
 from rljc_jax.envs import get_maze
 from rljc_jax.envs.ground_truth import fine_reference
 from rljc_jax.envs.maze import collect_random
@@ -200,6 +201,7 @@ def main(argv=None) -> list[Result]:
     args = p.parse_args(argv)
     base = TrainConfig(window=args.window, max_leaves=args.max_leaves, max_iterations=400,
                        n_eval_starts=args.n_eval_starts)  # fmt: skip
+    enable_compilation_cache()
     results = run(args.sizes, args.percepts, args.seeds, args.out, args.resume, base)
     print(f"wrote {args.out}/results.json and {args.out}/scaling.png", flush=True)
     return results

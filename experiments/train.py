@@ -53,6 +53,7 @@ import numpy as np
 import rljc_jax as rj
 from experiments import figures
 from experiments.config import TrainConfig, add_config_arguments
+from rljc_jax.cache import enable_compilation_cache
 from rljc_jax.envs import (
     collect_random,
     get_maze,
@@ -364,6 +365,8 @@ def _model_summary(model) -> dict:
 def run(cfg: TrainConfig) -> dict:
     """Run the experiment; write every output into ``cfg.out``; return the metrics."""
     t_total = time.perf_counter()
+    if cfg.compile_cache:
+        enable_compilation_cache()
     folder = Path(cfg.out)
     folder.mkdir(parents=True, exist_ok=True)
     if cfg.resume:

@@ -24,6 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from rljc_jax.cache import cache_dir
 from rljc_jax.types import Percepts
 
 __all__ = [
@@ -192,12 +193,6 @@ def _vocabulary_from_features(
         keypoint_ids=_pad_rows(rows, vals, n),
         image_shape=tuple(int(s) for s in image_shape[:2]),
     )
-
-
-def cache_dir() -> Path:
-    """``$RLJC_CACHE_DIR`` if set, else ``~/.cache/rljc_jax``."""
-    env = os.environ.get("RLJC_CACHE_DIR")
-    return Path(env) if env else Path.home() / ".cache" / "rljc_jax"
 
 
 def _cache_key(tapestry: np.ndarray, epsilon: float) -> str:

@@ -1,0 +1,41 @@
+"""Where rljc-jax keeps its caches, and JAX's persistent compilation cache.
+
+``$RLJC_CACHE_DIR`` if set, else ``~/.cache/rljc_jax``: the SIFT vocabulary (``vision``) and,
+when enabled, compiled XLA executables (``xla/``). A fit compiles a dozen kernels (about 6 s on
+a 2-core CPU for the maze's 10k interactions); with the persistent cache a second process
+reuses them (``make train`` 40 s -> 24 s on the development machine).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+__all__ = ["cache_dir", "enable_compilation_cache"]
+
+NO_CACHE_ENV = "RLJC_NO_COMPILE_CACHE"
+
+
+def cache_dir() -> Path:
+    """``$RLJC_CACHE_DIR`` if set, else ``~/.cache/rljc_jax``."""
+    env = os.environ.get("RLJC_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "rljc_jax"
+
+
+def enable_compilation_cache(path=None) -> Path | None:
+    """Persist every XLA compilation under ``path`` (default ``cache_dir() / "xla"``).
+
+    A process-wide JAX setting, so scripts call it, not the library. Entries are keyed by the
+    program, the JAX version and the flags, so a stale entry is never reused. Returns the folder,
+    or None when ``$RLJC_NO_COMPILE_CACHE`` is set (then nothing changes).
+    """
+    if os.environ.get(NO_CACHE_ENV):
+        return None
+    folder = Path(path) if path is not None else cache_dir() / "xla"
+    folder.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return folder

@@ -1,0 +1,47 @@
+"""rljc_jax.cache: the cache folder and JAX's persistent compilation cache."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from rljc_jax.cache import NO_CACHE_ENV, cache_dir
+
+CHILD = """
+import jax, jax.numpy as jnp
+from rljc_jax.cache import enable_compilation_cache
+print(enable_compilation_cache())
+jax.jit(lambda x: jnp.sin(x) * 3 + 1)(jnp.arange(7.0)).block_until_ready()
+"""
+
+
+def _child(env):
+    return subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True,
+                          timeout=120, check=True).stdout.strip()  # fmt: skip
+
+
+def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path))
+    assert cache_dir() == tmp_path
+    monkeypatch.delenv("RLJC_CACHE_DIR")
+    assert cache_dir().parts[-2:] == (".cache", "rljc_jax")
+
+
+def test_compilations_persist_across_processes(tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != NO_CACHE_ENV}
+    env["RLJC_CACHE_DIR"] = str(tmp_path)
+    assert _child(env) == str(tmp_path / "xla")
+    entries = sorted(p.name for p in (tmp_path / "xla").iterdir())
+    assert entries, "a compilation was written"
+    _child(env)  # the same program again: found in the cache, nothing new written
+    assert sorted(p.name for p in (tmp_path / "xla").iterdir()) == entries
+
+
+def test_the_cache_can_be_switched_off(tmp_path):
+    import os
+
+    env = dict(os.environ, RLJC_CACHE_DIR=str(tmp_path), **{NO_CACHE_ENV: "1"})
+    assert _child(env) == "None"
+    assert not (tmp_path / "xla").exists()

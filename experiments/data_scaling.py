@@ -8,9 +8,10 @@ per joint class, the t-test) limit the policy; where the position curve pulls aw
 that fail to tell apart two places (the two sides of a glass wall) do.
 
 Every run is scored like ``rljc train`` (normalized score, success rate, value correlation
-against the fine reference). Results are appended to ``results.json`` after every run, so an
-interrupted sweep loses at most the run in progress, and ``--resume`` skips the runs already
-there. ``scaling.png`` plots score and success against the number of interactions.
+against the fine reference). Results are appended to ``results.json`` (``{"settings": ...,
+"runs": [...]}``) after every run, so an interrupted sweep loses at most the run in progress, and
+``--resume`` skips the runs already there (and refuses a file made with other settings).
+``scaling.png`` plots score and success against the number of interactions.
 
 Usage::
 
@@ -112,8 +113,25 @@ def _fmt(x) -> str:
     return "n/a" if x is None else f"{x:.3f}"  # None: NaN (e.g. a constant value map)
 
 
-def _load(path: Path) -> list[dict]:
-    return json.loads(path.read_text()) if path.exists() else []
+def _settings(base: TrainConfig) -> dict:
+    """The settings every run of a sweep shares (``n`` and ``seed`` vary per run)."""
+    d = base.result_fields()
+    for name in ("n_interactions", "seed"):
+        d.pop(name)
+    return {**d, "n_eval_starts": base.n_eval_starts, "horizon": base.horizon,
+            "reference_grid": base.reference_grid, "value_grid": base.value_grid}  # fmt: skip
+
+
+def _load(path: Path, settings: dict) -> list[dict]:
+    """The finished runs of an earlier sweep with the same settings (else ValueError)."""
+    if not path.exists():
+        return []
+    saved = json.loads(path.read_text())
+    if saved.get("settings") != settings:
+        diff = {k: (saved.get("settings", {}).get(k), v) for k, v in settings.items()
+                if saved.get("settings", {}).get(k) != v}  # fmt: skip
+        raise ValueError(f"--resume: {path} was made with other settings (file, now): {diff}")
+    return saved["runs"]
 
 
 def run(sizes, percepts=PERCEPTS, seeds=(0,), out="out/data_scaling", resume: bool = False,
@@ -128,7 +146,8 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), out="out/data_scaling", resume: bo
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "results.json"
-    rows = _load(path) if resume else []
+    settings = _settings(base)
+    rows = _load(path, settings) if resume else []
     done = {(r["percepts"], r["n"], r["seed"]) for r in rows}
     params = get_maze(base.maze)
     _, _, sense = T.build_sensor(base)
@@ -144,7 +163,8 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), out="out/data_scaling", resume: bo
                 r = run_one(cfg, data[p], p, sense, params)
                 results.append(r)
                 rows.append(asdict(r))
-                T._write_json(path, rows)  # atomic: an interruption keeps the finished runs
+                # atomic: an interruption keeps the finished runs
+                T._write_json(path, {"settings": settings, "runs": rows})
                 print(f"{p:8s} n {n:7d} seed {seed}  classes {r.joint_classes:5d}  "
                       f"k {r.iterations:3d}  fit {r.fit_seconds:7.1f} s  "
                       f"score {_fmt(r.normalized_score)}  success {_fmt(r.success_rate)}  "

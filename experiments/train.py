@@ -226,7 +226,9 @@ def check_resume_settings(cfg: TrainConfig, folder: Path) -> None:
         return
     saved = json.loads(state_path.read_text())["config"]
     now = cfg.result_fields()
-    diff = {k: (saved.get(k), v) for k, v in now.items() if saved.get(k) != v}
+    default = TrainConfig().result_fields()  # a key an older checkpoint lacks had its default
+    diff = {k: (saved.get(k, default[k]), v) for k, v in now.items()
+            if saved.get(k, default[k]) != v}  # fmt: skip
     if diff:
         raise SystemExit(f"--resume: the checkpoint in {folder} was made with other settings "
                          f"(checkpoint, now): {diff}")  # fmt: skip

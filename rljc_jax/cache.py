@@ -3,7 +3,7 @@
 ``$RLJC_CACHE_DIR`` if set, else ``~/.cache/rljc_jax``: the SIFT vocabulary (``vision``) and,
 when enabled, compiled XLA executables (``xla/``). A fit compiles a dozen kernels (about 6 s on
 a 2-core CPU for the maze's 10k interactions); with the persistent cache a second process
-reuses them (``make train`` 40 s -> 24 s on the development machine).
+reuses them (``make train`` 43.6 s -> 23.8 s on the development machine).
 """
 
 from __future__ import annotations
@@ -27,9 +27,12 @@ def cache_dir() -> Path:
 def enable_compilation_cache(path=None) -> Path | None:
     """Persist every XLA compilation under ``path`` (default ``cache_dir() / "xla"``).
 
-    A process-wide JAX setting, so scripts call it, not the library. Entries are keyed by the
-    program, the JAX version and the flags, so a stale entry is never reused. Returns the folder,
-    or None when ``$RLJC_NO_COMPILE_CACHE`` is set (then nothing changes).
+    A process-wide JAX setting, so scripts call it, not the library, and before their first
+    compilation: JAX opens the cache once, so a later call with another folder has no effect.
+    Entries are keyed by the program, the JAX version and the flags, so a stale entry is never
+    reused. The folder is not size-bounded (JAX's LRU bound needs the ``filelock`` package, not a
+    dependency): the default maze run stores about 5 MB; delete the folder to clear it. Returns
+    the folder, or None when ``$RLJC_NO_COMPILE_CACHE`` is set (then nothing changes).
     """
     if os.environ.get(NO_CACHE_ENV):
         return None
@@ -37,5 +40,4 @@ def enable_compilation_cache(path=None) -> Path | None:
     folder.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return folder

@@ -238,7 +238,9 @@ def split_aliased_segments(
         return out
     # aliased segments per call: a power of two in [SPLIT_CHUNK, MAX_SPLIT_CHUNK] (a few
     # compilations per fit); more are done in chunks (each pass is O(entries + n))
-    a_cap = min(max(SPLIT_CHUNK, _bucket(len(ids), SPLIT_CHUNK)), MAX_SPLIT_CHUNK, num_segments)
+    a_cap = min(
+        max(SPLIT_CHUNK, _bucket(len(ids), SPLIT_CHUNK)), _max_chunk(prep.vocab_size), num_segments
+    )
     entries = None if prep.entry_word is None else (prep.entry_sample, prep.entry_word)
     fields = (
         "accept",
@@ -304,6 +306,19 @@ def split_aliased_segments(
 _accept = jax.jit(accept_splits, static_argnames=("bonferroni",))
 SPLIT_CHUNK = 128  # smallest number of aliased segments scored per call of the split kernel
 MAX_SPLIT_CHUNK = 4096  # most aliased segments per call ((segment, word) accumulators)
+ACCUMULATOR_BUDGET = 1 << 24  # (segment, word) cells per call: 128 MiB of float32 pairs
+
+
+def _max_chunk(vocab_size: int) -> int:
+    """Aliased segments per call: at most ``MAX_SPLIT_CHUNK`` and the accumulator budget (a power
+    of two, at least ``SPLIT_CHUNK``); the flat ``segment * vocab + word`` index stays in int32.
+    """
+    cap = MAX_SPLIT_CHUNK
+    while cap > SPLIT_CHUNK and (cap + 1) * max(vocab_size, 1) > ACCUMULATOR_BUDGET:
+        cap //= 2
+    if (cap + 1) * max(vocab_size, 1) >= 2**31:
+        raise ValueError(f"vocabulary of {vocab_size} words is too large for the split search")
+    return cap
 
 
 def _select(choice, n_leaves: int, room: int) -> list[int]:

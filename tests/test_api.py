@@ -201,3 +201,33 @@ def test_a_whole_fit_compiles_each_kernel_a_bounded_number_of_times():
     size = choose_splits._cache_size()
     fit(small_data(3, n=400), None, [0], [1])  # same shapes: nothing new to compile
     assert choose_splits._cache_size() == size
+
+
+def test_entry_lists_keep_their_length_within_a_fill_quarter():
+    """Two databases of one shape whose fills differ but stay in the same quarter of ``n * k``
+    give entry lists of the same length: a fit on either compiles the same kernels."""
+    from rljc_jax._prep import _entries
+    from rljc_jax.tree import PAD_KEY
+
+    def rows(fill):
+        b = np.full((40, 10), PAD_KEY, np.int32)
+        b[:, :fill] = np.arange(fill)[None]
+        return b
+
+    lengths = [int(_entries(rows(f))[0].shape[0]) for f in (6, 7)]  # fills 60 % and 70 %
+    assert lengths == [300, 300]  # three quarters of 400
+    sample, word = _entries(rows(6))
+    assert int((np.asarray(word) >= 0).sum()) == 240  # the real entries, then -1 padding
+    assert np.all(np.asarray(word)[240:] == -1)
+    assert int(_entries(rows(0))[0].shape[0]) == 100  # no word at all: one quarter of padding
+
+
+def test_split_chunk_respects_the_accumulator_budget():
+    from rljc_jax.rljc import ACCUMULATOR_BUDGET, MAX_SPLIT_CHUNK, SPLIT_CHUNK, _max_chunk
+
+    assert _max_chunk(2266) == MAX_SPLIT_CHUNK  # the maze's vocabulary
+    for v in (10_000, 100_000):
+        cap = _max_chunk(v)
+        assert SPLIT_CHUNK <= cap < MAX_SPLIT_CHUNK and (cap + 1) * v <= ACCUMULATOR_BUDGET
+    with pytest.raises(ValueError, match="too large"):
+        _max_chunk(2**25)

@@ -10,8 +10,13 @@ from rljc_jax.cache import NO_CACHE_ENV, cache_dir
 CHILD = """
 import jax, jax.numpy as jnp
 from rljc_jax.cache import enable_compilation_cache
+hits = []
+jax.monitoring.register_event_listener(
+    lambda name, **kw: hits.append(name) if name == "/jax/compilation_cache/cache_hits" else None
+)
 print(enable_compilation_cache())
 jax.jit(lambda x: jnp.sin(x) * 3 + 1)(jnp.arange(7.0)).block_until_ready()
+print(len(hits))
 """
 
 
@@ -32,10 +37,11 @@ def test_compilations_persist_across_processes(tmp_path):
 
     env = {k: v for k, v in os.environ.items() if k != NO_CACHE_ENV}
     env["RLJC_CACHE_DIR"] = str(tmp_path)
-    assert _child(env) == str(tmp_path / "xla")
+    assert _child(env).split() == [str(tmp_path / "xla"), "0"]  # compiled, written
     entries = sorted(p.name for p in (tmp_path / "xla").iterdir())
     assert entries, "a compilation was written"
-    _child(env)  # the same program again: found in the cache, nothing new written
+    folder, hits = _child(env).split()  # the same program again: read from the cache
+    assert int(hits) >= 1
     assert sorted(p.name for p in (tmp_path / "xla").iterdir()) == entries
 
 
@@ -43,5 +49,5 @@ def test_the_cache_can_be_switched_off(tmp_path):
     import os
 
     env = dict(os.environ, RLJC_CACHE_DIR=str(tmp_path), **{NO_CACHE_ENV: "1"})
-    assert _child(env) == "None"
+    assert _child(env).split() == ["None", "0"]
     assert not (tmp_path / "xla").exists()

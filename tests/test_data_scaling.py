@@ -36,7 +36,7 @@ def test_sweep_writes_results_and_resumes(tmp_path, monkeypatch):
     monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
     out = tmp_path / "ds"
     results = D.run([800], seeds=[0], out=out, base=TINY)
-    rows = json.loads((out / "results.json").read_text())
+    rows = json.loads((out / "results.json").read_text())["runs"]
     assert [(r["percepts"], r["n"], r["seed"]) for r in rows] == [
         ("visual", 800, 0),
         ("position", 800, 0),
@@ -49,7 +49,16 @@ def test_sweep_writes_results_and_resumes(tmp_path, monkeypatch):
     # a second call with resume finds nothing to do and keeps the rows
     again = D.run([800], seeds=[0], out=out, base=TINY, resume=True)
     assert [D.asdict(r) for r in again] == rows
-    assert json.loads((out / "results.json").read_text()) == rows
+    assert json.loads((out / "results.json").read_text())["runs"] == rows
+    # a partial resume runs only what is missing: here the other percept kind of a new size
+    more = D.run([800, 600], percepts=["position"], seeds=[0], out=out, base=TINY, resume=True)
+    assert [(r.percepts, r.n) for r in more] == [("visual", 800), ("position", 800),
+                                                 ("position", 600)]  # fmt: skip
+    # other settings: refused, the file is kept
+    other = TrainConfig(**{**D.asdict(TINY), "window": 160})
+    with pytest.raises(ValueError, match="other settings"):
+        D.run([800], seeds=[0], out=out, base=other, resume=True)
+    assert len(json.loads((out / "results.json").read_text())["runs"]) == 3
 
 
 def test_position_percepts_are_split_by_real_tests():

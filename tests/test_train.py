@@ -148,3 +148,15 @@ def test_cli_help_and_validation():
         TrainConfig(alpha=2.0)
     with pytest.raises(ValueError, match="reference_grid must be >= 2"):
         TrainConfig(reference_grid=1)
+
+
+def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):
+    from experiments.config import TrainConfig
+    from experiments.train import STATE, check_resume_settings
+
+    saved = TrainConfig().result_fields()
+    saved.pop("bonferroni")  # written before the option existed
+    (tmp_path / STATE).write_text(json.dumps({"config": saved}))
+    check_resume_settings(TrainConfig(), tmp_path)  # the default: same run
+    with pytest.raises(SystemExit, match="bonferroni"):
+        check_resume_settings(TrainConfig(bonferroni=False), tmp_path)

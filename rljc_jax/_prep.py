@@ -32,17 +32,33 @@ def _trim(bits: np.ndarray | None) -> np.ndarray | None:
     return np.ascontiguousarray(bits[:, :width])
 
 
-def _entries(bits: np.ndarray):
+def _entries(bits: np.ndarray, multiple: int = 1):
     """The present ``(sample, word)`` pairs of canonical rows, padded (word -1) to a quarter of
     ``n * k``: the length then depends on the shape (and the fill), not on the exact count, so a
-    fit on other data of the same shape compiles nothing new."""
+    fit on other data of the same shape compiles nothing new. The length is rounded up to a
+    ``multiple`` (the device count of a sharded database)."""
     sample, column = np.nonzero((bits >= 0) & (bits < PAD_KEY))
     dense = max(bits.size, 1)
     cap = dense * int(np.ceil(4 * max(sample.size, 1) / dense)) // 4
+    cap = -(-cap // multiple) * multiple
     pad = cap - sample.size
     sample = np.concatenate([sample, np.zeros(pad, np.int64)]).astype(np.int32)
     word = np.concatenate([bits[sample[: sample.size - pad], column], np.full(pad, -1)])
     return jnp.asarray(sample), jnp.asarray(word.astype(np.int32))
+
+
+def _place_entries(bits: np.ndarray, given):
+    """Entry lists on the device; split over the devices of ``given`` when the database's bits
+    came sharded, so the word scatter of the split search runs partitioned too."""
+    devices = given.sharding.device_set if isinstance(given, jax.Array) else set()
+    if len(devices) <= 1:
+        return _entries(bits)
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(sorted(devices, key=lambda d: d.id)), ("entries",))
+    sharding = NamedSharding(mesh, PartitionSpec("entries"))
+    sample, word = _entries(bits, multiple=len(devices))
+    return jax.device_put(sample, sharding), jax.device_put(word, sharding)
 
 
 def vocab_size_of(*bits: np.ndarray | None) -> int:
@@ -117,7 +133,7 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
     obs, next_obs = data.obs, data.next_obs
     entry_sample = entry_word = None
     if bits is not None:  # the split search scores the present ids only
-        entry_sample, entry_word = _entries(bits)
+        entry_sample, entry_word = _place_entries(bits, obs.bits)
     prep = Prepared(
         bits=dev(bits, obs.bits),
         real=dev(host.obs.real, obs.real),

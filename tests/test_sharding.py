@@ -80,6 +80,8 @@ SCRIPT = textwrap.dedent(
         multi = rj.fit(sharded, config, [0.0], [1.0])
         out[case] = {
             "placed": all(len(x.sharding.device_set) == 2 for x in fields),
+            "entries_split": not prep.entry_word.sharding.is_fully_replicated
+            and len(prep.entry_word.sharding.device_set) == 2,
             "kernel_devices": len(leaf.sharding.device_set),
             "n_leaves": [single.n_leaves, multi.n_leaves],
             "iterations": [len(single.history), len(multi.history)],
@@ -113,6 +115,7 @@ def test_sharded_fit_equals_single_device_fit():
     results = json.loads(line[len("RESULT ") :])
     for case, out in results.items():
         assert out["placed"], f"{case}: the prepared database is not sharded over 2 devices"
+        assert out["entries_split"], f"{case}: the word entry lists are not split over 2 devices"
         assert out["kernel_devices"] == 2, f"{case}: the leaf assignment did not run partitioned"
         single, multi = out["n_leaves"]
         assert single > 2, f"{case}: the fit should grow a tree"

@@ -60,7 +60,7 @@ class Result:
 
 def datasets(cfg: TrainConfig, params, sense, n: int, seed: int) -> dict[str, rj.Transitions]:
     """The same ``n`` random interactions seen through the sensor and as positions."""
-    rt = collect_random(jax.random.split(jax.random.PRNGKey(seed))[0], params, n)
+    rt = collect_random(T.data_keys(seed)[0], params, n)  # the RLJC data of ``rljc train``
     visual = T._transitions(sense, rt.pos, rt.action, rt.reward, rt.next_pos, rt.done)
     position = rj.Transitions(
         obs=rj.Percepts(real=np.asarray(rt.pos)),
@@ -127,9 +127,9 @@ def _load(path: Path, settings: dict) -> list[dict]:
     if not path.exists():
         return []
     saved = json.loads(path.read_text())
-    if saved.get("settings") != settings:
-        diff = {k: (saved.get("settings", {}).get(k), v) for k, v in settings.items()
-                if saved.get("settings", {}).get(k) != v}  # fmt: skip
+    old = saved.get("settings", {})
+    if old != settings:
+        diff = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
         raise ValueError(f"--resume: {path} was made with other settings (file, now): {diff}")
     return saved["runs"]
 

@@ -173,9 +173,14 @@ def _transitions(sense, pos, action, reward, next_pos, done) -> rj.Transitions:
     )
 
 
+def data_keys(seed: int):
+    """``(rljc_key, rlvc_key)``: the collection keys of the two datasets of a run."""
+    return jax.random.split(jax.random.PRNGKey(seed))
+
+
 def collect(cfg: TrainConfig, params, sense):
     """The RLJC dataset (continuous headings) and the RLVC dataset (4 discrete actions)."""
-    k_rljc, k_rlvc = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    k_rljc, k_rlvc = data_keys(cfg.seed)
     rt = collect_random(k_rljc, params, cfg.n_interactions)
     data = _transitions(sense, rt.pos, rt.action, rt.reward, rt.next_pos, rt.done)
     discrete = _transitions(sense, *collect_discrete(k_rlvc, params, cfg.n_interactions))

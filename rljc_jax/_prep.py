@@ -42,9 +42,9 @@ def _entries(bits: np.ndarray, multiple: int = 1):
     cap = dense * int(np.ceil(4 * max(sample.size, 1) / dense)) // 4
     cap = -(-cap // multiple) * multiple
     pad = cap - sample.size
+    word = np.concatenate([bits[sample, column], np.full(pad, -1)]).astype(np.int32)
     sample = np.concatenate([sample, np.zeros(pad, np.int64)]).astype(np.int32)
-    word = np.concatenate([bits[sample[: sample.size - pad], column], np.full(pad, -1)])
-    return jnp.asarray(sample), jnp.asarray(word.astype(np.int32))
+    return jnp.asarray(sample), jnp.asarray(word)
 
 
 def _place_entries(bits: np.ndarray, given):

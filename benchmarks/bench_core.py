@@ -24,7 +24,8 @@ import jax
 import numpy as np
 
 import rljc_jax
-from rljc_jax import Percepts, RLJCConfig, Transitions, fit, reference
+from rljc_jax import Percepts, RLJCConfig, Transitions, fit
+from rljc_jax.testing import reference
 
 
 def synthetic(n: int, action_dim: int = 1, seed: int = 0) -> Transitions:

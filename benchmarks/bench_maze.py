@@ -19,8 +19,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rljc_jax.envs import _maze_reference as ref
-from rljc_jax.envs.ground_truth import _solve_fine, fine_reference
 from rljc_jax.envs.maze import (
     collect_random,
     paper_maze,
@@ -28,6 +26,8 @@ from rljc_jax.envs.maze import (
     rollout,
     sample_free_positions,
 )
+from rljc_jax.envs.maze.ground_truth import _solve_fine, fine_reference
+from rljc_jax.testing import maze_reference as ref
 
 
 def best_of(fn, repeats=3):

@@ -1,9 +1,10 @@
 """rljc-jax: Reinforcement Learning of Joint Classes (and RLVC) on flat-array trees, in JAX."""
 
-from .rljc import IterationStats, RLJCModel, fit, load
-from .rlvc import RLVCModel, fit_rlvc
+from .models import RLJCModel, RLVCModel, load
+from .rljc import fit
+from .rlvc import fit_rlvc
 from .tree import JointTree
-from .types import Percepts, RLJCConfig, Transitions
+from .types import IterationStats, Percepts, RLJCConfig, Transitions
 
 __all__ = [
     "Percepts",

@@ -114,7 +114,7 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
     """Validate on the host, then place the canonical arrays on the device.
 
     A field given as a ``jax.Array`` keeps its placement (e.g. the database sharded over
-    devices on the sample axis, DESIGN section 8): the kernels then run partitioned.
+    devices on the sample axis, ``docs/design.md`` §8): the kernels then run partitioned.
     """
     host = validate_transitions(data, discrete=discrete)
     bits = dedupe_bits(host.obs.bits)

@@ -8,7 +8,7 @@ The ``learn`` oracle of section 3.3 averages targets over the joint classes, so 
 where ``g`` indexes the *groups* of next percepts with identical compatible sets (computed once
 per tree). Terminal transitions are not bootstrapped. A sweep costs ``O(G * M + nnz)`` where
 ``nnz`` is the number of distinct (leaf, next group) pairs: the per-sample database is folded
-once per tree into per-leaf mean rewards and a sparse leaf-to-group weight list (DESIGN.md s.4).
+once per tree into per-leaf mean rewards and a sparse leaf-to-group weight list (``docs/design.md`` §4).
 
 Empty leaves (no interaction reaches them; never produced by :func:`rljc_jax.fit`, possible in
 hand-made trees) keep their starting value.
@@ -21,6 +21,8 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+
+from .fixed_point import iterate
 
 __all__ = ["FQIProblem", "build_problem", "fqi", "bootstrap_values", "residuals"]
 
@@ -95,17 +97,7 @@ def fqi(problem: FQIProblem, r0, gamma, tol, max_iter):
     norm, so it converges from any start; warm starts only save sweeps.
     """
 
-    def cond(state):
-        _, i, delta = state
-        return (i < max_iter) & (delta >= tol)
-
-    def body(state):
-        r, i, _ = state
-        new = _sweep(problem, r, gamma)
-        return new, i + 1, jnp.max(jnp.abs(new - r))
-
-    init = (r0.astype(jnp.float32), jnp.int32(0), jnp.float32(jnp.inf))
-    return jax.lax.while_loop(cond, body, init)
+    return iterate(lambda r: _sweep(problem, r, gamma), r0.astype(jnp.float32), tol, max_iter)
 
 
 @jax.jit
@@ -117,16 +109,18 @@ def residuals(r, leaf, next_group, group_leaves, reward, done, gamma):
 
 
 @jax.jit
-def group_by_compatible_set(rows):
+def group_by_compatible_set(rows, key=None):
     """Group percepts whose compatible-leaf lists (sorted rows ``int32[n, M]``) are identical.
 
     Returns ``(group int32[n], table int32[n, M], n_groups)``: ``table[g]`` is the list of group
     ``g`` (rows past ``n_groups`` are padding). Rows are ordered by two 32-bit hashes, then runs
     of identical rows are found by exact comparison of neighbours, so the grouping is exact
     whatever the hashes do (a collision can only split a group in two, never merge two).
+    ``key`` (default ``key(0)``) draws the hash weights; group ids depend on it, the groups do not.
     """
     n, m = rows.shape
-    w = jax.random.bits(jax.random.key(0), (2, m), jnp.uint32) | jnp.uint32(1)
+    key = jax.random.key(0) if key is None else key
+    w = jax.random.bits(key, (2, m), jnp.uint32) | jnp.uint32(1)
     u = rows.astype(jnp.uint32)
     h1 = jnp.sum(u * w[0][None, :], axis=1, dtype=jnp.uint32)
     h2 = jnp.sum((u + jnp.uint32(0x9E3779B9)) * w[1][None, :], axis=1, dtype=jnp.uint32)

@@ -36,7 +36,16 @@ from jax.scipy.special import betainc
 
 from .tree import ACTION, BIT, LEAF, REAL
 
-__all__ = ["SplitChoice", "segment_stats", "choose_splits", "bit_entries", "t_test_pvalue"]
+__all__ = [
+    "SplitChoice",
+    "segment_stats",
+    "choose_splits",
+    "chunk_for",
+    "max_chunk",
+    "bit_entries",
+    "t_test_pvalue",
+    "accept_splits",
+]
 
 
 @jax.tree_util.register_dataclass
@@ -176,6 +185,81 @@ def t_test_pvalue(n_true, n_false, mean_diff, within_ss):
     return jnp.where(df > 0, p, 1.0)
 
 
+SPLIT_CHUNK = 128  # fewest aliased segments whose BIT candidates are scored per pass
+MAX_SPLIT_CHUNK = 4096  # most aliased segments per pass ((segment, word) accumulators)
+ACCUMULATOR_BUDGET = 1 << 24  # (segment, word) cells per pass: 128 MiB of float32 pairs
+
+
+def max_chunk(vocab_size: int) -> int:
+    """Aliased segments per BIT pass: at most ``MAX_SPLIT_CHUNK`` and the accumulator budget (a
+    power of two, at least ``SPLIT_CHUNK``); the flat ``segment * vocab + word`` index stays in
+    int32."""
+    cap = MAX_SPLIT_CHUNK
+    while cap > SPLIT_CHUNK and (cap + 1) * max(vocab_size, 1) > ACCUMULATOR_BUDGET:
+        cap //= 2
+    if (cap + 1) * max(vocab_size, 1) >= 2**31:
+        raise ValueError(f"vocabulary of {vocab_size} words is too large for the split search")
+    return cap
+
+
+def chunk_for(n_aliased: int, vocab_size: int, num_segments: int) -> int:
+    """The static pass size for ``n_aliased`` aliased segments: a power of two from
+    ``SPLIT_CHUNK`` (few compilations per fit), within :func:`max_chunk` and ``num_segments``."""
+    want = max(SPLIT_CHUNK, 1 << (max(int(n_aliased), 1) - 1).bit_length())
+    return max(1, min(want, max_chunk(vocab_size), num_segments))
+
+
+def _packed_bit_candidates(
+    centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk
+):
+    """Best BIT candidate of every aliased segment, ``chunk`` aliased segments per pass.
+
+    The aliased segments are ranked in id order; pass ``c`` packs those of rank ``[c * chunk,
+    (c + 1) * chunk)`` into slots ``0..chunk-1`` (every other sample goes to the ignored slot
+    ``chunk``), so the ``(slot, word)`` accumulators cost ``O(chunk * vocabulary)`` whatever the
+    number of segments. Passes run in a ``lax.while_loop`` until every aliased segment is done.
+    Returns ``(score, word, n_true, sum_true, n_valid)``, all ``[num_segments]``.
+    """
+    e_sample, e_word = entries
+    num_segments = count.shape[0]
+    rank = jnp.cumsum(aliased.astype(jnp.int32)) - 1
+    n_aliased = jnp.sum(aliased.astype(jnp.int32))
+    # ids[j]: the segment of rank j (num_segments past the last one), padded for the last pass
+    ids = jnp.full((num_segments + chunk,), num_segments, jnp.int32)
+    ids = ids.at[jnp.where(aliased, rank, num_segments + chunk)].set(
+        jnp.arange(num_segments, dtype=jnp.int32), mode="drop"
+    )
+    pad = lambda x, v: jnp.concatenate([x, jnp.full((1,), v, x.dtype)])  # noqa: E731
+    count_x, sum_x, aliased_x = pad(count, 0.0), pad(seg_sum, 0.0), pad(aliased, False)
+    init = (
+        jnp.full((num_segments,), -jnp.inf, jnp.float32),
+        jnp.zeros((num_segments,), jnp.int32),
+        jnp.zeros((num_segments,), jnp.float32),
+        jnp.zeros((num_segments,), jnp.float32),
+        jnp.zeros((num_segments,), jnp.int32),
+    )
+
+    def one_pass(state):
+        c, acc = state
+        seg_ids = jax.lax.dynamic_slice(ids, (c * chunk,), (chunk,))  # [chunk]
+        slot = jnp.full((num_segments + 1,), chunk, jnp.int32)
+        slot = slot.at[seg_ids].set(jnp.arange(chunk, dtype=jnp.int32))[:num_segments]
+        slot_ids = jnp.concatenate([seg_ids, jnp.full((1,), num_segments, jnp.int32)])
+        out = _bit_candidates(
+            centred, slot[segment], e_sample, e_word, count_x[slot_ids], sum_x[slot_ids],
+            aliased_x[slot_ids], chunk + 1, vocab_size, min_leaf,
+        )  # fmt: skip
+        acc = tuple(
+            a.at[seg_ids].set(o[:chunk], mode="drop") for a, o in zip(acc, out, strict=True)
+        )
+        return c + 1, acc
+
+    _, acc = jax.lax.while_loop(
+        lambda state: state[0] * chunk < n_aliased, one_pass, (jnp.int32(0), init)
+    )
+    return acc
+
+
 @partial(
     jax.jit,
     static_argnames=(
@@ -184,7 +268,7 @@ def t_test_pvalue(n_true, n_false, mean_diff, within_ss):
         "percept_splits",
         "action_splits",
         "bonferroni",
-        "with_test",
+        "chunk",
     ),
 )
 def choose_splits(
@@ -202,10 +286,13 @@ def choose_splits(
     percept_splits: bool = True,
     action_splits: bool = True,
     bonferroni: bool = True,
-    with_test: bool = True,
     entries=None,
+    chunk: int | None = None,
 ) -> SplitChoice:
-    """Score every candidate feature of every aliased segment and pick the best (Eq. 19).
+    """The split search of one outer iteration, residuals to chosen splits (Eq. 19, s. 3.4).
+
+    Scores every candidate feature of every aliased segment, keeps the best one per segment and
+    runs the (Bonferroni-corrected) t-test on it: one jitted call, nothing leaves the device.
 
     Args:
       residual: float32[n] Bellman residuals (Eqs. 8, 17).
@@ -215,6 +302,9 @@ def choose_splits(
       entries: optional ``(entry_sample int32[E], entry_word int32[E])``, the present words as
         a sparse list (what :func:`bit_entries` makes of ``bits``, without the padding); given,
         it replaces ``bits`` for the scoring (``bits`` then only says that words exist).
+      chunk: aliased segments whose BIT candidates are scored per pass (static; default all
+        segments at once; :func:`chunk_for` picks one from the number of aliased segments).
+        The result does not depend on it.
     """
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, sse = segment_stats(residual, segment, num_segments)
@@ -224,10 +314,10 @@ def choose_splits(
     scores, kinds, indices, thresholds, n_trues, sum_trues = [], [], [], [], [], []
     n_cand = jnp.zeros((num_segments,), jnp.int32)
     if percept_splits and bits is not None and bits.shape[1] and vocab_size > 0:
-        e_sample, e_word = bit_entries(bits) if entries is None else entries
-        s, w, nt, st, nv = _bit_candidates(
-            centred, segment, e_sample, e_word, count, seg_sum, aliased, num_segments,
-            vocab_size, min_leaf,
+        entries = bit_entries(bits) if entries is None else entries
+        s, w, nt, st, nv = _packed_bit_candidates(
+            centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
+            num_segments if chunk is None else min(chunk, num_segments),
         )  # fmt: skip
         scores.append(s)
         kinds.append(jnp.full_like(w, BIT))
@@ -242,7 +332,7 @@ def choose_splits(
         columns += [(REAL, i, real[:, i]) for i in range(real.shape[1])]
     if action_splits and action is not None:
         columns += [(ACTION, i, action[:, i]) for i in range(action.shape[1])]
-    if columns:
+    if columns:  # every segment at once: the sorts cost O(n log n), no per-segment state
         xs = jnp.stack([c for _, _, c in columns], axis=1)  # float32[n, c]
         s, t, nt, st, nv = jax.vmap(
             _threshold_candidates,
@@ -259,25 +349,13 @@ def choose_splits(
         n_cand = n_cand + nv.sum(axis=1)
 
     if not scores:  # nothing can be split
-        zeros = jnp.zeros((num_segments,), jnp.float32)
-        return SplitChoice(
-            count,
-            variance,
-            aliased,
-            jnp.zeros_like(aliased),
-            jnp.full((num_segments,), LEAF, jnp.int32),
-            jnp.zeros((num_segments,), jnp.int32),
-            zeros,
-            zeros,
-            jnp.ones_like(zeros),
-            n_cand,
-            zeros,
-            zeros,
-            zeros,
-        )
+        zero_f = jnp.zeros((num_segments,), jnp.float32)
+        zero_i = jnp.zeros((num_segments,), jnp.int32)
+        scores, kinds, indices = [jnp.full_like(zero_f, -jnp.inf)], [zero_i], [zero_i]
+        thresholds, n_trues, sum_trues = [zero_f], [zero_f], [zero_f]
 
     score_m = jnp.stack(scores, axis=1)
-    pick = jnp.argmax(score_m, axis=1)
+    pick = jnp.argmax(score_m, axis=1)  # ties: BIT, then REAL, then ACTION; lower index
 
     def take(cols):
         return jnp.take_along_axis(jnp.stack(cols, axis=1), pick[:, None], axis=1)[:, 0]
@@ -291,12 +369,7 @@ def choose_splits(
         n_false, 1.0
     )
     within = jnp.maximum(sse - score, 0.0)
-    if with_test:
-        p, accept = accept_splits(
-            has, n_true, n_false, mean_diff, within, n_cand, alpha, bonferroni
-        )
-    else:  # the caller runs accept_splits itself (on a fixed shape: one compilation)
-        p, accept = jnp.ones_like(score), has
+    p, accept = accept_splits(has, n_true, n_false, mean_diff, within, n_cand, alpha, bonferroni)
     return SplitChoice(
         count=count,
         variance=variance,

@@ -14,19 +14,26 @@ JAX pytrees, so they pass through ``jit`` and ``vmap`` unchanged.
 Fields may be NumPy or JAX arrays. ``fit`` and ``fit_rlvc`` validate a host copy, then place the
 canonical arrays where a ``jax.Array`` field already was: a database sharded over devices on the
 sample axis (``jax.device_put(x, NamedSharding(mesh, PartitionSpec('data')))``) is fitted with
-partitioned kernels (DESIGN section 8, ``tests/test_sharding.py``).
+partitioned kernels (``docs/design.md`` §8, ``tests/test_sharding.py``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import jax
 import numpy as np
 
-__all__ = ["Percepts", "Transitions", "RLJCConfig", "validate_percepts", "validate_transitions"]
+__all__ = [
+    "Percepts",
+    "Transitions",
+    "RLJCConfig",
+    "IterationStats",
+    "validate_percepts",
+    "validate_transitions",
+]
 
 
 @jax.tree_util.register_dataclass
@@ -93,7 +100,9 @@ class RLJCConfig:
     fqi_max_iter: int = 2000
     """Maximum number of Fitted Q Iteration sweeps per outer iteration."""
     seed: int = 0
-    """Seed; the fit is deterministic given the seed and the data."""
+    """Seed of every random choice of a fit. A single tree makes one: the hash weights of the
+    compatible-set grouping (the groups are exact whatever they are; only the order of FQI's
+    float sums follows them). ``fit`` is deterministic given the data and the seed."""
     percept_splits: bool = True
     """Allow tests on perceptual features (BIT and REAL)."""
     action_splits: bool = True
@@ -135,6 +144,23 @@ class RLJCConfig:
 
     def replace(self, **changes) -> RLJCConfig:
         return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class IterationStats:
+    """What one outer iteration did (one entry of a model's ``history``)."""
+
+    iteration: int
+    n_leaves: int  # classes of J_k (joint classes for RLJC, perceptual classes for RLVC)
+    n_aliased: int  # classes with residual variance above tau (RLVC: for some action)
+    splits_percept: int  # splits made on BIT / REAL features
+    splits_action: int  # splits made on ACTION features
+    fqi_iterations: int
+    fqi_delta: float  # last max |r_{i+1} - r_i|
+    residual_variance: float  # pooled within-segment variance of the residuals
+    n_groups: int  # distinct compatible sets among the next percepts
+    seconds: float
+    stage_seconds: dict = field(default_factory=dict)  # evaluate, split, grow, assign
 
 
 def _as_array(x, name: str, kind: str, ndim: int) -> np.ndarray:

@@ -223,7 +223,8 @@ def test_entry_lists_keep_their_length_within_a_fill_quarter():
 
 
 def test_split_chunk_respects_the_accumulator_budget():
-    from rljc_jax.rljc import ACCUMULATOR_BUDGET, MAX_SPLIT_CHUNK, SPLIT_CHUNK, _max_chunk
+    from rljc_jax.splits import ACCUMULATOR_BUDGET, MAX_SPLIT_CHUNK, SPLIT_CHUNK
+    from rljc_jax.splits import max_chunk as _max_chunk
 
     assert _max_chunk(2266) == MAX_SPLIT_CHUNK  # the maze's vocabulary
     for v in (10_000, 100_000):

@@ -7,18 +7,19 @@ import json
 import numpy as np
 import pytest
 
-from experiments import data_scaling as D
-from experiments.config import TrainConfig
+from rljc_jax import RLJCConfig
+from rljc_jax.experiments import data_scaling as D
+from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.tree import REAL
 
-TINY = TrainConfig(max_iterations=6, n_eval_starts=30, horizon=30, reference_grid=30,
-                   value_grid=12)  # fmt: skip
+TINY = TrainConfig(n_eval_starts=30, horizon=30, reference_grid=30, value_grid=12,
+                   rljc=RLJCConfig(max_iterations=6))  # fmt: skip
 
 
 def test_both_percepts_see_the_same_interactions(tmp_path, monkeypatch):
     monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
-    from experiments import train as T
     from rljc_jax.envs import get_maze
+    from rljc_jax.experiments import train as T
 
     params = get_maze("paper")
     _, _, sense = T.build_sensor(TINY)
@@ -55,7 +56,7 @@ def test_sweep_writes_results_and_resumes(tmp_path, monkeypatch):
     assert [(r.percepts, r.n) for r in more] == [("visual", 800), ("position", 800),
                                                  ("position", 600)]  # fmt: skip
     # other settings: refused, the file is kept
-    other = TrainConfig(**{**D.asdict(TINY), "window": 160})
+    other = TINY.replace(window=160)
     with pytest.raises(ValueError, match="other settings"):
         D.run([800], seeds=[0], out=out, base=other, resume=True)
     assert len(json.loads((out / "results.json").read_text())["runs"]) == 3
@@ -63,8 +64,8 @@ def test_sweep_writes_results_and_resumes(tmp_path, monkeypatch):
 
 def test_position_percepts_are_split_by_real_tests():
     import rljc_jax as rj
-    from experiments import train as T
     from rljc_jax.envs import get_maze
+    from rljc_jax.experiments import train as T
 
     params = get_maze("paper")
     _, _, sense = T.build_sensor(TINY)

@@ -7,9 +7,9 @@ import math
 import jax.numpy as jnp
 import pytest
 
-from rljc_jax.envs.ground_truth import fine_reference
 from rljc_jax.envs.maze import paper_maze, random_policy
-from rljc_jax.evaluate import EvalResult, baselines, evaluate
+from rljc_jax.envs.maze.evaluate import EvalResult, baselines, evaluate
+from rljc_jax.envs.maze.ground_truth import fine_reference
 
 
 def east(positions):

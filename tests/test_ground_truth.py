@@ -7,12 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rljc_jax.envs.ground_truth import (
+from rljc_jax.envs.maze import make_maze, paper_maze, rollout, sample_free_positions
+from rljc_jax.envs.maze.ground_truth import (
     fine_reference,
     grid_centres,
     grid_value_iteration,
 )
-from rljc_jax.envs.maze import make_maze, paper_maze, rollout, sample_free_positions
 
 G = 0.9
 

@@ -9,7 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rljc_jax.envs import _maze_reference as ref
 from rljc_jax.envs import maze
 from rljc_jax.envs.maze import (
     EXIT_REWARD,
@@ -30,6 +29,7 @@ from rljc_jax.envs.maze import (
     step,
     step_batch,
 )
+from rljc_jax.testing import maze_reference as ref
 
 resolve_jit = jax.jit(resolve_move)
 step_jit = jax.jit(step)

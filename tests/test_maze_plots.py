@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from rljc_jax.envs.maze import paper_maze  # noqa: E402
-from rljc_jax.plots import draw_maze, plot_policy, plot_trajectories, plot_value_map  # noqa: E402
+from rljc_jax.envs.maze.plots import draw_maze, plot_policy, plot_trajectories, plot_value_map  # noqa: E402
 
 
 def test_plots_draw_and_return_axis():

@@ -1,4 +1,4 @@
-"""The JAX kernels against the NumPy oracle (rljc_jax.reference) on random small cases."""
+"""The JAX kernels against the NumPy oracle (rljc_jax.testing.reference) on random small cases."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -6,10 +6,13 @@ from helpers import A, random_data, random_percepts, random_tree
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rljc_jax import RLJCConfig, reference
+from rljc_jax import RLJCConfig
 from rljc_jax._prep import prepare
-from rljc_jax.rljc import _Assignment, _evaluate_tree, compatible_groups
+from rljc_jax.fqi import group_by_compatible_set
+from rljc_jax.learner import Assignment, full_compatible
+from rljc_jax.rljc import RLJCLearner
 from rljc_jax.splits import choose_splits
+from rljc_jax.testing import reference
 from rljc_jax.tree import ACTION, BIT, LEAF, REAL, assign_leaves, decision_path
 
 seeds = st.integers(0, 2**31 - 1)
@@ -46,9 +49,9 @@ def test_compatible_sets_match_depth_first_search(seed, n_splits):
     rng = np.random.default_rng(seed)
     tree = random_tree(rng, n_splits)
     p = random_percepts(rng)
-    group, table, n_groups, m = compatible_groups(
-        tree, jnp.asarray(p.bits), jnp.asarray(p.real), max_compat=2
-    )
+    rows = full_compatible(tree, jnp.asarray(p.bits), jnp.asarray(p.real), max_compat=2)
+    group, table, n_groups = group_by_compatible_set(rows)
+    n_groups, m = int(n_groups), rows.shape[1]
     want = reference.compatible_leaves(tree, p.bits, p.real)
     table = np.asarray(table)
     got = [sorted(x for x in table[g] if x < tree.leaf_capacity) for g in np.asarray(group)]
@@ -60,8 +63,8 @@ def test_compatible_sets_match_depth_first_search(seed, n_splits):
 def _fit_pieces(tree, data, config):
     prep, _ = prepare(data)
     r0 = np.zeros(tree.leaf_capacity, np.float32)
-    out, _ = _evaluate_tree(prep, tree, jnp.asarray(r0), config, _Assignment.compute(prep, tree))
-    return prep, out
+    learner = RLJCLearner(prep, config, tree, tree.full_low, tree.full_high)
+    return prep, learner.evaluate(r0)
 
 
 @SETTINGS
@@ -73,13 +76,13 @@ def test_fqi_fixed_point_and_residuals(seed, n_splits, gamma):
     config = RLJCConfig(gamma=gamma, fqi_tol=1e-7, fqi_max_iter=5000)
     _, out = _fit_pieces(tree, data, config)
     r_ref, _ = reference.fqi(tree, data, gamma, 1e-9, 10000)
-    np.testing.assert_allclose(np.asarray(out.r)[: tree.n_leaves], r_ref, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(out.values)[: tree.n_leaves], r_ref, atol=2e-5)
     np.testing.assert_array_equal(
-        np.asarray(out.leaf),
+        np.asarray(out.segment),
         reference.assign_leaves(tree, data.obs.bits, data.obs.real, data.action),
     )
     res_ref = reference.residuals(tree, data, r_ref, gamma)
-    np.testing.assert_allclose(np.asarray(out.res), res_ref, atol=5e-5)
+    np.testing.assert_allclose(np.asarray(out.residual), res_ref, atol=5e-5)
 
 
 def _partition_score(res, mask):
@@ -236,7 +239,7 @@ def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new):
     tree = random_tree(rng, n_splits)
     data = random_data(rng)
     prep, _ = prepare(data)
-    state = _Assignment.compute(prep, tree)
+    state = Assignment.compute(prep, tree, prep.action, width=32)
     split_node = np.full(tree.leaf_capacity, -1, np.int32)
     new_leaf = np.zeros(tree.leaf_capacity, np.int32)
     for leaf in rng.choice(tree.n_leaves, size=min(n_new, tree.n_leaves), replace=False):
@@ -245,8 +248,8 @@ def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new):
         index = int(rng.integers(12)) if kind == BIT else int(rng.integers(2))
         _, new = tree.split(int(leaf), kind, index, float(rng.uniform(0.1, 0.9)))
         split_node[leaf], new_leaf[leaf] = node, new
-    got = state.refine(prep, tree, split_node, new_leaf)
-    want = _Assignment.compute(prep, tree)
+    got = state.refine(prep, tree, prep.action, split_node, new_leaf)
+    want = Assignment.compute(prep, tree, prep.action, width=32)
     np.testing.assert_array_equal(np.asarray(got.leaf), np.asarray(want.leaf))
     cap = tree.leaf_capacity
     got_sets = [sorted(x for x in row if x < cap) for row in np.asarray(got.rows)]

@@ -6,9 +6,9 @@ import itertools
 import numpy as np
 import pytest
 
-import rljc_jax.rlvc as rlvc_mod
 from rljc_jax import Percepts, RLJCConfig, Transitions, _prep, fit_rlvc
-from rljc_jax.rlvc import _decide, rlvc_fqi
+from rljc_jax.learner import initial_capacity
+from rljc_jax.rlvc import rlvc_fqi
 from rljc_jax.splits import choose_splits
 from rljc_jax.tree import JointTree, assign_leaves
 
@@ -95,6 +95,21 @@ def _reference(data, n_actions, config, capacity):
             return tree, r, np.asarray(count), k + 1
 
 
+def _decide(choice, n_leaves, n_actions, room):
+    """Per class: the accepted (class, action) segment with the largest score; the ``room``
+    best classes when room limits them (ties: lower class id)."""
+    size = n_leaves * n_actions
+    accept = np.asarray(choice.accept)[:size].reshape(n_leaves, n_actions)
+    score = np.where(accept, np.asarray(choice.score)[:size].reshape(n_leaves, n_actions), -np.inf)
+    best = [(score[l].max(), l, int(np.argmax(score[l]))) for l in range(n_leaves)]
+    best = [b for b in best if np.isfinite(b[0])]
+    best = sorted(sorted(best, key=lambda b: (-b[0], b[1]))[:room], key=lambda b: b[1])
+    kind, index = np.asarray(choice.kind), np.asarray(choice.index)
+    threshold = np.asarray(choice.threshold)
+    cells = [(l, l * n_actions + a) for _, l, a in best]
+    return [(l, int(kind[s]), int(index[s]), float(threshold[s])) for l, s in cells]
+
+
 def _value_iteration(leaf, action, next_leaf, reward, done, n_leaves, n_actions, gamma):
     """Q table by value iteration on the (class, action) cells, float64; NaN where no data."""
     cell = leaf * n_actions + action
@@ -122,13 +137,11 @@ def _value_iteration(leaf, action, next_leaf, reward, done, n_leaves, n_actions,
         (None, 3),  # room for 2 splits: best scores first
     ],
 )
-def test_incremental_rlvc_equals_recomputation(monkeypatch, capacity, max_leaves):
+def test_incremental_rlvc_equals_recomputation(capacity, max_leaves):
     data = _data()
     config = RLJCConfig(gamma=0.5, min_leaf_size=5, max_iterations=20, max_leaves=max_leaves)
-    if capacity is not None:
-        monkeypatch.setattr(rlvc_mod, "_initial_capacity", lambda n, config: capacity)
-    model = fit_rlvc(data, M, config)
-    start = rlvc_mod._initial_capacity(len(data.reward), config)
+    model = fit_rlvc(data, M, config, capacity=capacity)
+    start = capacity or initial_capacity(len(data.reward), config)
     tree, r, count, iterations = _reference(data, M, config, start)
 
     assert model.n_leaves > 3 or max_leaves == 3

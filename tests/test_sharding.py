@@ -1,4 +1,4 @@
-"""Scale-out (DESIGN section 8): a fit with the database sharded over 2 devices equals the
+"""Scale-out (docs/design.md §8): a fit with the database sharded over 2 devices equals the
 single-device fit.
 
 The fit runs in a subprocess with ``XLA_FLAGS=--xla_force_host_platform_device_count=2`` (the

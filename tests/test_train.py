@@ -38,7 +38,7 @@ STAGES = ["tapestry_sift", "collection", "learning", "evaluation", "rlvc", "figu
 def _train(out: Path, *extra: str, env_extra: dict | None = None) -> subprocess.CompletedProcess:
     env = dict(os.environ, **(env_extra or {}))
     env.setdefault("RLJC_CACHE_DIR", str(out.parent / "cache"))
-    cmd = [sys.executable, "-m", "experiments.train", *TINY, "--out", str(out), *extra]
+    cmd = [sys.executable, "-m", "rljc_jax.cli", "train", *TINY, "--out", str(out), *extra]
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 
 
@@ -134,29 +134,30 @@ def test_resume_refuses_other_settings(full_run):
 
 def test_cli_help_and_validation():
     proc = subprocess.run(
-        [sys.executable, "-c", "from experiments.train import main; main(['train', '--help'])"],
+        [sys.executable, "experiments/train.py", "--help"],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert proc.returncode == 0 and "--n-interactions" in proc.stdout and "--resume" in proc.stdout
-    from experiments.config import TrainConfig
+    from rljc_jax.experiments.config import TrainConfig
 
     with pytest.raises(ValueError, match="n_interactions"):
         TrainConfig(n_interactions=0)
     with pytest.raises(ValueError, match="maze"):
         TrainConfig(maze="nowhere")
     with pytest.raises(ValueError, match="alpha"):
-        TrainConfig(alpha=2.0)
+        TrainConfig().replace(alpha=2.0)
+    assert TrainConfig(seed=3).rljc.seed == 3  # one seed per run
     with pytest.raises(ValueError, match="reference_grid must be >= 2"):
         TrainConfig(reference_grid=1)
 
 
 def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):
-    from experiments.config import TrainConfig
-    from experiments.train import STATE, check_resume_settings
+    from rljc_jax.experiments.config import TrainConfig
+    from rljc_jax.experiments.train import STATE, check_resume_settings
 
     saved = TrainConfig().result_fields()
     saved.pop("bonferroni")  # written before the option existed
     (tmp_path / STATE).write_text(json.dumps({"config": saved}))
     check_resume_settings(TrainConfig(), tmp_path)  # the default: same run
     with pytest.raises(SystemExit, match="bonferroni"):
-        check_resume_settings(TrainConfig(bonferroni=False), tmp_path)
+        check_resume_settings(TrainConfig().replace(bonferroni=False), tmp_path)

@@ -1,9 +1,6 @@
-"""Maze environment (paper section 4), its ground truth, and layouts.
+"""Environments. ``maze``: the paper's visual navigation task (section 4), re-exported here."""
 
-Depends on nothing else in ``rljc_jax``.
-"""
-
-from rljc_jax.envs.maze import (
+from .maze import (
     EXIT_REWARD,
     GAMMA,
     MAZES,
@@ -11,6 +8,7 @@ from rljc_jax.envs.maze import (
     MazeParams,
     RandomTransitions,
     RolloutResult,
+    collect_discrete,
     collect_random,
     get_maze,
     hard_maze,
@@ -38,6 +36,7 @@ __all__ = [
     "MazeParams",
     "RandomTransitions",
     "RolloutResult",
+    "collect_discrete",
     "collect_random",
     "get_maze",
     "hard_maze",

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import cv2
 import numpy as np
 
 from rljc_jax.cache import cache_dir
+from rljc_jax.io import write_npz
 from rljc_jax.types import Percepts
 
 __all__ = [
@@ -261,12 +261,9 @@ def build_vocabulary(
         raise ValueError("build_vocabulary: SIFT found no keypoint in the tapestry")
     vocab = _vocabulary_from_features(xy, desc, epsilon, tapestry.shape)
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-        np.savez(tmp, key=key, descriptors=vocab.descriptors, epsilon=vocab.epsilon,
-                 keypoint_xy=vocab.keypoint_xy, keypoint_ids=vocab.keypoint_ids,
-                 image_shape=np.array(vocab.image_shape))  # fmt: skip
-        os.replace(tmp, path)
+        write_npz(path, key=key, descriptors=vocab.descriptors, epsilon=vocab.epsilon,
+                  keypoint_xy=vocab.keypoint_xy, keypoint_ids=vocab.keypoint_ids,
+                  image_shape=np.array(vocab.image_shape))  # fmt: skip
     return vocab
 
 

@@ -8,7 +8,7 @@ reports:
 - ``success_rate``: fraction of episodes that entered an exit within ``horizon`` moves;
 - ``mean_steps``: mean number of moves to the exit, over successful episodes (NaN if none);
 - ``score = (J - J_random) / (J_reference - J_random)``: 0 for uniformly random headings, 1 for
-  the fine reference policy (``rljc_jax.envs.ground_truth.fine_reference``), on the same starts.
+  the fine reference policy (``ground_truth.fine_reference``), on the same starts.
 
 The random and reference numbers are cached in memory per (maze, seed, n_starts, horizon, gamma,
 reference settings), so repeated calls only roll out the policy under test.
@@ -29,8 +29,7 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
-from rljc_jax.envs.ground_truth import _params_key, fine_reference
-from rljc_jax.envs.maze import (
+from .dynamics import (
     GAMMA,
     MazeParams,
     paper_maze,
@@ -38,6 +37,7 @@ from rljc_jax.envs.maze import (
     rollout,
     sample_free_positions,
 )
+from .ground_truth import _params_key, fine_reference
 
 __all__ = ["ReferenceSettings", "EpisodeStats", "EvalResult", "evaluate", "baselines"]
 

@@ -15,8 +15,8 @@ import warnings
 import numpy as np
 from scipy import stats
 
-from .tree import ACTION, BIT, LEAF, REAL, JointTree
-from .types import RLJCConfig, Transitions, validate_transitions
+from ..tree import ACTION, BIT, LEAF, REAL, JointTree
+from ..types import RLJCConfig, Transitions, validate_transitions
 
 __all__ = [
     "test",

@@ -2,7 +2,7 @@
 
 Every function draws on a given axis and returns it (no ``plt.show``; safe under the Agg
 backend). Coordinates are maze coordinates ``(x, y)`` in ``[0, 1]^2`` with ``y`` up; value grids
-are indexed ``[iy, ix]`` with ``iy`` upwards (as in ``rljc_jax.envs.ground_truth``). To draw on
+are indexed ``[iy, ix]`` with ``iy`` upwards (as in ``rljc_jax.envs.maze.ground_truth``). To draw on
 the tapestry image instead, map ``(x, y)`` to pixel ``(col, row) = (x * 1280, (1 - y) * 1280)``.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rljc_jax.envs.maze import MazeParams
+from .dynamics import MazeParams
 
 __all__ = ["draw_maze", "plot_value_map", "plot_policy", "plot_trajectories"]
 

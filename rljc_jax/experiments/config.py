@@ -1,13 +1,18 @@
 """Typed configuration of ``rljc train`` and the argparse CLI derived from it.
 
-Every field of :class:`TrainConfig` becomes one ``--option`` (underscores as dashes) whose help
-is the field's ``help`` metadata; booleans become ``--flag / --no-flag``.
+:class:`TrainConfig` holds the run's settings and, in ``rljc``, the engine's
+:class:`~rljc_jax.RLJCConfig`. Every field of both becomes one ``--option`` (underscores as
+dashes; the engine's ``seed`` is the run's ``--seed``) whose help is the field's documentation;
+booleans become ``--flag / --no-flag``.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
+import inspect
+import textwrap
 import typing
 from dataclasses import dataclass, field
 
@@ -31,13 +36,6 @@ class TrainConfig:
     tapestry_seed: int = _opt(0, "seed of the procedural COIL-like tapestry")
     window: int = _opt(192, "side of the sensor's square window, in tapestry pixels")
     epsilon: float | None = _opt(None, "epsilon of the visual vocabulary (Eq. 11); default 200")
-    gamma: float = _opt(0.9, "discount factor")
-    tau: float = _opt(1e-6, "residual variance above which a class is aliased")
-    alpha: float = _opt(0.05, "significance of the (Bonferroni-corrected) t-test of a split")
-    bonferroni: bool = _opt(True, "Bonferroni-correct the t-test for the candidates of a class")
-    min_leaf_size: int = _opt(10, "minimum interactions on each side of a split")
-    max_iterations: int = _opt(200, "maximum outer iterations k")
-    max_leaves: int = _opt(4096, "maximum joint classes")
     out: str = _opt("out/train", "output folder")
     resume: bool = _opt(False, "continue the interrupted run in the output folder")
     n_eval_starts: int = _opt(1000, "start positions of the closed-loop evaluation")
@@ -48,42 +46,53 @@ class TrainConfig:
     compile_cache: bool = _opt(
         True, "keep compiled XLA kernels in $RLJC_CACHE_DIR/xla (later runs skip compilation)"
     )
+    rljc: RLJCConfig = field(default_factory=RLJCConfig, metadata={"help": "engine settings"})
+    """The engine's hyper-parameters (its ``seed`` is replaced by the run's ``seed``)."""
 
     def __post_init__(self):
-        positive = ("n_interactions", "window", "max_leaves", "n_eval_starts", "horizon")
-        for name in positive + ("min_leaf_size",):
+        if not isinstance(self.rljc, RLJCConfig):
+            raise TypeError(f"TrainConfig.rljc must be an RLJCConfig, got {type(self.rljc)}")
+        if self.rljc.seed != self.seed:  # one seed per run: the engine's follows the run's
+            object.__setattr__(self, "rljc", self.rljc.replace(seed=self.seed))
+        positive = ("n_interactions", "window", "n_eval_starts", "horizon")
+        for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("reference_grid", "value_grid"):  # interpolation / correlation need 2
             if getattr(self, name) < 2:
                 raise ValueError(f"TrainConfig.{name} must be >= 2, got {getattr(self, name)}")
-        if self.max_iterations < 0:
-            raise ValueError(f"TrainConfig.max_iterations must be >= 0, got {self.max_iterations}")
         if self.maze not in MAZES:
             raise ValueError(f"TrainConfig.maze: unknown maze {self.maze!r}; known {sorted(MAZES)}")
         if self.epsilon is not None and self.epsilon <= 0:
             raise ValueError(f"TrainConfig.epsilon must be > 0, got {self.epsilon}")
-        self.rljc_config()  # validates gamma, tau, alpha, ... with RLJCConfig's messages
+
+    @property
+    def gamma(self) -> float:
+        return self.rljc.gamma
 
     def rljc_config(self) -> RLJCConfig:
         """The engine's hyper-parameters for this run."""
-        return RLJCConfig(
-            gamma=self.gamma,
-            tau=self.tau,
-            alpha=self.alpha,
-            min_leaf_size=self.min_leaf_size,
-            bonferroni=self.bonferroni,
-            max_iterations=self.max_iterations,
-            max_leaves=self.max_leaves,
-            seed=self.seed,
-        )
+        return self.rljc
+
+    def replace(self, **changes) -> TrainConfig:
+        """A copy with ``changes``; engine fields (``gamma=...``) go to ``rljc``."""
+        engine = {k: changes.pop(k) for k in list(changes) if k in ENGINE_FIELDS}
+        if engine:
+            changes["rljc"] = changes.get("rljc", self.rljc).replace(**engine)
+        return dataclasses.replace(self, **changes)
 
     def result_fields(self) -> dict:
-        """The fields that determine the results (a resumed run must match them)."""
-        d = dataclasses.asdict(self)
+        """The fields that determine the results (a resumed run must match them), flat: the
+        engine's fields beside the run's, as older checkpoints wrote them."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "rljc"}
+        d.update({k: v for k, v in dataclasses.asdict(self.rljc).items() if k != "seed"})
         for name in NON_RESULT_FIELDS:
             d.pop(name)
         return d
+
+    def flat(self) -> dict:
+        """Every setting as one flat dict (``metrics.json``)."""
+        return {**self.result_fields(), **{k: getattr(self, k) for k in NON_RESULT_FIELDS}}
 
 
 NON_RESULT_FIELDS = (
@@ -97,6 +106,21 @@ NON_RESULT_FIELDS = (
     "compile_cache",
 )
 """Fields that do not change the learnt RLJC model (a resumed run may change them)."""
+
+ENGINE_FIELDS = tuple(f.name for f in dataclasses.fields(RLJCConfig) if f.name != "seed")
+"""The engine's fields, as options of the CLI."""
+
+
+def _field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of a dataclass (its attribute docstrings)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for a, b in zip(body, body[1:], strict=False):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr):
+            if isinstance(b.value, ast.Constant) and isinstance(b.value.value, str):
+                docs[a.target.id] = " ".join(b.value.value.split())
+    return docs
 
 
 def _base_type(tp):
@@ -117,21 +141,32 @@ def build_parser(prog: str = "rljc train") -> argparse.ArgumentParser:
     return parser
 
 
+def _add(parser, flag, tp, default, help):
+    if tp is bool:
+        parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
+                            help=help)  # fmt: skip
+    else:
+        parser.add_argument(flag, type=tp, default=default, help=help)
+
+
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add one option per :class:`TrainConfig` field to ``parser``."""
+    """Add one option per :class:`TrainConfig` and engine (:class:`RLJCConfig`) field."""
     hints = typing.get_type_hints(TrainConfig)
     for f in dataclasses.fields(TrainConfig):
-        tp = _base_type(hints[f.name])
+        if f.name == "rljc":
+            continue
         flag = "--" + f.name.replace("_", "-")
-        if tp is bool:
-            parser.add_argument(
-                flag, action=argparse.BooleanOptionalAction, default=f.default,
-                help=f.metadata["help"],
-            )  # fmt: skip
-        else:
-            parser.add_argument(flag, type=tp, default=f.default, help=f.metadata["help"])
+        _add(parser, flag, _base_type(hints[f.name]), f.default, f.metadata["help"])
+    engine = parser.add_argument_group("engine (RLJCConfig)")
+    hints, docs, default = typing.get_type_hints(RLJCConfig), _field_docs(RLJCConfig), RLJCConfig()
+    for name in ENGINE_FIELDS:
+        flag = "--" + name.replace("_", "-")
+        _add(engine, flag, _base_type(hints[name]), getattr(default, name), docs.get(name, ""))
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`TrainConfig` of parsed arguments."""
-    return TrainConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)})
+    engine = RLJCConfig(seed=args.seed, **{k: getattr(args, k) for k in ENGINE_FIELDS})
+    run = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)
+           if f.name != "rljc"}  # fmt: skip
+    return TrainConfig(rljc=engine, **run)

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from rljc_jax.envs import MazeParams  # noqa: E402
-from rljc_jax.plots import draw_maze, plot_policy, plot_value_map  # noqa: E402
+from rljc_jax.envs.maze.plots import draw_maze, plot_policy, plot_value_map  # noqa: E402
 
 __all__ = ["save_policy", "save_values", "save_growth", "save_tapestry"]
 

@@ -1,7 +1,7 @@
 """The continuous, noisy maze of the paper's section 4, as a vectorized JAX simulator.
 
 Geometry and conventions (shared by the JAX code here and the NumPy oracle in
-``_maze_reference.py``):
+``rljc_jax.testing.maze_reference``):
 
 - The maze is the closed unit square ``[0, 1]^2``; a position is ``float32[2] = (x, y)`` with
   ``y`` pointing up. (The tapestry pixel of ``(x, y)`` is ``col = x * 1280, row = (1 - y) * 1280``.)
@@ -408,6 +408,22 @@ def collect_random(key, params: MazeParams, n: int) -> RandomTransitions:
     heading = jax.random.uniform(k_act, (n,), jnp.float32, 0.0, 360.0)
     next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, heading, params)
     return RandomTransitions(pos, heading[:, None], reward, next_pos, done)
+
+
+@functools.partial(jax.jit, static_argnames=("n", "headings"))
+def collect_discrete(key, params: MazeParams, n: int, headings: tuple[float, ...]):
+    """``n`` random transitions whose heading is drawn uniformly from ``headings`` (degrees):
+    the discrete-action version of the task (RLVC).
+
+    Returns ``(pos f32[n,2], action int32[n], reward f32[n], next_pos f32[n,2], done bool[n])``,
+    ``action`` the index of the heading in ``headings``.
+    """
+    k_pos, k_act, k_step = jax.random.split(key, 3)
+    pos = sample_free_positions(k_pos, params, n)
+    action = jax.random.randint(k_act, (n,), 0, len(headings), jnp.int32)
+    heading = jnp.asarray(headings, jnp.float32)[action]
+    next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, heading, params)
+    return pos, action, reward, next_pos, done
 
 
 # --------------------------------------------------------------------------------------------

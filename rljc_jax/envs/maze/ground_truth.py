@@ -37,7 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rljc_jax.envs.maze import EXIT_REWARD, GAMMA, MazeParams, resolve_move, segments_intersect
+from ...fixed_point import iterate
+from .dynamics import EXIT_REWARD, GAMMA, MazeParams, resolve_move, segments_intersect
 
 __all__ = [
     "GRID_HEADINGS",
@@ -109,17 +110,8 @@ def grid_value_iteration(
         q_sa = jnp.where(enters, jnp.float32(EXIT_REWARD), gamma * v[next_idx])
         return jnp.where(is_exit, 0.0, jnp.max(q_sa, axis=1)), q_sa
 
-    def cond(carry):
-        _, delta, it = carry
-        return (delta > tol) & (it < max_iters)
-
-    def body(carry):
-        v, _, it = carry
-        v_new, _ = backup(v)
-        return v_new, jnp.max(jnp.abs(v_new - v)), it + 1
-
     v0 = jnp.zeros((n * n,), jnp.float32)
-    v, _, it = jax.lax.while_loop(cond, body, (v0, jnp.float32(jnp.inf), jnp.int32(0)))
+    v, it, _ = iterate(lambda v: backup(v)[0], v0, tol, max_iters)
     _, q_sa = backup(v)
     policy = jnp.argmax(q_sa, axis=1).astype(jnp.int32)
     return GridValues(v.reshape(n, n), policy.reshape(n, n), is_exit.reshape(n, n), it)
@@ -219,17 +211,8 @@ def _solve_fine(params, grid, headings, samples, gamma, tol, max_iters, seed):
     def q_of(v):
         return r_mean + jnp.sum(_interp(v, corners, weights), axis=2)  # [K, P]
 
-    def cond(carry):
-        _, delta, it = carry
-        return (delta > tol) & (it < max_iters)
-
-    def body(carry):
-        v, _, it = carry
-        v_new = jnp.max(q_of(v), axis=0)
-        return v_new, jnp.max(jnp.abs(v_new - v)), it + 1
-
     v0 = jnp.zeros((g * g,), jnp.float32)
-    v, _, it = jax.lax.while_loop(cond, body, (v0, jnp.float32(jnp.inf), jnp.int32(0)))
+    v, it, _ = iterate(lambda v: jnp.max(q_of(v), axis=0), v0, tol, max_iters)
     return v, q_of(v).T, it
 
 
@@ -291,7 +274,7 @@ def fine_reference(
 
     Args:
       grid: ``G``, grid points per axis (cell centres). headings: ``K``. samples: ``S`` noise
-      samples per heading. tol: stop when ``max |V_new - V| <= tol``. seed: of the noise samples.
+      samples per heading. tol: stop when ``max |V_new - V| < tol``. seed: of the noise samples.
     """
     if grid < 2 or headings < 4 or samples < 1:
         raise ValueError("fine_reference needs grid >= 2, headings >= 4, samples >= 1")

@@ -1,1 +1,0 @@
-"""Experiments of the paper: ``train`` (section 4, the visual maze, RLJC beside RLVC)."""

@@ -1,0 +1,234 @@
+"""How many interactions does the visual maze need? RLJC's closed-loop quality against the size of
+the database, with the visual percepts and with an oracle percept that removes perceptual
+aliasing (the true position ``(x, y)`` as two real components, split by ``x < t`` tests).
+
+Both learners see the same random interactions (same positions, headings and outcomes); only
+the percept differs. Where the two curves coincide, the statistics of the splits (interactions
+per joint class, the t-test) limit the policy; where the position curve pulls away, percepts
+that fail to tell apart two places (the two sides of a glass wall) do.
+
+Every run is scored like ``rljc train`` (normalized score, success rate, value correlation
+against the fine reference). Results are appended to ``results.json`` (``{"settings": ...,
+"runs": [...]}``) after every run, so an interrupted sweep loses at most the run in progress, and
+``--resume`` skips the runs already there (and refuses a file made with other settings).
+``scaling.png`` plots score and success against the number of interactions.
+
+Usage::
+
+    python experiments/data_scaling.py --sizes 10000 40000 --percepts visual position \\
+        --seeds 0 --out out/data_scaling
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import rljc_jax as rj
+from rljc_jax.cache import enable_compilation_cache
+from rljc_jax.envs import get_maze
+from rljc_jax.envs.maze import collect_random
+from rljc_jax.envs.maze.ground_truth import fine_reference
+from rljc_jax.experiments import train as T
+from rljc_jax.experiments.config import TrainConfig
+from rljc_jax.io import write_json
+
+__all__ = ["PERCEPTS", "Result", "datasets", "run_one", "run", "plot", "main"]
+
+PROG = "rljc data-scaling"
+PERCEPTS = ("visual", "position")
+
+
+@dataclass
+class Result:
+    percepts: str
+    n: int
+    seed: int
+    joint_classes: int
+    percept_tests: int
+    action_tests: int
+    iterations: int
+    fit_seconds: float
+    normalized_score: float | None
+    success_rate: float | None
+    value_correlation: float | None
+
+
+def datasets(cfg: TrainConfig, params, sense, n: int, seed: int) -> dict[str, rj.Transitions]:
+    """The same ``n`` random interactions seen through the sensor and as positions."""
+    rt = collect_random(T.data_keys(seed)[0], params, n)  # the RLJC data of ``rljc train``
+    visual = T.sensed_transitions(sense, rt.pos, rt.action, rt.reward, rt.next_pos, rt.done)
+    position = rj.Transitions(
+        obs=rj.Percepts(real=np.asarray(rt.pos)),
+        action=visual.action,
+        reward=visual.reward,
+        next_obs=rj.Percepts(real=np.asarray(rt.next_pos)),
+        done=visual.done,
+    )
+    return {"visual": visual, "position": position}
+
+
+def _closed_loop(model, percepts: str, sense):
+    policy_fn, value_fn = model.policy_fn(), model.value_fn()
+    if percepts == "visual":
+        return T.closed_loop(policy_fn, sense, T.rljc_heading), (
+            lambda pos, g: T.learnt_values(value_fn, sense, pos, g)
+        )
+    policy = jax.jit(lambda pos: policy_fn(None, pos)[:, 0])
+    values = jax.jit(value_fn)
+    return policy, (lambda pos, g: np.asarray(values(None, pos)).reshape(g, g))
+
+
+def run_one(cfg: TrainConfig, data: rj.Transitions, percepts: str, sense, params) -> Result:
+    """Fit one database with ``cfg``'s engine settings and score it in closed loop."""
+    t = time.perf_counter()
+    model = rj.fit(data, cfg.rljc_config(), action_low=[0.0], action_high=[360.0])
+    seconds = time.perf_counter() - t
+    policy, values = _closed_loop(model, percepts, sense)
+    positions, is_exit = T.value_grid(cfg, params)
+    ref = fine_reference(params, grid=cfg.reference_grid, gamma=cfg.gamma)
+    reference_map = np.asarray(ref.value_at(positions)).reshape(is_exit.shape)
+    scores, _ = T.score(cfg, params, policy, values(positions, cfg.value_grid), reference_map,
+                        is_exit)  # fmt: skip
+    return Result(
+        percepts=percepts,
+        n=data.n,
+        seed=cfg.seed,
+        joint_classes=model.n_leaves,
+        percept_tests=model.n_percept_tests,
+        action_tests=model.n_action_tests,
+        iterations=len(model.history),
+        fit_seconds=round(seconds, 2),
+        normalized_score=scores["normalized_score"],
+        success_rate=scores["success_rate"],
+        value_correlation=scores["value_correlation"],
+    )
+
+
+def _fmt(x) -> str:
+    return "n/a" if x is None else f"{x:.3f}"  # None: NaN (e.g. a constant value map)
+
+
+def _settings(base: TrainConfig) -> dict:
+    """The settings every run of a sweep shares (``n`` and ``seed`` vary per run)."""
+    d = base.result_fields()
+    for name in ("n_interactions", "seed"):
+        d.pop(name)
+    return {**d, "n_eval_starts": base.n_eval_starts, "horizon": base.horizon,
+            "reference_grid": base.reference_grid, "value_grid": base.value_grid}  # fmt: skip
+
+
+def _load(path: Path, settings: dict) -> list[dict]:
+    """The finished runs of an earlier sweep with the same settings (else ValueError)."""
+    if not path.exists():
+        return []
+    saved = json.loads(path.read_text())
+    old = saved.get("settings", {})
+    if old != settings:
+        diff = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
+        raise ValueError(f"--resume: {path} was made with other settings (file, now): {diff}")
+    return saved["runs"]
+
+
+def run(sizes, percepts=PERCEPTS, seeds=(0,), out="out/data_scaling", resume: bool = False,
+        base: TrainConfig | None = None) -> list[Result]:  # fmt: skip
+    """Every (size, seed, percepts) run; results appended to ``out/results.json`` as they come."""
+    for p in percepts:
+        if p not in PERCEPTS:
+            raise ValueError(f"unknown percepts {p!r}; known {PERCEPTS}")
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"sizes must be positive interaction counts, got {sizes}")
+    if base is None:
+        base = TrainConfig(rljc=rj.RLJCConfig(max_leaves=16384, max_iterations=400))
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "results.json"
+    settings = _settings(base)
+    rows = _load(path, settings) if resume else []
+    done = {(r["percepts"], r["n"], r["seed"]) for r in rows}
+    params = get_maze(base.maze)
+    _, _, sense = T.build_sensor(base)
+    results = [Result(**r) for r in rows]
+    for seed in seeds:
+        for n in sizes:
+            todo = [p for p in percepts if (p, n, seed) not in done]
+            if not todo:
+                continue
+            cfg = base.replace(n_interactions=n, seed=seed)
+            data = datasets(cfg, params, sense, n, seed)
+            for p in todo:
+                r = run_one(cfg, data[p], p, sense, params)
+                results.append(r)
+                rows.append(asdict(r))
+                # atomic: an interruption keeps the finished runs
+                write_json(path, {"settings": settings, "runs": rows})
+                print(f"{p:8s} n {n:7d} seed {seed}  classes {r.joint_classes:5d}  "
+                      f"k {r.iterations:3d}  fit {r.fit_seconds:7.1f} s  "
+                      f"score {_fmt(r.normalized_score)}  success {_fmt(r.success_rate)}  "
+                      f"corr {_fmt(r.value_correlation)}", flush=True)  # fmt: skip
+    plot(results, folder / "scaling.png")
+    return results
+
+
+def _num(x) -> float:
+    return np.nan if x is None else float(x)
+
+
+def plot(results: list[Result], path=None):
+    """Normalized score and success rate against interactions, one line per percept kind."""
+    import matplotlib
+
+    if path is not None:
+        matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, key, target in ((axes[0], "normalized_score", 0.9), (axes[1], "success_rate", 0.95)):
+        for p in PERCEPTS:
+            rs = [r for r in results if r.percepts == p]
+            sizes = sorted({r.n for r in rs})
+            if not sizes:
+                continue
+            mean = [np.nanmean([_num(getattr(r, key)) for r in rs if r.n == n]) for n in sizes]
+            ax.plot(sizes, mean, "o-", label=f"{p} percepts")
+            for r in rs:
+                ax.plot(r.n, _num(getattr(r, key)), ".", color="grey", alpha=0.5)
+        ax.axhline(target, ls="--", color="k", lw=0.8, label=f"target {target}")
+        ax.set_xscale("log")
+        ax.set_xlabel("random interactions")
+        ax.set_title(key.replace("_", " "))
+        ax.set_ylim(0, 1.02)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=100)
+    return fig
+
+
+def main(argv=None) -> list[Result]:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[10000, 20000, 40000])
+    p.add_argument("--percepts", nargs="+", default=list(PERCEPTS), choices=PERCEPTS)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--window", type=int, default=192, help="sensor window (visual percepts)")
+    p.add_argument("--max-leaves", type=int, default=16384)
+    p.add_argument("--n-eval-starts", type=int, default=1000)
+    p.add_argument("--resume", action="store_true", help="skip the runs already in results.json")
+    p.add_argument("--out", default="out/data_scaling", help="output folder")
+    args = p.parse_args(argv)
+    engine = rj.RLJCConfig(max_leaves=args.max_leaves, max_iterations=400)
+    base = TrainConfig(window=args.window, n_eval_starts=args.n_eval_starts, rljc=engine)
+    enable_compilation_cache()
+    results = run(args.sizes, args.percepts, args.seeds, args.out, args.resume, base)
+    print(f"wrote {args.out}/results.json and {args.out}/scaling.png", flush=True)
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -32,14 +32,18 @@ def _trim(bits: np.ndarray | None) -> np.ndarray | None:
     return np.ascontiguousarray(bits[:, :width])
 
 
+ENTRY_STEPS = 16  # entry lists are padded to a multiple of n * k / ENTRY_STEPS
+
+
 def _entries(bits: np.ndarray, multiple: int = 1):
-    """The present ``(sample, word)`` pairs of canonical rows, padded (word -1) to a quarter of
-    ``n * k``: the length then depends on the shape (and the fill), not on the exact count, so a
+    """The present ``(sample, word)`` pairs of canonical rows, padded (word -1) to a multiple of
+    ``n * k / ENTRY_STEPS``: the length then depends on the shape (and the fill), not on the
+    exact count, so a
     fit on other data of the same shape compiles nothing new. The length is rounded up to a
     ``multiple`` (the device count of a sharded database)."""
     sample, column = np.nonzero((bits >= 0) & (bits < PAD_KEY))
     dense = max(bits.size, 1)
-    cap = dense * int(np.ceil(4 * max(sample.size, 1) / dense)) // 4
+    cap = -(-dense * int(np.ceil(ENTRY_STEPS * max(sample.size, 1) / dense)) // ENTRY_STEPS)
     cap = -(-cap // multiple) * multiple
     pad = cap - sample.size
     word = np.concatenate([bits[sample, column], np.full(pad, -1)]).astype(np.int32)

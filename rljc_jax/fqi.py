@@ -8,7 +8,8 @@ The ``learn`` oracle of section 3.3 averages targets over the joint classes, so 
 where ``g`` indexes the *groups* of next percepts with identical compatible sets (computed once
 per tree). Terminal transitions are not bootstrapped. A sweep costs ``O(G * M + nnz)`` where
 ``nnz`` is the number of distinct (leaf, next group) pairs: the per-sample database is folded
-once per tree into per-leaf mean rewards and a sparse leaf-to-group weight list (``docs/design.md`` §4).
+once per tree into per-leaf mean rewards and a sparse leaf-to-group weight list
+(``docs/design.md`` §4).
 
 Empty leaves (no interaction reaches them; never produced by :func:`rljc_jax.fit`, possible in
 hand-made trees) keep their starting value.
@@ -24,7 +25,16 @@ import jax.numpy as jnp
 
 from .fixed_point import iterate
 
-__all__ = ["FQIProblem", "build_problem", "fqi", "bootstrap_values", "residuals"]
+__all__ = [
+    "FQIProblem",
+    "build_problem",
+    "n_pairs",
+    "trim_problem",
+    "fqi",
+    "bootstrap_values",
+    "residuals",
+    "group_by_compatible_set",
+]
 
 
 @jax.tree_util.register_dataclass
@@ -55,15 +65,22 @@ def build_problem(
 ) -> FQIProblem:
     """Fold the database ``(leaf[n], next_group[n], reward[n], done[n])`` into an FQIProblem.
 
-    ``group_leaves`` is sliced to ``n_groups_cap`` rows; pairs are padded to ``n`` entries.
+    ``group_leaves`` is sliced to ``n_groups_cap`` rows; pairs are padded to ``n`` entries
+    (:func:`n_pairs` counts the live ones; :func:`trim_problem` cuts the padding).
     """
     n = leaf.shape[0]
     count = jax.ops.segment_sum(jnp.ones_like(reward), leaf, n_leaves_cap)
     mean_reward = jax.ops.segment_sum(reward, leaf, n_leaves_cap) / jnp.maximum(count, 1.0)
     # distinct (leaf, group) pairs among non-terminal transitions: sort, then mark run starts
     g = jnp.where(done, n_groups_cap, next_group)  # terminal ones sort last, weight 0
-    order = jnp.lexsort((g, leaf))
-    l_s, g_s = leaf[order], g[order]
+    stride = n_groups_cap + 1
+    if n_leaves_cap * stride < 2**32:  # one packed uint32 key: XLA sorts one operand fastest
+        key = jnp.sort(leaf.astype(jnp.uint32) * jnp.uint32(stride) + g.astype(jnp.uint32))
+        l_s = (key // jnp.uint32(stride)).astype(jnp.int32)
+        g_s = (key % jnp.uint32(stride)).astype(jnp.int32)
+    else:
+        order = jnp.lexsort((g, leaf))
+        l_s, g_s = leaf[order], g[order]
     start = jnp.concatenate([jnp.ones((1,), bool), (l_s[1:] != l_s[:-1]) | (g_s[1:] != g_s[:-1])])
     pair_id = jnp.cumsum(start) - 1  # int[n], dense ids of pairs
     live = (g_s < n_groups_cap).astype(jnp.float32)
@@ -71,6 +88,23 @@ def build_problem(
     pair_leaf = jnp.zeros((n,), jnp.int32).at[pair_id].set(l_s)
     pair_group = jnp.zeros((n,), jnp.int32).at[pair_id].set(jnp.minimum(g_s, n_groups_cap - 1))
     return FQIProblem(mean_reward, count, pair_leaf, pair_group, w, group_leaves[:n_groups_cap])
+
+
+def n_pairs(problem: FQIProblem):
+    """The number of live (leaf, group) pairs: the others have weight 0 and come last."""
+    return jnp.sum(problem.pair_weight > 0)
+
+
+def trim_problem(problem: FQIProblem, n_groups_cap: int, n_pairs_cap: int) -> FQIProblem:
+    """The same problem on fewer groups and pairs (caps at least the live counts)."""
+    return FQIProblem(
+        problem.mean_reward,
+        problem.count,
+        problem.pair_leaf[:n_pairs_cap],
+        jnp.minimum(problem.pair_group[:n_pairs_cap], n_groups_cap - 1),
+        problem.pair_weight[:n_pairs_cap],
+        problem.group_leaves[:n_groups_cap],
+    )
 
 
 def bootstrap_values(r, group_leaves):
@@ -108,22 +142,18 @@ def residuals(r, leaf, next_group, group_leaves, reward, done, gamma):
     return r[leaf] - reward - gamma * jnp.where(done, 0.0, v[next_group])
 
 
-@jax.jit
-def group_by_compatible_set(rows, key=None):
-    """Group percepts whose compatible-leaf lists (sorted rows ``int32[n, M]``) are identical.
-
-    Returns ``(group int32[n], table int32[n, M], n_groups)``: ``table[g]`` is the list of group
-    ``g`` (rows past ``n_groups`` are padding). Rows are ordered by two 32-bit hashes, then runs
-    of identical rows are found by exact comparison of neighbours, so the grouping is exact
-    whatever the hashes do (a collision can only split a group in two, never merge two).
-    ``key`` (default ``key(0)``) draws the hash weights; group ids depend on it, the groups do not.
-    """
-    n, m = rows.shape
-    key = jax.random.key(0) if key is None else key
+def _hashes(rows, key):
+    m = rows.shape[1]
     w = jax.random.bits(key, (2, m), jnp.uint32) | jnp.uint32(1)
     u = rows.astype(jnp.uint32)
     h1 = jnp.sum(u * w[0][None, :], axis=1, dtype=jnp.uint32)
     h2 = jnp.sum((u + jnp.uint32(0x9E3779B9)) * w[1][None, :], axis=1, dtype=jnp.uint32)
+    return h1, h2
+
+
+def _group_exact(rows, h1, h2):
+    """Groups by sorting rows on (h1, h2) and comparing neighbours: exact whatever the hashes."""
+    n = rows.shape[0]
     order = jnp.lexsort((h2, h1))
     sorted_rows = rows[order]
     new = jnp.concatenate(
@@ -133,3 +163,30 @@ def group_by_compatible_set(rows, key=None):
     group = jnp.zeros((n,), jnp.int32).at[order].set(gid_sorted)
     table = jnp.zeros_like(rows).at[gid_sorted].set(sorted_rows)
     return group, table, gid_sorted[-1] + 1
+
+
+@jax.jit
+def group_by_compatible_set(rows, key=None):
+    """Group percepts whose compatible-leaf lists (sorted rows ``int32[n, M]``) are identical.
+
+    Returns ``(group int32[n], table int32[n, M], n_groups)``: ``table[g]`` is the list of group
+    ``g`` (rows past ``n_groups`` are padding), groups numbered in the order of a 32-bit hash
+    ``h1`` of their rows (weights drawn from ``key``, default ``key(0)``). The fast path sorts
+    the hashes alone (XLA sorts one operand fastest) and checks every row against its group's;
+    if two different rows share a hash, the exact path groups by sorting on ``(h1, h2)`` and
+    comparing neighbours, so the grouping is exact whatever the hashes do (a collision there
+    can only split a group in two, never merge two). Both paths number groups alike.
+    """
+    key = jax.random.key(0) if key is None else key
+    h1, h2 = _hashes(rows, key)
+    sorted_h = jnp.sort(h1)
+    new = jnp.concatenate([jnp.ones((1,), bool), sorted_h[1:] != sorted_h[:-1]])
+    dense = (jnp.cumsum(new) - 1).astype(jnp.int32)  # group of each sorted position
+    group = dense[jnp.searchsorted(sorted_h, h1)]
+    table = jnp.zeros_like(rows).at[group].set(rows)  # one member's row per group
+    collision = jnp.any(table[group] != rows)
+    return jax.lax.cond(
+        collision,
+        lambda: _group_exact(rows, h1, h2),
+        lambda: (group, table, dense[-1] + 1),
+    )

@@ -22,13 +22,22 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .splits import SplitChoice, choose_splits, chunk_for
+from .splits import (
+    SplitChoice,
+    bit_candidates,
+    choose_splits,
+    chunk_for,
+    refine_orders,
+    segment_orders,
+    threshold_columns,
+)
 from .tree import (
     ACTION,
     BIT,
@@ -44,6 +53,7 @@ from .types import IterationStats, RLJCConfig
 
 __all__ = [
     "Assignment",
+    "Scalars",
     "Decision",
     "Evaluation",
     "Learner",
@@ -52,6 +62,7 @@ __all__ = [
     "run",
     "search_segments",
     "select_best",
+    "stacked_columns",
 ]
 
 
@@ -84,15 +95,36 @@ class Learner(Protocol):
 
     tree: JointTree
 
-    def evaluate(self, values: np.ndarray) -> Evaluation: ...
+    def evaluate(self, values: jax.Array) -> Evaluation: ...
 
     def search(self, evaluation: Evaluation) -> SplitChoice: ...
 
     def decide(self, choice: dict, room: int) -> tuple[list[Decision], int]: ...
 
-    def refine(self, split_node: np.ndarray, new_leaf: np.ndarray) -> None: ...
+    def refine(self, values: jax.Array, split_node: np.ndarray, new_leaf: np.ndarray): ...
 
     def snapshot(self, values: np.ndarray, history: list, complete: bool, evaluation): ...
+
+
+@jax.tree_util.register_dataclass
+@dataclass(frozen=True)
+class Scalars:
+    """The config's numbers as device scalars, made once per fit (not once per kernel call)."""
+
+    gamma: jax.Array
+    fqi_tol: jax.Array  # fqi_tol * the reward scale
+    fqi_max_iter: jax.Array
+    tau: jax.Array
+    alpha: jax.Array
+    min_leaf_size: jax.Array
+
+    @classmethod
+    def of(cls, config: RLJCConfig, reward_scale: float) -> Scalars:
+        f32 = np.float32
+        return cls(*jax.device_put((
+            f32(config.gamma), f32(config.fqi_tol * reward_scale), np.int32(config.fqi_max_iter),
+            f32(config.tau), f32(config.alpha), f32(config.min_leaf_size),
+        )))  # fmt: skip
 
 
 def initial_capacity(n: int, config: RLJCConfig) -> int:
@@ -111,39 +143,92 @@ def _bucket(x: int, lo: int) -> int:
 @dataclass
 class Assignment:
     """Per-sample structure of the current tree, on the device, refined after each iteration's
-    splits in place of being recomputed: the leaf of every ``(s_t, a_t)`` and the compatible
-    set (Eq. 14) of every ``s_{t+1}`` as sorted rows ``int32[n, M]`` padded with the leaf
-    capacity. For a percept-only tree (RLVC) a compatible set is the one leaf of ``s_{t+1}``:
-    ``M = 1``."""
+    splits in place of being recomputed:
 
-    leaf: jax.Array  # int32[n]
-    rows: jax.Array  # int32[n, M]
+    - ``leaf: int32[n]``, the leaf of every ``(s_t, a_t)``, and ``segment: int32[n]``, its
+      split-search segment: ``leaf * m + cell_action`` (RLVC: the (class, action) cell of
+      Eq. 9, ``cell_action`` the action id; RLJC: ``m = 1``, ``cell_action`` None, the leaf);
+    - ``rows: int32[n, M]``, the compatible set (Eq. 14) of every ``s_{t+1}``, sorted, padded
+      with the leaf capacity. For a percept-only tree (RLVC) it is the one leaf of ``s_{t+1}``
+      (``M = 1``). ``overflow`` (a device bool) says that the last refinement needed more than
+      ``M`` columns: :meth:`widen` recomputes the rows wider;
+    - ``orders: int32[c, n]``, per threshold column of the split search, the samples sorted by
+      (segment, value) (``splits.segment_orders``), or None when there is no such column.
+    """
+
+    leaf: jax.Array
+    rows: jax.Array
+    segment: jax.Array
+    orders: jax.Array | None
+    overflow: jax.Array
     leaf_capacity: int
+    m: int
+    cell_action: jax.Array | None
 
     @classmethod
-    def compute(cls, prep, tree: JointTree, action, width: int) -> Assignment:
-        """From scratch; ``width`` is the starting row width (it doubles when too small)."""
+    def compute(cls, prep, tree: JointTree, action, width: int, columns, m=1, cell_action=None):
+        """From scratch; ``width`` is the starting row width (it doubles when too small),
+        ``columns: float32[n, c]`` the threshold columns (or None)."""
         ta = tree.as_arrays()
         leaf = assign_leaves(ta, prep.bits, prep.real, action)
         rows = full_compatible(tree, prep.next_bits, prep.next_real, max_compat=width)
-        return cls(leaf, rows, tree.leaf_capacity)
+        segment = _segments(leaf, cell_action, m)
+        orders = None if columns is None else segment_orders(columns, segment)
+        overflow = jnp.zeros((), bool)
+        return cls(leaf, rows, segment, orders, overflow, tree.leaf_capacity, m, cell_action)
 
-    def refine(self, prep, tree: JointTree, action, split_node, new_leaf) -> Assignment:
+    def refine(self, prep, tree: JointTree, action, columns, split_node, new_leaf, values):
         """Apply one iteration's splits (``split_node[l]`` = node that replaced leaf ``l``,
-        ``new_leaf[l]`` the id of its false child)."""
+        ``new_leaf[l]`` the id of its false child) in one jitted call; the new leaves' values
+        start from their parent's (a warm start). Returns ``(assignment, values)``."""
         if tree.leaf_capacity != self.leaf_capacity:  # capacity doubled: sentinels changed
-            return Assignment.compute(prep, tree, action, self.rows.shape[1])
+            width = self.rows.shape[1]
+            again = Assignment.compute(prep, tree, action, width, columns, self.m, self.cell_action)
+            pad = [(0, tree.leaf_capacity - values.shape[0])] + [(0, 0)] * (values.ndim - 1)
+            return again, _warm_start(jnp.pad(values, pad), *jax.device_put((split_node, new_leaf)))
         ta = tree.as_arrays()
-        split_node, new_leaf = jnp.asarray(split_node), jnp.asarray(new_leaf)
-        leaf = refine_leaves(ta, split_node, new_leaf, self.leaf, prep.bits, prep.real, action)
-        rows, counts = refine_compatible(
-            ta, split_node, new_leaf, self.rows, prep.next_bits, prep.next_real
+        split_node, new_leaf = jax.device_put((split_node, new_leaf))
+        leaf, rows, segment, orders, values, overflow = _refine_step(
+            ta, split_node, new_leaf, self.leaf, self.rows, self.segment, self.orders, values,
+            prep.bits, prep.real, action, prep.next_bits, prep.next_real, self.cell_action,
+            m=self.m,
+        )  # fmt: skip
+        refined = Assignment(
+            leaf, rows, segment, orders, overflow, self.leaf_capacity, self.m, self.cell_action
         )
-        width = self.rows.shape[1]
-        top = int(jnp.max(counts))
-        if top > width:
-            width = _bucket(top, width)
-        return Assignment(leaf, rows[:, :width], self.leaf_capacity)
+        return refined, values
+
+    def widen(self, prep, tree: JointTree) -> Assignment:
+        """The same assignment with rows recomputed wider (after an ``overflow``)."""
+        rows = full_compatible(tree, prep.next_bits, prep.next_real, 2 * self.rows.shape[1])
+        return dataclasses.replace(self, rows=rows, overflow=jnp.zeros((), bool))
+
+
+@partial(jax.jit, static_argnames=("m",))
+def _segments(leaf, cell_action, m: int):
+    return leaf if cell_action is None else leaf * m + cell_action
+
+
+@jax.jit
+def _warm_start(values, split_node, new_leaf):
+    """The false child of every split leaf starts from its parent's values."""
+    dest = jnp.where(split_node >= 0, new_leaf, values.shape[0])
+    return values.at[dest].set(values[: dest.shape[0]], mode="drop")
+
+
+@partial(jax.jit, static_argnames=("m",))
+def _refine_step(ta, split_node, new_leaf, leaf, rows, segment, orders, values, bits, real,
+                 action, next_bits, next_real, cell_action, *, m: int):  # fmt: skip
+    """One iteration's refinement of an :class:`Assignment` and the values' warm start."""
+    leaf = refine_leaves(ta, split_node, new_leaf, leaf, bits, real, action)
+    wide, counts = refine_compatible(ta, split_node, new_leaf, rows, next_bits, next_real)
+    new_segment = _segments(leaf, cell_action, m)
+    if orders is not None:
+        orders = refine_orders(orders, segment, new_segment)
+    width = rows.shape[1]
+    overflow = jnp.max(counts) > width
+    values = _warm_start(values, split_node, new_leaf)
+    return leaf, wide[:, :width], new_segment, orders, values, overflow
 
 
 def full_compatible(tree: JointTree, bits, real, max_compat: int = 16):
@@ -162,9 +247,29 @@ def full_compatible(tree: JointTree, bits, real, max_compat: int = 16):
 
 
 # ------------------------------------------------------------------------ shared pieces
-def search_segments(prep, config: RLJCConfig, evaluation: Evaluation, action, **switches):
-    """The split search of ``evaluation``'s residual segments (one jitted call)."""
-    entries = None if prep.entry_word is None else (prep.entry_sample, prep.entry_word)
+def search_segments(
+    prep, config: RLJCConfig, scalars: Scalars, evaluation: Evaluation, action, orders, **switches
+):
+    """The split search of ``evaluation``'s residual segments, on the device: the BIT passes
+    (``splits.bit_candidates``, usually one) then ``choose_splits`` (the rest, t-test included).
+    Nothing is read back in between."""
+    percept_splits = switches.get("percept_splits", config.percept_splits)
+    action_splits = switches.get("action_splits", config.action_splits)
+    bit = None
+    if percept_splits and prep.entry_word is not None and prep.vocab_size > 0:
+        bit = bit_candidates(
+            evaluation.residual,
+            evaluation.segment,
+            (prep.entry_sample, prep.entry_word),
+            num_segments=evaluation.num_segments,
+            vocab_size=prep.vocab_size,
+            tau=scalars.tau,
+            min_leaf_size=scalars.min_leaf_size,
+            n_aliased=evaluation.n_aliased_segments,
+            chunk=chunk_for(
+                evaluation.n_aliased_segments, prep.vocab_size, evaluation.num_segments
+            ),
+        )
     return choose_splits(
         evaluation.residual,
         evaluation.segment,
@@ -173,19 +278,43 @@ def search_segments(prep, config: RLJCConfig, evaluation: Evaluation, action, **
         action,
         num_segments=evaluation.num_segments,
         vocab_size=prep.vocab_size,
-        tau=jnp.float32(config.tau),
-        alpha=jnp.float32(config.alpha),
-        min_leaf_size=jnp.float32(config.min_leaf_size),
-        percept_splits=switches.get("percept_splits", config.percept_splits),
-        action_splits=switches.get("action_splits", config.action_splits),
+        tau=scalars.tau,
+        alpha=scalars.alpha,
+        min_leaf_size=scalars.min_leaf_size,
+        percept_splits=percept_splits,
+        action_splits=action_splits,
         bonferroni=config.bonferroni,
-        entries=entries,
-        chunk=chunk_for(evaluation.n_aliased_segments, prep.vocab_size, evaluation.num_segments),
+        bit=bit,
+        orders=orders,
     )
 
 
+def stacked_columns(real, action, percept_splits: bool, action_splits: bool):
+    """The split search's threshold columns as one ``float32[n, c]`` array (None if c = 0)."""
+    columns = threshold_columns(real, action, percept_splits, action_splits)
+    return jnp.stack([c for _, _, c in columns], axis=1) if columns else None
+
+
 CHOICE_FIELDS = ("count", "variance", "aliased", "accept", "kind", "index", "threshold", "score")
-"""The fields of a SplitChoice the host reads (one transfer per iteration)."""
+"""The fields of a SplitChoice the host reads."""
+
+
+@jax.jit
+def _pack(choice: SplitChoice):
+    """The host's fields of a choice as one ``float32[8, S]`` array: one transfer, not eight
+    (every value is exact in float32: ids and counts stay far below 2^24)."""
+    return jnp.stack([getattr(choice, f).astype(jnp.float32) for f in CHOICE_FIELDS])
+
+
+def read_choice(choice: SplitChoice) -> dict:
+    """The host copy of a choice's ``CHOICE_FIELDS`` (one device -> host transfer)."""
+    packed = np.asarray(_pack(choice))
+    out = dict(zip(CHOICE_FIELDS, packed, strict=True))
+    for f in ("kind", "index"):
+        out[f] = out[f].astype(np.int32)
+    for f in ("aliased", "accept"):
+        out[f] = out[f] > 0
+    return out
 
 
 def select_best(score: np.ndarray, candidates: np.ndarray, room: int) -> np.ndarray:
@@ -198,27 +327,22 @@ def select_best(score: np.ndarray, candidates: np.ndarray, room: int) -> np.ndar
     return ids
 
 
-def grow(tree: JointTree, values: np.ndarray, decisions: list[Decision]):
-    """Split ``tree`` in place; the new leaves start from their parent's values (a warm start).
+def grow(tree: JointTree, decisions: list[Decision]):
+    """Split ``tree`` in place (host); the new leaf ids grow with the split leaves' ids.
 
-    Returns ``(values, split_node int32[Lc], new_leaf int32[Lc])`` for :meth:`Assignment.refine`.
+    Returns ``(split_node int32[Lc], new_leaf int32[Lc])`` for :meth:`Assignment.refine`.
     """
     split_node = np.full(tree.leaf_capacity, -1, np.int32)
-    for d in decisions:
-        split_node[d.leaf] = tree.node_of_leaf[d.leaf]
     new_leaf = np.zeros(tree.leaf_capacity, np.int32)
     for d in decisions:
-        _, new = tree.split(d.leaf, d.kind, d.index, d.threshold)
-        if new_leaf.shape[0] < tree.leaf_capacity:  # capacity doubled (recomputed anyway)
-            new_leaf = np.concatenate(
-                [new_leaf, np.zeros(tree.leaf_capacity - new_leaf.shape[0], np.int32)]
-            )
-        new_leaf[d.leaf] = new
-        if values.shape[0] < tree.leaf_capacity:
-            pad = np.zeros((tree.leaf_capacity - values.shape[0],) + values.shape[1:], values.dtype)
-            values = np.concatenate([values, pad])
-        values[new] = values[d.leaf]
-    return values, split_node, new_leaf
+        split_node[d.leaf] = tree.node_of_leaf[d.leaf]
+    for d in decisions:
+        _, new_leaf[d.leaf] = tree.split(d.leaf, d.kind, d.index, d.threshold)
+    if split_node.shape[0] < tree.leaf_capacity:  # capacity doubled
+        pad = tree.leaf_capacity - split_node.shape[0]
+        split_node = np.concatenate([split_node, np.full(pad, -1, np.int32)])
+        new_leaf = np.concatenate([new_leaf, np.zeros(pad, np.int32)])
+    return split_node, new_leaf
 
 
 def progress_line(s: IterationStats) -> str:
@@ -239,8 +363,14 @@ def run(
     callback: Callable | None = None,
     verbose: bool = False,
 ):
-    """Iterate evaluate / search / decide / grow until no split is made; returns the model."""
+    """Iterate evaluate / search / decide / grow until no split is made; returns the model.
+
+    ``values`` (host, the warm start) go to the device once; the host reads back, per
+    iteration, the evaluation's scalars and the split choice (``CHOICE_FIELDS``), and the
+    values only when a model is handed out (the callback, the result).
+    """
     tree = learner.tree
+    values = jnp.asarray(values)
     while True:
         k = len(history)
         t0 = time.perf_counter()
@@ -249,21 +379,21 @@ def run(
         t1 = time.perf_counter()
         times["evaluate"] = t1 - t0
         choice = learner.search(evaluation)
-        host = jax.device_get({f: getattr(choice, f) for f in CHOICE_FIELDS})
-        values = np.array(evaluation.values)
+        host = read_choice(choice)
         t2 = time.perf_counter()
         times["split"] = t2 - t1
         n_leaves = tree.n_leaves
         decisions, n_aliased = learner.decide(host, config.max_leaves - n_leaves)
         if k >= config.max_iterations:
             decisions = []
-        count, variance = host["count"], host["variance"]
-        values, split_node, new_leaf = grow(tree, values, decisions)
+        split_node, new_leaf = grow(tree, decisions)
         t3 = time.perf_counter()
         times["grow"] = t3 - t2
-        if decisions:
-            learner.refine(split_node, new_leaf)  # dispatched; the next evaluate waits on it
+        values = evaluation.values
+        if decisions:  # dispatched; the next evaluate waits on it
+            values = learner.refine(values, split_node, new_leaf)
         times["assign"] = time.perf_counter() - t3
+        count, variance = host["count"], host["variance"]
         stats = IterationStats(
             iteration=k,
             n_leaves=n_leaves,
@@ -281,8 +411,9 @@ def run(
         if verbose:
             print(progress_line(stats), flush=True)
         complete = not decisions
-        model = learner.snapshot(values, list(history), complete, evaluation)
-        if callback is not None:
-            callback(model)
-        if complete:
-            return model
+        if callback is not None or complete:
+            model = learner.snapshot(np.array(values), list(history), complete, evaluation)
+            if callback is not None:
+                callback(model)
+            if complete:
+                return model

@@ -23,15 +23,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
-from .fqi import build_problem, fqi, group_by_compatible_set, residuals
+from .fqi import build_problem, fqi, group_by_compatible_set, n_pairs, residuals, trim_problem
 from .learner import (
     Assignment,
     Decision,
     Evaluation,
+    Scalars,
     initial_capacity,
     run,
     search_segments,
     select_best,
+    stacked_columns,
 )
 from .models import RLJCModel
 from .splits import SplitChoice
@@ -49,22 +51,32 @@ def _bucket4(x: int) -> int:
     return b
 
 
-@partial(jax.jit, static_argnames=("n_leaves_cap", "n_groups_cap"))
-def _fqi_and_residuals(
-    leaf, group, table, reward, done, r0, gamma, tol, max_iter, tau, min_leaf, *,
-    n_leaves_cap: int, n_groups_cap: int,
-):  # fmt: skip
-    """Eq. (16) to convergence, then Eq. (17); with the scalars the host reads."""
+@partial(jax.jit, static_argnames=("n_leaves_cap",))
+def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int):
+    """Group the next percepts (Eq. 14) and fold the database into an FQI problem; with what
+    the host reads, as one ``int32[3]``: the live group and pair counts (which size the FQI
+    sweeps) and the rows' ``overflow`` flag."""
+    group, table, n_groups = group_by_compatible_set(rows, key)
     problem = build_problem(
-        leaf, group, table, reward, done, n_leaves_cap=n_leaves_cap, n_groups_cap=n_groups_cap
+        leaf, group, table, reward, done, n_leaves_cap=n_leaves_cap, n_groups_cap=rows.shape[0]
     )
+    sizes = jnp.stack([n_groups, n_pairs(problem), overflow]).astype(jnp.int32)
+    return group, problem, sizes
+
+
+@partial(jax.jit, static_argnames=("n_groups_cap", "n_pairs_cap"))
+def _solve(problem, group, leaf, reward, done, r0, gamma, tol, max_iter, tau, min_leaf, *,
+           n_groups_cap: int, n_pairs_cap: int):  # fmt: skip
+    """Eq. (16) to convergence, then Eq. (17); with the scalars the host reads."""
+    problem = trim_problem(problem, n_groups_cap, n_pairs_cap)
     r, sweeps, delta = fqi(problem, r0, gamma, tol, max_iter)
     res = residuals(r, leaf, group, problem.group_leaves, reward, done, gamma)
     count = problem.count
+    n_leaves_cap = count.shape[0]
     mean = jax.ops.segment_sum(res, leaf, n_leaves_cap) / jnp.maximum(count, 1.0)
     sse = jax.ops.segment_sum((res - mean[leaf]) ** 2, leaf, n_leaves_cap)
     n_aliased = jnp.sum((sse / jnp.maximum(count, 1.0) > tau) & (count >= 2.0 * min_leaf))
-    return r, res, sweeps, delta, n_aliased
+    return r, res, jnp.stack([sweeps.astype(jnp.float32), delta, n_aliased.astype(jnp.float32)])
 
 
 class RLJCLearner:
@@ -73,25 +85,37 @@ class RLJCLearner:
     def __init__(self, prep, config: RLJCConfig, tree: JointTree, low, high):
         self.prep, self.config, self.tree = prep, config, tree
         self.low, self.high = low, high
-        self.assignment = Assignment.compute(prep, tree, prep.action, width=32)
+        self.scalars = Scalars.of(config, prep.reward_scale)
         self.hash_key = jax.random.key(config.seed)
+        self.columns = stacked_columns(
+            prep.real, prep.action, config.percept_splits, config.action_splits
+        )
+        self.assignment = Assignment.compute(prep, tree, prep.action, 8, self.columns)
 
     def evaluate(self, values) -> Evaluation:
-        prep, config, a = self.prep, self.config, self.assignment
-        group, table, n_groups = group_by_compatible_set(a.rows, self.hash_key)
-        n_groups = int(n_groups)
-        g_cap = min(_bucket4(n_groups), table.shape[0])
-        r, res, sweeps, delta, n_aliased = _fqi_and_residuals(
-            a.leaf, group, table, prep.reward, prep.done, jnp.asarray(values),
-            jnp.float32(config.gamma), jnp.float32(config.fqi_tol * prep.reward_scale),
-            config.fqi_max_iter, jnp.float32(config.tau), jnp.float32(config.min_leaf_size),
-            n_leaves_cap=self.tree.leaf_capacity, n_groups_cap=g_cap,
+        prep, c = self.prep, self.scalars
+        while True:
+            a = self.assignment
+            group, problem, sizes = _fold(
+                a.rows, a.overflow, self.hash_key, a.leaf, prep.reward, prep.done,
+                n_leaves_cap=self.tree.leaf_capacity,
+            )  # fmt: skip
+            n_groups, n_pairs, overflow = np.asarray(sizes).tolist()
+            if not overflow:
+                break
+            self.assignment = a.widen(prep, self.tree)  # rare: a compatible set outgrew M
+        n_groups, n_pairs = int(n_groups), int(n_pairs)
+        cap = min(_bucket4(max(n_groups, n_pairs)), a.rows.shape[0])  # one size: few compiles
+        r, res, scalars = _solve(
+            problem, group, a.leaf, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
+            c.fqi_max_iter, c.tau, c.min_leaf_size,
+            n_groups_cap=cap, n_pairs_cap=cap,
         )  # fmt: skip
-        sweeps, delta, n_aliased = jax.device_get((sweeps, delta, n_aliased))
+        sweeps, delta, n_aliased = np.asarray(scalars).tolist()
         return Evaluation(
             values=r,
             residual=res,
-            segment=a.leaf,
+            segment=a.segment,
             num_segments=self.tree.leaf_capacity,
             fqi_iterations=int(sweeps),
             fqi_delta=float(delta),
@@ -100,7 +124,10 @@ class RLJCLearner:
         )
 
     def search(self, evaluation: Evaluation) -> SplitChoice:
-        return search_segments(self.prep, self.config, evaluation, self.prep.action)
+        return search_segments(
+            self.prep, self.config, self.scalars, evaluation, self.prep.action,
+            self.assignment.orders,
+        )  # fmt: skip
 
     def decide(self, choice: dict, room: int):
         n = self.tree.n_leaves
@@ -111,10 +138,11 @@ class RLJCLearner:
         ]
         return decisions, int(choice["aliased"][:n].sum())
 
-    def refine(self, split_node, new_leaf) -> None:
-        self.assignment = self.assignment.refine(
-            self.prep, self.tree, self.prep.action, split_node, new_leaf
+    def refine(self, values, split_node, new_leaf):
+        self.assignment, values = self.assignment.refine(
+            self.prep, self.tree, self.prep.action, self.columns, split_node, new_leaf, values
         )
+        return values
 
     def snapshot(self, values, history, complete, evaluation) -> RLJCModel:
         prep = self.prep

@@ -20,10 +20,12 @@ from .learner import (
     Assignment,
     Decision,
     Evaluation,
+    Scalars,
     initial_capacity,
     run,
     search_segments,
     select_best,
+    stacked_columns,
 )
 from .models import RLVCModel
 from .splits import SplitChoice
@@ -75,20 +77,22 @@ def rlvc_fqi(
 
 
 @partial(jax.jit, static_argnames=("n_actions", "n_leaves_cap"))
-def _evaluate(leaf, action, next_leaf, reward, done, r0, gamma, tol, max_iter, tau, min_leaf,
+def _evaluate(leaf, action, rows, reward, done, r0, gamma, tol, max_iter, tau, min_leaf,
               *, n_actions: int, n_leaves_cap: int):  # fmt: skip
-    """``rlvc_fqi``, the segments ``(class, action)`` (Eq. 9) and the number of aliased ones."""
+    """``rlvc_fqi`` and the number of aliased ``(class, action)`` segments (Eq. 9); ``rows``
+    the next percepts' one compatible leaf, ``int32[n, 1]``."""
     r, sweeps, delta, res, count = rlvc_fqi(
-        leaf, action, next_leaf, reward, done, r0, gamma, tol, max_iter,
+        leaf, action, rows[:, 0], reward, done, r0, gamma, tol, max_iter,
         n_actions=n_actions, n_leaves_cap=n_leaves_cap,
     )  # fmt: skip
-    cell = leaf * n_actions + action
+    cell = leaf * n_actions + action  # the (class, action) segment, Eq. (9)
     size = n_leaves_cap * n_actions
     n = count.reshape(-1)
     mean = jax.ops.segment_sum(res, cell, size) / jnp.maximum(n, 1.0)
     sse = jax.ops.segment_sum((res - mean[cell]) ** 2, cell, size)
     n_aliased = jnp.sum((sse / jnp.maximum(n, 1.0) > tau) & (n >= 2.0 * min_leaf))
-    return r, sweeps, delta, res, count, cell, n_aliased
+    scalars = jnp.stack([sweeps.astype(jnp.float32), delta, n_aliased.astype(jnp.float32)])
+    return r, res, count, scalars
 
 
 class RLVCLearner:
@@ -97,21 +101,24 @@ class RLVCLearner:
     def __init__(self, prep, config: RLJCConfig, tree: JointTree, action, n_actions: int):
         self.prep, self.config, self.tree = prep, config, tree
         self.action, self.n_actions = action, n_actions
-        self.assignment = Assignment.compute(prep, tree, None, width=1)
+        self.scalars = Scalars.of(config, prep.reward_scale)
+        self.columns = stacked_columns(prep.real, None, True, False)
+        self.assignment = Assignment.compute(
+            prep, tree, None, 1, self.columns, m=n_actions, cell_action=action
+        )
 
     def evaluate(self, values) -> Evaluation:
-        prep, config, a = self.prep, self.config, self.assignment
-        r, sweeps, delta, res, count, cell, n_aliased = _evaluate(
-            a.leaf, self.action, a.rows[:, 0], prep.reward, prep.done, jnp.asarray(values),
-            jnp.float32(config.gamma), jnp.float32(config.fqi_tol * prep.reward_scale),
-            config.fqi_max_iter, jnp.float32(config.tau), jnp.float32(config.min_leaf_size),
+        prep, c, a = self.prep, self.scalars, self.assignment
+        r, res, count, scalars = _evaluate(
+            a.leaf, self.action, a.rows, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
+            c.fqi_max_iter, c.tau, c.min_leaf_size,
             n_actions=self.n_actions, n_leaves_cap=self.tree.leaf_capacity,
         )  # fmt: skip
-        sweeps, delta, n_aliased = jax.device_get((sweeps, delta, n_aliased))
+        sweeps, delta, n_aliased = np.asarray(scalars).tolist()  # one transfer
         return Evaluation(
             values=r,
             residual=res,
-            segment=cell,
+            segment=a.segment,
             num_segments=self.tree.leaf_capacity * self.n_actions,
             fqi_iterations=int(sweeps),
             fqi_delta=float(delta),
@@ -122,8 +129,9 @@ class RLVCLearner:
 
     def search(self, evaluation: Evaluation) -> SplitChoice:
         return search_segments(
-            self.prep, self.config, evaluation, None, percept_splits=True, action_splits=False
-        )
+            self.prep, self.config, self.scalars, evaluation, None, self.assignment.orders,
+            percept_splits=True, action_splits=False,
+        )  # fmt: skip
 
     def decide(self, choice: dict, room: int):
         """Per class: the accepted (class, action) segment with the largest score."""
@@ -144,8 +152,11 @@ class RLVCLearner:
         aliased = choice["aliased"][: n * m].reshape(n, m)
         return decisions, int(aliased.any(axis=1).sum())
 
-    def refine(self, split_node, new_leaf) -> None:
-        self.assignment = self.assignment.refine(self.prep, self.tree, None, split_node, new_leaf)
+    def refine(self, values, split_node, new_leaf):
+        self.assignment, values = self.assignment.refine(
+            self.prep, self.tree, None, self.columns, split_node, new_leaf, values
+        )
+        return values
 
     def snapshot(self, values, history, complete, evaluation) -> RLVCModel:
         prep = self.prep

@@ -32,6 +32,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.special import betainc
 
 from .tree import ACTION, BIT, LEAF, REAL
@@ -41,10 +42,14 @@ __all__ = [
     "segment_stats",
     "choose_splits",
     "chunk_for",
+    "bit_candidates",
     "max_chunk",
     "bit_entries",
     "t_test_pvalue",
     "accept_splits",
+    "threshold_columns",
+    "segment_orders",
+    "refine_orders",
 ]
 
 
@@ -113,10 +118,12 @@ def _bit_candidates(
     total = count[:, None]
     valid = (cnt >= min_leaf) & (total - cnt >= min_leaf) & live[:, None]
     score = jnp.where(valid, _between_ss(cnt, sm, total, seg_sum[:, None]), -jnp.inf)
-    word = jnp.argmax(score, axis=1).astype(jnp.int32)
-    best = jnp.take_along_axis(score, word[:, None], axis=1)[:, 0]
-    n_true = jnp.take_along_axis(cnt, word[:, None], axis=1)[:, 0]
-    sum_true = jnp.take_along_axis(sm, word[:, None], axis=1)[:, 0]
+    # the first word of the best score (argmax's rule): two fused reductions, then S gathers
+    best = jnp.max(score, axis=1)
+    iota = jnp.arange(vocab_size, dtype=jnp.int32)[None, :]
+    word = jnp.min(jnp.where(score == best[:, None], iota, vocab_size), axis=1)
+    rows = jnp.arange(num_segments)
+    n_true, sum_true = cnt[rows, word], sm[rows, word]
     return best, word, n_true, sum_true, valid.sum(axis=1).astype(jnp.int32)
 
 
@@ -132,10 +139,57 @@ def _segmented_cumsum(values, first):
     return total - before
 
 
-def _threshold_candidates(x, centred, segment, count, seg_sum, live, num_segments, min_leaf):
-    """Best ``x < t`` split per segment for one component ``x: float32[n]``."""
+def threshold_columns(real, action, percept_splits: bool, action_splits: bool):
+    """The ``(kind, component, values float32[n])`` of every threshold candidate column, in the
+    order the split search scores them: REAL components, then ACTION components."""
+    columns = []
+    if percept_splits and real is not None:
+        columns += [(REAL, i, real[:, i]) for i in range(real.shape[1])]
+    if action_splits and action is not None:
+        columns += [(ACTION, i, action[:, i]) for i in range(action.shape[1])]
+    return columns
+
+
+@jax.jit
+def segment_orders(values, segment):
+    """``int32[c, n]``: for each column of ``values: float32[n, c]``, the samples sorted by
+    (segment, value), ties by sample index: what :func:`choose_splits` needs per column."""
+    return jax.vmap(lambda x: jnp.lexsort((x, segment)).astype(jnp.int32), in_axes=1)(values)
+
+
+@jax.jit
+def refine_orders(orders, old_segment, new_segment):
+    """:func:`segment_orders` after some segments were split, without sorting.
+
+    A split sends part of a segment's samples to a new segment; the others keep it. Inside each
+    contiguous block of one old segment, a stable partition (those that stay, then those that
+    move, each in their old order) keeps every new segment contiguous and sorted by value. The
+    blocks' order then differs from :func:`segment_orders`'s (which sorts them by segment id);
+    the split search does not depend on it.
+    """
+    n = old_segment.shape[0]
+    moved = new_segment != old_segment
+    pos = jnp.arange(n, dtype=jnp.int32)
+
+    def one(order):
+        seg, mv = old_segment[order], moved[order]
+        starts = jnp.concatenate([jnp.ones((1,), bool), seg[1:] != seg[:-1]])
+        block = jax.lax.cummax(jnp.where(starts, pos, 0))  # first position of the block
+        mv_upto = jnp.cumsum(mv.astype(jnp.int32))  # moved samples at positions <= i
+        mv_before = jnp.where(block > 0, mv_upto[jnp.maximum(block - 1, 0)], 0)
+        rank_mv = mv_upto - mv_before - 1  # rank among the block's movers
+        rank_st = pos - block - (mv_upto - mv_before - mv.astype(jnp.int32))  # among stayers
+        n_stay = jax.ops.segment_sum((~mv).astype(jnp.int32), block, n)[block]
+        new_pos = jnp.where(mv, block + n_stay + rank_mv, block + rank_st)
+        return jnp.zeros_like(order).at[new_pos].set(order)
+
+    return jax.vmap(one)(orders)
+
+
+def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_segments, min_leaf):
+    """Best ``x < t`` split per segment for one component ``x: float32[n]``, given ``order``,
+    the samples sorted by (segment, x) with each segment contiguous (:func:`segment_orders`)."""
     n = x.shape[0]
-    order = jnp.lexsort((x, segment))
     s_s, x_s, c_s = segment[order], x[order], centred[order]
     starts = jnp.concatenate([jnp.ones((1,), bool), s_s[1:] != s_s[:-1]])
     pos = jnp.arange(n, dtype=jnp.int32)
@@ -209,29 +263,9 @@ def chunk_for(n_aliased: int, vocab_size: int, num_segments: int) -> int:
     return max(1, min(want, max_chunk(vocab_size), num_segments))
 
 
-def _packed_bit_candidates(
-    centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk
-):
-    """Best BIT candidate of every aliased segment, ``chunk`` aliased segments per pass.
-
-    The aliased segments are ranked in id order; pass ``c`` packs those of rank ``[c * chunk,
-    (c + 1) * chunk)`` into slots ``0..chunk-1`` (every other sample goes to the ignored slot
-    ``chunk``), so the ``(slot, word)`` accumulators cost ``O(chunk * vocabulary)`` whatever the
-    number of segments. Passes run in a ``lax.while_loop`` until every aliased segment is done.
-    Returns ``(score, word, n_true, sum_true, n_valid)``, all ``[num_segments]``.
-    """
-    e_sample, e_word = entries
-    num_segments = count.shape[0]
-    rank = jnp.cumsum(aliased.astype(jnp.int32)) - 1
-    n_aliased = jnp.sum(aliased.astype(jnp.int32))
-    # ids[j]: the segment of rank j (num_segments past the last one), padded for the last pass
-    ids = jnp.full((num_segments + chunk,), num_segments, jnp.int32)
-    ids = ids.at[jnp.where(aliased, rank, num_segments + chunk)].set(
-        jnp.arange(num_segments, dtype=jnp.int32), mode="drop"
-    )
-    pad = lambda x, v: jnp.concatenate([x, jnp.full((1,), v, x.dtype)])  # noqa: E731
-    count_x, sum_x, aliased_x = pad(count, 0.0), pad(seg_sum, 0.0), pad(aliased, False)
-    init = (
+def _bit_init(num_segments: int):
+    """BIT candidates of no segment: ``(score, word, n_true, sum_true, n_valid)``."""
+    return (
         jnp.full((num_segments,), -jnp.inf, jnp.float32),
         jnp.zeros((num_segments,), jnp.int32),
         jnp.zeros((num_segments,), jnp.float32),
@@ -239,24 +273,72 @@ def _packed_bit_candidates(
         jnp.zeros((num_segments,), jnp.int32),
     )
 
-    def one_pass(state):
-        c, acc = state
-        seg_ids = jax.lax.dynamic_slice(ids, (c * chunk,), (chunk,))  # [chunk]
-        slot = jnp.full((num_segments + 1,), chunk, jnp.int32)
-        slot = slot.at[seg_ids].set(jnp.arange(chunk, dtype=jnp.int32))[:num_segments]
-        slot_ids = jnp.concatenate([seg_ids, jnp.full((1,), num_segments, jnp.int32)])
-        out = _bit_candidates(
-            centred, slot[segment], e_sample, e_word, count_x[slot_ids], sum_x[slot_ids],
-            aliased_x[slot_ids], chunk + 1, vocab_size, min_leaf,
-        )  # fmt: skip
-        acc = tuple(
-            a.at[seg_ids].set(o[:chunk], mode="drop") for a, o in zip(acc, out, strict=True)
-        )
-        return c + 1, acc
 
-    _, acc = jax.lax.while_loop(
-        lambda state: state[0] * chunk < n_aliased, one_pass, (jnp.int32(0), init)
+def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk,
+              start, acc):  # fmt: skip
+    """BIT candidates of the aliased segments of rank ``[start, start + chunk)``, into ``acc``.
+
+    The aliased segments are ranked in id order; those of the pass are packed into slots
+    ``0..chunk-1`` (every other sample goes to the ignored slot ``chunk``), so the ``(slot,
+    word)`` accumulators cost ``O(chunk * vocabulary)`` whatever the number of segments.
+    """
+    e_sample, e_word = entries
+    num_segments = count.shape[0]
+    rank = jnp.cumsum(aliased.astype(jnp.int32)) - 1
+    # ids[j]: the segment of rank j (num_segments past the last one), padded for the last pass
+    ids = jnp.full((num_segments + chunk,), num_segments, jnp.int32)
+    ids = ids.at[jnp.where(aliased, rank, num_segments + chunk)].set(
+        jnp.arange(num_segments, dtype=jnp.int32), mode="drop"
     )
+    seg_ids = jax.lax.dynamic_slice(ids, (start,), (chunk,))  # [chunk]
+    slot = jnp.full((num_segments + 1,), chunk, jnp.int32)
+    slot = slot.at[seg_ids].set(jnp.arange(chunk, dtype=jnp.int32))[:num_segments]
+    slot_ids = jnp.concatenate([seg_ids, jnp.full((1,), num_segments, jnp.int32)])
+    pad = lambda x, v: jnp.concatenate([x, jnp.full((1,), v, x.dtype)])  # noqa: E731
+    out = _bit_candidates(
+        centred, slot[segment], e_sample, e_word, pad(count, 0.0)[slot_ids],
+        pad(seg_sum, 0.0)[slot_ids], pad(aliased, False)[slot_ids], chunk + 1, vocab_size,
+        min_leaf,
+    )  # fmt: skip
+    return tuple(a.at[seg_ids].set(o[:chunk], mode="drop") for a, o in zip(acc, out, strict=True))
+
+
+def _aliasing(residual, segment, num_segments, tau, min_leaf):
+    count, centred, seg_sum, sse = segment_stats(residual, segment, num_segments)
+    variance = sse / jnp.maximum(count, 1.0)
+    aliased = (variance > tau) & (count >= 2.0 * min_leaf)
+    return count, centred, seg_sum, sse, variance, aliased
+
+
+@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk"))
+def _bit_pass_jit(residual, segment, entries, tau, min_leaf_size, start, acc, *,
+                  num_segments: int, vocab_size: int, chunk: int):  # fmt: skip
+    min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
+    count, centred, seg_sum, _, _, aliased = _aliasing(
+        residual, segment, num_segments, tau, min_leaf
+    )
+    acc = _bit_init(num_segments) if acc is None else acc
+    return _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
+                     chunk, start, acc)  # fmt: skip
+
+
+def bit_candidates(
+    residual, segment, entries, *, num_segments: int, vocab_size: int, tau, min_leaf_size,
+    n_aliased: int, chunk: int,
+):  # fmt: skip
+    """The BIT candidates of every aliased segment, ``chunk`` of them per jitted pass (on the
+    device, nothing read back), for :func:`choose_splits`'s ``bit`` argument.
+
+    ``entries`` is ``(entry_sample int32[E], entry_word int32[E])`` (:func:`bit_entries`);
+    ``n_aliased`` (from the caller's residual statistics) sets the number of passes. Each pass
+    is compiled once per ``chunk``; the rest of the split search once per fit.
+    """
+    acc = None  # the first pass starts from no candidate
+    for start in range(0, max(int(n_aliased), 1), chunk):
+        acc = _bit_pass_jit(
+            residual, segment, entries, tau, min_leaf_size, np.int32(start), acc,
+            num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
+        )  # fmt: skip
     return acc
 
 
@@ -268,7 +350,6 @@ def _packed_bit_candidates(
         "percept_splits",
         "action_splits",
         "bonferroni",
-        "chunk",
     ),
 )
 def choose_splits(
@@ -287,7 +368,8 @@ def choose_splits(
     action_splits: bool = True,
     bonferroni: bool = True,
     entries=None,
-    chunk: int | None = None,
+    bit=None,
+    orders=None,
 ) -> SplitChoice:
     """The split search of one outer iteration, residuals to chosen splits (Eq. 19, s. 3.4).
 
@@ -302,23 +384,28 @@ def choose_splits(
       entries: optional ``(entry_sample int32[E], entry_word int32[E])``, the present words as
         a sparse list (what :func:`bit_entries` makes of ``bits``, without the padding); given,
         it replaces ``bits`` for the scoring (``bits`` then only says that words exist).
-      chunk: aliased segments whose BIT candidates are scored per pass (static; default all
-        segments at once; :func:`chunk_for` picks one from the number of aliased segments).
-        The result does not depend on it.
+      bit: optional BIT candidates from :func:`bit_candidates` (scored a chunk of aliased
+        segments per pass); default: scored here in one pass over every segment. The result
+        does not depend on it.
+      orders: optional ``int32[c, n]``, per threshold column (:func:`threshold_columns`) the
+        samples sorted by (segment, value) (:func:`segment_orders`, kept up to date by
+        :func:`refine_orders`); default: sorted here.
     """
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
-    count, centred, seg_sum, sse = segment_stats(residual, segment, num_segments)
-    variance = sse / jnp.maximum(count, 1.0)
-    aliased = (variance > tau) & (count >= 2.0 * min_leaf)
+    count, centred, seg_sum, sse, variance, aliased = _aliasing(
+        residual, segment, num_segments, tau, min_leaf
+    )
 
     scores, kinds, indices, thresholds, n_trues, sum_trues = [], [], [], [], [], []
     n_cand = jnp.zeros((num_segments,), jnp.int32)
     if percept_splits and bits is not None and bits.shape[1] and vocab_size > 0:
-        entries = bit_entries(bits) if entries is None else entries
-        s, w, nt, st, nv = _packed_bit_candidates(
-            centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
-            num_segments if chunk is None else min(chunk, num_segments),
-        )  # fmt: skip
+        if bit is None:  # one pass over every segment
+            entries = bit_entries(bits) if entries is None else entries
+            bit = _bit_pass(
+                centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
+                num_segments, jnp.int32(0), _bit_init(num_segments),
+            )  # fmt: skip
+        s, w, nt, st, nv = bit
         scores.append(s)
         kinds.append(jnp.full_like(w, BIT))
         indices.append(w)
@@ -327,18 +414,16 @@ def choose_splits(
         sum_trues.append(st)
         n_cand = n_cand + nv
 
-    columns = []
-    if percept_splits and real is not None:
-        columns += [(REAL, i, real[:, i]) for i in range(real.shape[1])]
-    if action_splits and action is not None:
-        columns += [(ACTION, i, action[:, i]) for i in range(action.shape[1])]
-    if columns:  # every segment at once: the sorts cost O(n log n), no per-segment state
+    columns = threshold_columns(real, action, percept_splits, action_splits)
+    if columns:  # every segment at once: no per-segment state
         xs = jnp.stack([c for _, _, c in columns], axis=1)  # float32[n, c]
+        if orders is None:
+            orders = segment_orders(xs, segment)
         s, t, nt, st, nv = jax.vmap(
             _threshold_candidates,
-            in_axes=(1, None, None, None, None, None, None, None),
+            in_axes=(1, 0, None, None, None, None, None, None, None),
             out_axes=1,
-        )(xs, centred, segment, count, seg_sum, aliased, num_segments, min_leaf)
+        )(xs, orders, centred, segment, count, seg_sum, aliased, num_segments, min_leaf)
         for j, (kind, i, _) in enumerate(columns):
             scores.append(s[:, j])
             kinds.append(jnp.full((num_segments,), kind, jnp.int32))

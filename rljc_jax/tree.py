@@ -204,17 +204,8 @@ class JointTree:
         return int(np.isin(self.kind[: self.n_nodes], list(kinds)).sum())
 
     def as_arrays(self) -> TreeArrays:
-        return TreeArrays(
-            kind=jnp.asarray(self.kind),
-            index=jnp.asarray(self.index),
-            threshold=jnp.asarray(self.threshold),
-            true_child=jnp.asarray(self.true_child),
-            false_child=jnp.asarray(self.false_child),
-            leaf_id=jnp.asarray(self.leaf_id),
-            node_of_leaf=jnp.asarray(self.node_of_leaf),
-            action_low=jnp.asarray(self.action_low),
-            action_high=jnp.asarray(self.action_high),
-        )
+        """The device view (nine uploads; faster on the CPU than one ``device_put`` of nine)."""
+        return TreeArrays(*(jnp.asarray(getattr(self, k)) for k in self.ARRAY_FIELDS))
 
     def describe(self) -> str:
         """Human-readable tree (for notebooks and debugging)."""
@@ -446,24 +437,37 @@ def refine_leaves(tree: TreeArrays, split_node, new_leaf, leaf, bits, real, acti
 def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
     """Compatible set of one percept after one iteration's splits (Eq. 14, incrementally):
     a leaf split on a percept test is replaced by the child the percept satisfies, a leaf
-    split on an action test by both children. ``row`` is sorted and sentinel-padded."""
+    split on an action test by both children. ``row`` is sentinel-padded, its ids first.
+
+    No sort: the ids kept from ``row`` come first in their order, then the new ids in the order
+    of the entries that made them, then the padding. When ``row`` is sorted and new ids grow
+    with the id of the leaf they split (as ``learner.grow`` assigns them), the new row is sorted
+    too (every new id exceeds every old one); otherwise it holds the same set in another order.
+    """
     sentinel = tree.node_of_leaf.shape[0]
+    m = row.shape[0]
     valid = row < sentinel
     safe = jnp.where(valid, row, 0)
     node = jnp.where(valid, split_node[safe], -1)
     split = node >= 0
     percept = jax.vmap(lambda nd: _is_percept_test(tree, nd))(jnp.maximum(node, 0))
     go_true = jax.vmap(lambda nd: _test(tree, nd, bits_row, real_row, None))(jnp.maximum(node, 0))
-    main = jnp.where(split & percept & ~go_true, new_leaf[safe], row)
-    extra = jnp.where(split & ~percept, new_leaf[safe], sentinel)
-    both = jnp.sort(jnp.concatenate([main, extra]))
-    return both, jnp.sum(both < sentinel)
+    moved = split & percept & ~go_true  # replaced by the false child
+    kept = valid & ~moved
+    added = moved | (split & ~percept)  # the new id of this entry: false child of its leaf
+    n_kept = jnp.sum(kept)
+    at_kept = jnp.where(kept, jnp.cumsum(kept) - 1, 2 * m)
+    at_added = jnp.where(added, n_kept + jnp.cumsum(added) - 1, 2 * m)
+    out = jnp.full((2 * m,), sentinel, row.dtype)
+    out = out.at[at_kept].set(row, mode="drop").at[at_added].set(new_leaf[safe], mode="drop")
+    return out, n_kept + jnp.sum(added)
 
 
 @jax.jit
 def refine_compatible(tree: TreeArrays, split_node, new_leaf, rows, bits, real):
     """Incremental :func:`compatible_leaves`: rows ``int32[n, M]`` -> ``int32[n, 2M]`` and
-    counts (callers trim the sentinel columns). ``bits`` must already be canonical."""
+    counts (callers trim the sentinel columns; each row's ids come first, sorted under the
+    condition of :func:`_refine_row`). ``bits`` must already be canonical."""
     return jax.vmap(_refine_row, in_axes=(None, None, None, 0, 0, 0))(
         tree, split_node, new_leaf, rows, bits, real
     )

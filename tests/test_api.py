@@ -203,23 +203,24 @@ def test_a_whole_fit_compiles_each_kernel_a_bounded_number_of_times():
     assert choose_splits._cache_size() == size
 
 
-def test_entry_lists_keep_their_length_within_a_fill_quarter():
-    """Two databases of one shape whose fills differ but stay in the same quarter of ``n * k``
-    give entry lists of the same length: a fit on either compiles the same kernels."""
+def test_entry_lists_keep_their_length_within_a_fill_step():
+    """Two databases of one shape whose fills differ but stay in the same sixteenth of
+    ``n * k`` give entry lists of the same length: a fit on either compiles the same kernels."""
     from rljc_jax._prep import _entries
     from rljc_jax.tree import PAD_KEY
 
-    def rows(fill):
+    def rows(fill, more=0):  # 40 rows of 10 ids, ``fill`` present in each, one more in ``more``
         b = np.full((40, 10), PAD_KEY, np.int32)
         b[:, :fill] = np.arange(fill)[None]
+        b[:more, fill] = 9
         return b
 
-    lengths = [int(_entries(rows(f))[0].shape[0]) for f in (6, 7)]  # fills 60 % and 70 %
-    assert lengths == [300, 300]  # three quarters of 400
+    lengths = [int(_entries(rows(6, more))[0].shape[0]) for more in (0, 4)]  # 240, 244 ids
+    assert lengths == [250, 250]  # ten sixteenths of 400
     sample, word = _entries(rows(6))
     assert int((np.asarray(word) >= 0).sum()) == 240  # the real entries, then -1 padding
     assert np.all(np.asarray(word)[240:] == -1)
-    assert int(_entries(rows(0))[0].shape[0]) == 100  # no word at all: one quarter of padding
+    assert int(_entries(rows(0))[0].shape[0]) == 25  # no word at all: one sixteenth of padding
 
 
 def test_split_chunk_respects_the_accumulator_budget():

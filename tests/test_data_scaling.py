@@ -12,6 +12,8 @@ from rljc_jax.experiments import data_scaling as D
 from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.tree import REAL
 
+pytestmark = pytest.mark.slow  # an experiment, a notebook or a full fit per test
+
 TINY = TrainConfig(n_eval_starts=30, horizon=30, reference_grid=30, value_grid=12,
                    rljc=RLJCConfig(max_iterations=6))  # fmt: skip
 

@@ -11,6 +11,8 @@ from rljc_jax.envs.maze import paper_maze, random_policy
 from rljc_jax.envs.maze.evaluate import EvalResult, baselines, evaluate
 from rljc_jax.envs.maze.ground_truth import fine_reference
 
+pytestmark = pytest.mark.slow  # an experiment, a notebook or a full fit per test
+
 
 def east(positions):
     return jnp.zeros(positions.shape[:1], jnp.float32)

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from rljc_jax import RLJCConfig
 from rljc_jax._prep import prepare
 from rljc_jax.fqi import group_by_compatible_set
-from rljc_jax.learner import Assignment, full_compatible
+from rljc_jax.learner import Assignment, full_compatible, stacked_columns
 from rljc_jax.rljc import RLJCLearner
 from rljc_jax.splits import choose_splits
 from rljc_jax.testing import reference
@@ -177,6 +177,34 @@ def test_sparse_entries_give_the_dense_rows_choice(seed, n_splits, min_leaf):
     np.testing.assert_allclose(sparse.score, dense.score, rtol=1e-5, atol=1e-6)
 
 
+@settings(max_examples=20, deadline=None)
+@given(seeds, splits, st.sampled_from([1, 2, 3]))
+def test_chunked_bit_passes_and_kept_orders_give_the_one_pass_choice(seed, n_splits, chunk):
+    """The fit scores BIT candidates a chunk of aliased segments per pass, and threshold
+    candidates from orders it keeps up to date; both must give the one-pass choice."""
+    from rljc_jax.splits import bit_candidates, segment_orders
+
+    rng = np.random.default_rng(seed)
+    tree = random_tree(rng, n_splits)
+    data = random_data(rng)
+    leaf = reference.assign_leaves(tree, data.obs.bits, data.obs.real, data.action)
+    res = (rng.normal(0, 1, len(leaf)) + 1.5 * (data.obs.bits == 3).any(1)).astype(np.float32)
+    prep, _ = prepare(data)
+    res, seg = jnp.asarray(res), jnp.asarray(leaf, jnp.int32)
+    kwargs = dict(num_segments=tree.leaf_capacity, vocab_size=prep.vocab_size, tau=1e-6,
+                  min_leaf_size=1)  # fmt: skip
+    entries = (prep.entry_sample, prep.entry_word)
+    one = choose_splits(res, seg, prep.bits, prep.real, prep.action, alpha=0.05, **kwargs)
+    n_aliased = int(np.sum(np.asarray(one.aliased)))
+    bit = bit_candidates(res, seg, entries, n_aliased=n_aliased, chunk=chunk, **kwargs)
+    columns = jnp.concatenate([prep.real, prep.action], axis=1)
+    orders = segment_orders(columns, seg)
+    chunked = choose_splits(res, seg, prep.bits, prep.real, prep.action, alpha=0.05, bit=bit,
+                            orders=orders, **kwargs)  # fmt: skip
+    for name in ("accept", "kind", "index", "threshold", "n_candidates", "n_true", "p_value"):
+        np.testing.assert_array_equal(getattr(chunked, name), getattr(one, name), err_msg=name)
+
+
 def test_threshold_partition_survives_float32_rounding():
     """Two adjacent float32 values: the midpoint rounds onto the lower one; the kernel must use
     the upper value so that ``x < t`` puts exactly the lower sample on the true side."""
@@ -239,22 +267,44 @@ def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new):
     tree = random_tree(rng, n_splits)
     data = random_data(rng)
     prep, _ = prepare(data)
-    state = Assignment.compute(prep, tree, prep.action, width=32)
+    columns = stacked_columns(prep.real, prep.action, True, True)
+    state = Assignment.compute(prep, tree, prep.action, 32, columns)
     split_node = np.full(tree.leaf_capacity, -1, np.int32)
     new_leaf = np.zeros(tree.leaf_capacity, np.int32)
-    for leaf in rng.choice(tree.n_leaves, size=min(n_new, tree.n_leaves), replace=False):
+    # ascending leaf ids, as learner.grow splits them: new ids then grow with the split leaf's
+    for leaf in np.sort(rng.choice(tree.n_leaves, size=min(n_new, tree.n_leaves), replace=False)):
         kind = int(rng.choice([BIT, REAL, ACTION]))
         node = tree.node_of_leaf[leaf]
         index = int(rng.integers(12)) if kind == BIT else int(rng.integers(2))
         _, new = tree.split(int(leaf), kind, index, float(rng.uniform(0.1, 0.9)))
         split_node[leaf], new_leaf[leaf] = node, new
-    got = state.refine(prep, tree, prep.action, split_node, new_leaf)
-    want = Assignment.compute(prep, tree, prep.action, width=32)
+    values = jnp.arange(tree.leaf_capacity, dtype=jnp.float32)
+    got, warm = state.refine(prep, tree, prep.action, columns, split_node, new_leaf, values)
+    want = Assignment.compute(prep, tree, prep.action, 32, columns)
+    assert not bool(got.overflow)
+    # the false children start from their parent's value, every other leaf keeps its own
+    expect = np.arange(tree.leaf_capacity, dtype=np.float32)
+    split = split_node >= 0
+    expect[new_leaf[split]] = np.flatnonzero(split)
+    np.testing.assert_array_equal(np.asarray(warm), expect)
     np.testing.assert_array_equal(np.asarray(got.leaf), np.asarray(want.leaf))
     cap = tree.leaf_capacity
-    got_sets = [sorted(x for x in row if x < cap) for row in np.asarray(got.rows)]
-    want_sets = [sorted(x for x in row if x < cap) for row in np.asarray(want.rows)]
+    # the same sets, in the same (ascending) order, ids first: rows group exactly as fresh ones
+    got_sets = [[x for x in row if x < cap] for row in np.asarray(got.rows)]
+    want_sets = [[x for x in row if x < cap] for row in np.asarray(want.rows)]
     assert got_sets == want_sets
+    rows = np.asarray(got.rows)
+    assert all(list(row[: len(s)]) == s for row, s in zip(rows, got_sets, strict=True))
+    # the split search's orders: each segment one contiguous block, sorted as a fresh sort
+    for got_order, want_order in zip(np.asarray(got.orders), np.asarray(want.orders), strict=True):
+        seg = np.asarray(want.segment)
+        assert sorted(got_order.tolist()) == list(range(len(seg)))
+        blocks = [s for i, s in enumerate(seg[got_order]) if i == 0 or s != seg[got_order][i - 1]]
+        assert len(blocks) == len(set(blocks))  # contiguous
+        for s in set(blocks):
+            np.testing.assert_array_equal(
+                got_order[seg[got_order] == s], want_order[seg[want_order] == s]
+            )
 
 
 def test_t_test_is_clean_at_zero_variance():

@@ -26,6 +26,9 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+import pytest
+
+pytestmark = pytest.mark.slow  # an experiment, a notebook or a full fit per test
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # an experiment, a notebook or a full fit per test
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "--n-interactions", "1500",

@@ -21,10 +21,11 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/pytest -q
 
-# the edit-test cycle: everything but the tests marked slow (experiments, notebooks, full fits)
+# the edit-test cycle: everything but the tests marked slow (experiments, notebooks, full fits),
+# with compiled kernels kept in .cache/xla-tests between runs (only changed kernels recompile)
 test-fast: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q -m "not slow"
+	RLJC_TEST_COMPILE_CACHE=.cache/xla-tests $(BIN)/pytest -q -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -89,10 +89,9 @@ def bench(n, action_dim, ref_max, ref_iters):
         "cold_s": cold,
         "warm_s": warm,
         "compile_s": cold - warm,
-        "assign_s": st.get("assign", 0),
-        "compat_s": st.get("compatible", 0),
-        "fqi_s": st.get("fqi", 0),
+        "evaluate_s": st.get("evaluate", 0),
         "split_s": st.get("split", 0),
+        "grow_s": st.get("grow", 0) + st.get("assign", 0),
         "rss_gb": peak_rss_gb(),
         "ref_s": None,
         "ref_ratio": None,
@@ -135,17 +134,17 @@ def main(argv=None):
             print(row, flush=True)
     head = (
         "| n | a | leaves | iters | percept tests | action tests | total cold (s) | "
-        "compile (s) | warm (s) | assign | compatible | FQI | split | peak RSS (GB) | "
+        "compile (s) | warm (s) | evaluate | split | grow + refine | peak RSS (GB) | "
         "oracle (s, iters) | oracle / JAX |"
     )
-    lines = [head, "|" + "---|" * 16]
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         ref = f"{r['ref_s']:.1f} ({r['ref_iters']})" if r["ref_s"] is not None else "-"
         ratio = f"{r['ref_ratio']:.0f}x" if r["ref_ratio"] is not None else "-"
         lines.append(
             f"| {r['n']} | {r['a']} | {r['leaves']} | {r['iters']} | {r['percept']} | "
             f"{r['action']} | {r['cold_s']:.2f} | {r['compile_s']:.2f} | {r['warm_s']:.2f} | "
-            f"{r['assign_s']:.2f} | {r['compat_s']:.2f} | {r['fqi_s']:.2f} | {r['split_s']:.2f} | "
+            f"{r['evaluate_s']:.2f} | {r['split_s']:.2f} | {r['grow_s']:.2f} | "
             f"{r['rss_gb']:.2f} | {ref} | {ratio} |"
         )
     table = "\n".join(lines)
@@ -154,8 +153,10 @@ def main(argv=None):
         f"{os.cpu_count()} CPUs, backend {jax.default_backend()}; python "
         f"{sys.version.split()[0]}, jax {jax.__version__}, numpy {np.__version__}, "
         f"rljc_jax {rljc_jax.__version__}. Stage columns: warm seconds summed over "
-        "iterations. The oracle runs the first iterations only (it is pure Python); "
-        "the ratio compares the same iterations, warm JAX.\n\n"
+        "iterations (evaluate: grouping, FQI, residuals; split: the split search and its read; "
+        "grow + refine: host growth and the dispatch of the refinement, whose device time "
+        "lands in the next evaluate). The oracle runs the first iterations only (it is pure "
+        "Python); the ratio compares the same iterations, warm JAX.\n\n"
     )
     print(header + table)
     if not args.no_append:

@@ -143,6 +143,7 @@ def residuals(r, leaf, next_group, group_leaves, reward, done, gamma):
 
 
 def _hashes(rows, key):
+    """Two 32-bit hashes of each row (uint32 sums wrap the same whatever their order)."""
     m = rows.shape[1]
     w = jax.random.bits(key, (2, m), jnp.uint32) | jnp.uint32(1)
     u = rows.astype(jnp.uint32)

@@ -4,16 +4,16 @@ One iteration ``k``, whatever the learner:
 
 1. ``evaluate``: Fitted Q Iteration on the current tree to convergence, then the Bellman
    residuals (Eqs. 8, 16, 17), on the device;
-2. ``search``: the split search of the residuals' segments, one jitted call that returns a
+2. ``search``: the split search of the residuals' segments, on the device, to a
    :class:`~rljc_jax.splits.SplitChoice` (t-test included);
 3. ``decide``: the splits to make, on the host, from one transfer of the choice;
-4. grow the tree by those splits (host: the tree's counters and arrays) and refine the
-   per-sample :class:`Assignment` on the device;
+4. grow the tree by those splits (host: the tree's counters and arrays), then ``refine`` the
+   per-sample :class:`Assignment` and warm-start the new leaves' values (one jitted call);
 5. ``snapshot``: the model in progress, for the callback (checkpoints) and the result.
 
 The loop stops when an iteration makes no split (or at ``max_iterations``). A learner is a
-small object with those four methods (:class:`Learner`); RLJC (``rljc.py``) and RLVC
-(``rlvc.py``) are the two there are.
+small object with those five methods (:class:`Learner`); RLJC (``rljc.py``) and RLVC
+(``rlvc.py``) are the two there are. ``docs/design.md`` §5 draws the data flow.
 """
 
 from __future__ import annotations
@@ -224,7 +224,8 @@ def _refine_step(ta, split_node, new_leaf, leaf, rows, segment, orders, values, 
     wide, counts = refine_compatible(ta, split_node, new_leaf, rows, next_bits, next_real)
     new_segment = _segments(leaf, cell_action, m)
     if orders is not None:
-        orders = refine_orders(orders, segment, new_segment)
+        segments = ta.node_of_leaf.shape[0] * m  # leaf capacity x cells per leaf
+        orders = refine_orders(orders, segment, new_segment, num_segments=segments)
     width = rows.shape[1]
     overflow = jnp.max(counts) > width
     values = _warm_start(values, split_node, new_leaf)

@@ -36,7 +36,7 @@ from .learner import (
     stacked_columns,
 )
 from .models import RLJCModel
-from .splits import SplitChoice
+from .splits import SplitChoice, count_aliased
 from .tree import JointTree
 from .types import RLJCConfig, Transitions
 
@@ -71,11 +71,7 @@ def _solve(problem, group, leaf, reward, done, r0, gamma, tol, max_iter, tau, mi
     problem = trim_problem(problem, n_groups_cap, n_pairs_cap)
     r, sweeps, delta = fqi(problem, r0, gamma, tol, max_iter)
     res = residuals(r, leaf, group, problem.group_leaves, reward, done, gamma)
-    count = problem.count
-    n_leaves_cap = count.shape[0]
-    mean = jax.ops.segment_sum(res, leaf, n_leaves_cap) / jnp.maximum(count, 1.0)
-    sse = jax.ops.segment_sum((res - mean[leaf]) ** 2, leaf, n_leaves_cap)
-    n_aliased = jnp.sum((sse / jnp.maximum(count, 1.0) > tau) & (count >= 2.0 * min_leaf))
+    n_aliased = count_aliased(res, leaf, problem.count.shape[0], tau, min_leaf)
     return r, res, jnp.stack([sweeps.astype(jnp.float32), delta, n_aliased.astype(jnp.float32)])
 
 

@@ -28,7 +28,7 @@ from .learner import (
     stacked_columns,
 )
 from .models import RLVCModel
-from .splits import SplitChoice
+from .splits import SplitChoice, count_aliased
 from .tree import BIT, REAL, JointTree
 from .types import RLJCConfig, Transitions
 
@@ -86,11 +86,7 @@ def _evaluate(leaf, action, rows, reward, done, r0, gamma, tol, max_iter, tau, m
         n_actions=n_actions, n_leaves_cap=n_leaves_cap,
     )  # fmt: skip
     cell = leaf * n_actions + action  # the (class, action) segment, Eq. (9)
-    size = n_leaves_cap * n_actions
-    n = count.reshape(-1)
-    mean = jax.ops.segment_sum(res, cell, size) / jnp.maximum(n, 1.0)
-    sse = jax.ops.segment_sum((res - mean[cell]) ** 2, cell, size)
-    n_aliased = jnp.sum((sse / jnp.maximum(n, 1.0) > tau) & (n >= 2.0 * min_leaf))
+    n_aliased = count_aliased(res, cell, n_leaves_cap * n_actions, tau, min_leaf)
     scalars = jnp.stack([sweeps.astype(jnp.float32), delta, n_aliased.astype(jnp.float32)])
     return r, res, count, scalars
 

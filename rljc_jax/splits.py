@@ -43,6 +43,7 @@ __all__ = [
     "choose_splits",
     "chunk_for",
     "bit_candidates",
+    "count_aliased",
     "max_chunk",
     "bit_entries",
     "t_test_pvalue",
@@ -157,31 +158,32 @@ def segment_orders(values, segment):
     return jax.vmap(lambda x: jnp.lexsort((x, segment)).astype(jnp.int32), in_axes=1)(values)
 
 
-@jax.jit
-def refine_orders(orders, old_segment, new_segment):
-    """:func:`segment_orders` after some segments were split, without sorting.
+@partial(jax.jit, static_argnames=("num_segments",))
+def refine_orders(orders, old_segment, new_segment, num_segments: int):
+    """:func:`segment_orders` after some segments were split, without sorting: equal to
+    ``segment_orders(values, new_segment)``.
 
-    A split sends part of a segment's samples to a new segment; the others keep it. Inside each
-    contiguous block of one old segment, a stable partition (those that stay, then those that
-    move, each in their old order) keeps every new segment contiguous and sorted by value. The
-    blocks' order then differs from :func:`segment_orders`'s (which sorts them by segment id);
-    the split search does not depend on it.
+    A split sends part of a segment's samples to a new segment; the others keep it. Inside the
+    block of one old segment, those that stay and those that move each keep their order (by
+    value, ties by sample index); each new segment's block then goes to its place in segment-id
+    order (a counting sort: the blocks' starts are the running counts of the segments).
     """
     n = old_segment.shape[0]
     moved = new_segment != old_segment
     pos = jnp.arange(n, dtype=jnp.int32)
+    sizes = jax.ops.segment_sum(jnp.ones((n,), jnp.int32), new_segment, num_segments)
+    start = jnp.cumsum(sizes) - sizes  # first position of each new segment's block
 
     def one(order):
-        seg, mv = old_segment[order], moved[order]
+        seg, mv = old_segment[order], moved[order].astype(jnp.int32)
         starts = jnp.concatenate([jnp.ones((1,), bool), seg[1:] != seg[:-1]])
-        block = jax.lax.cummax(jnp.where(starts, pos, 0))  # first position of the block
-        mv_upto = jnp.cumsum(mv.astype(jnp.int32))  # moved samples at positions <= i
+        block = jax.lax.cummax(jnp.where(starts, pos, 0))  # first position of the old block
+        mv_upto = jnp.cumsum(mv)  # moved samples at positions <= i
         mv_before = jnp.where(block > 0, mv_upto[jnp.maximum(block - 1, 0)], 0)
-        rank_mv = mv_upto - mv_before - 1  # rank among the block's movers
-        rank_st = pos - block - (mv_upto - mv_before - mv.astype(jnp.int32))  # among stayers
-        n_stay = jax.ops.segment_sum((~mv).astype(jnp.int32), block, n)[block]
-        new_pos = jnp.where(mv, block + n_stay + rank_mv, block + rank_st)
-        return jnp.zeros_like(order).at[new_pos].set(order)
+        rank_mv = mv_upto - mv_before - 1  # rank among the old block's movers
+        rank_st = pos - block - (mv_upto - mv_before - mv)  # rank among its stayers
+        rank = jnp.where(mv > 0, rank_mv, rank_st)
+        return jnp.zeros_like(order).at[start[new_segment[order]] + rank].set(order)
 
     return jax.vmap(one)(orders)
 
@@ -304,10 +306,17 @@ def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, mi
 
 
 def _aliasing(residual, segment, num_segments, tau, min_leaf):
+    """Segment statistics and the aliasing test (variance above tau, room for two sides)."""
     count, centred, seg_sum, sse = segment_stats(residual, segment, num_segments)
     variance = sse / jnp.maximum(count, 1.0)
     aliased = (variance > tau) & (count >= 2.0 * min_leaf)
     return count, centred, seg_sum, sse, variance, aliased
+
+
+def count_aliased(residual, segment, num_segments: int, tau, min_leaf_size):
+    """The number of aliased segments (traceable): it sizes the BIT passes of the search."""
+    min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
+    return jnp.sum(_aliasing(residual, segment, num_segments, tau, min_leaf)[-1])
 
 
 @partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk"))

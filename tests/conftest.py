@@ -7,6 +7,11 @@ import pytest  # noqa: E402
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
+if os.environ.get("RLJC_TEST_COMPILE_CACHE"):  # make test-fast: reuse compiled kernels
+    from rljc_jax.cache import enable_compilation_cache
+
+    enable_compilation_cache(os.environ["RLJC_TEST_COMPILE_CACHE"])
+
 
 @pytest.fixture(scope="session")
 def tapestry():

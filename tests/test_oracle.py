@@ -295,16 +295,8 @@ def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new):
     assert got_sets == want_sets
     rows = np.asarray(got.rows)
     assert all(list(row[: len(s)]) == s for row, s in zip(rows, got_sets, strict=True))
-    # the split search's orders: each segment one contiguous block, sorted as a fresh sort
-    for got_order, want_order in zip(np.asarray(got.orders), np.asarray(want.orders), strict=True):
-        seg = np.asarray(want.segment)
-        assert sorted(got_order.tolist()) == list(range(len(seg)))
-        blocks = [s for i, s in enumerate(seg[got_order]) if i == 0 or s != seg[got_order][i - 1]]
-        assert len(blocks) == len(set(blocks))  # contiguous
-        for s in set(blocks):
-            np.testing.assert_array_equal(
-                got_order[seg[got_order] == s], want_order[seg[want_order] == s]
-            )
+    # the split search's orders, kept without sorting, equal a fresh sort
+    np.testing.assert_array_equal(np.asarray(got.orders), np.asarray(want.orders))
 
 
 def test_t_test_is_clean_at_zero_variance():

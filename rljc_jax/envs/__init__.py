@@ -1,57 +1,7 @@
-"""Environments. ``maze``: the paper's visual navigation task (section 4), re-exported here."""
+"""Environments. ``maze``: the paper's visual navigation task (section 4), whose API is
+re-exported here (``from rljc_jax.envs import collect_random, paper_maze, ...``)."""
 
-from .maze import (
-    EXIT_REWARD,
-    GAMMA,
-    MAZES,
-    NOT_REACHED,
-    MazeParams,
-    RandomTransitions,
-    RolloutResult,
-    collect_discrete,
-    collect_random,
-    get_maze,
-    hard_maze,
-    is_free,
-    make_maze,
-    paper_maze,
-    random_policy,
-    reset,
-    reset_batch,
-    resolve_move,
-    rollout,
-    sample_free_positions,
-    segments_intersect,
-    small_maze,
-    step,
-    step_batch,
-    validate_maze,
-)
+from . import maze
+from .maze import *  # noqa: F403
 
-__all__ = [
-    "EXIT_REWARD",
-    "GAMMA",
-    "MAZES",
-    "NOT_REACHED",
-    "MazeParams",
-    "RandomTransitions",
-    "RolloutResult",
-    "collect_discrete",
-    "collect_random",
-    "get_maze",
-    "hard_maze",
-    "is_free",
-    "make_maze",
-    "paper_maze",
-    "random_policy",
-    "reset",
-    "reset_batch",
-    "resolve_move",
-    "rollout",
-    "sample_free_positions",
-    "segments_intersect",
-    "small_maze",
-    "step",
-    "step_batch",
-    "validate_maze",
-]
+__all__ = list(maze.__all__)

@@ -69,3 +69,6 @@ def test_only_rljc_jax_is_installed():
     assert '\ninclude = ["rljc_jax*"]\n' in project
     assert '\nrljc = "rljc_jax.cli:main"\n' in project
     assert not (ROOT / "experiments" / "__init__.py").exists()  # scripts, not a package
+    # every folder of the package is a regular package (find_packages skips the others)
+    folders = [p for p in PACKAGE.rglob("*") if p.is_dir() and p.name != "__pycache__"]
+    assert all((p / "__init__.py").exists() for p in folders), folders

@@ -249,13 +249,14 @@ def full_compatible(tree: JointTree, bits, real, max_compat: int = 16):
 
 # ------------------------------------------------------------------------ shared pieces
 def search_segments(
-    prep, config: RLJCConfig, scalars: Scalars, evaluation: Evaluation, action, orders, **switches
-):
+    prep, config: RLJCConfig, scalars: Scalars, evaluation: Evaluation, action, orders,
+    percept_splits: bool | None = None, action_splits: bool | None = None,
+):  # fmt: skip
     """The split search of ``evaluation``'s residual segments, on the device: the BIT passes
     (``splits.bit_candidates``, usually one) then ``choose_splits`` (the rest, t-test included).
-    Nothing is read back in between."""
-    percept_splits = switches.get("percept_splits", config.percept_splits)
-    action_splits = switches.get("action_splits", config.action_splits)
+    Nothing is read back in between. The switches default to the config's."""
+    percept_splits = config.percept_splits if percept_splits is None else percept_splits
+    action_splits = config.action_splits if action_splits is None else action_splits
     bit = None
     if percept_splits and prep.entry_word is not None and prep.vocab_size > 0:
         bit = bit_candidates(

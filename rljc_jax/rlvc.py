@@ -104,6 +104,7 @@ class RLVCLearner:
         )
 
     def evaluate(self, values) -> Evaluation:
+        # a percept-only tree has one compatible leaf per percept: its rows never overflow
         prep, c, a = self.prep, self.scalars, self.assignment
         r, res, count, scalars = _evaluate(
             a.leaf, self.action, a.rows, prep.reward, prep.done, values, c.gamma, c.fqi_tol,

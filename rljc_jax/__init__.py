@@ -1,5 +1,7 @@
 """rljc-jax: Reinforcement Learning of Joint Classes (and RLVC) on flat-array trees, in JAX."""
 
+from .forest_fit import FOREST_CONFIG, fit_forest
+from .forest_model import ForestStats, RLJCForest
 from .models import RLJCModel, RLVCModel, load
 from .rljc import fit
 from .rlvc import fit_rlvc
@@ -12,6 +14,10 @@ __all__ = [
     "RLJCConfig",
     "fit",
     "fit_rlvc",
+    "fit_forest",
+    "FOREST_CONFIG",
+    "RLJCForest",
+    "ForestStats",
     "load",
     "RLJCModel",
     "RLVCModel",

@@ -26,11 +26,17 @@ from .io import atomic_write
 from .tree import ACTION, BIT, REAL, JointTree, assign_leaves, best_compatible, stack_capacity
 from .types import IterationStats, RLJCConfig
 
-__all__ = ["RLJCModel", "RLVCModel", "TreeModel", "load", "FORMAT_VERSION"]
+__all__ = ["RLJCModel", "RLVCModel", "TreeModel", "load", "register_format", "FORMAT_VERSION"]
 
 RLJC_FORMAT = "rljc_jax.RLJCModel"
 RLVC_FORMAT = "rljc_jax.RLVCModel"
 FORMAT_VERSION = 1
+_LOADERS: dict = {}  # other model formats (the forest's), registered by their modules
+
+
+def register_format(name: str, loader) -> None:
+    """Let :func:`load` read files of format ``name`` with ``loader(path)``."""
+    _LOADERS[name] = loader
 
 
 class TreeModel:
@@ -237,7 +243,7 @@ def _load_npz(path, expected_format: str):
         meta = json.loads(str(arrays.pop("__meta__")))
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: corrupt metadata ({e})") from e
-    known = (RLJC_FORMAT, RLVC_FORMAT) if expected_format is None else (expected_format,)
+    known = (RLJC_FORMAT, RLVC_FORMAT, *_LOADERS) if expected_format is None else (expected_format,)
     if meta.get("format") not in known:
         raise ValueError(
             f"{path}: expected a {' or '.join(known)} file, found {meta.get('format')!r}"
@@ -320,9 +326,11 @@ class RLVCModel(TreeModel):
         )
 
 
-def load(path) -> RLJCModel | RLVCModel:
-    """Read a model written by ``RLJCModel.save`` or ``RLVCModel.save``."""
+def load(path):
+    """Read a model written by ``RLJCModel.save``, ``RLVCModel.save`` or ``RLJCForest.save``."""
     _, meta = _load_npz(path, None)
+    if meta["format"] in _LOADERS:
+        return _LOADERS[meta["format"]](path)
     if meta["format"] == RLVC_FORMAT:
         empty = np.zeros((0,), np.float32)
         arrays, meta, common = _read(path, RLVC_FORMAT, full_low=empty, full_high=empty)

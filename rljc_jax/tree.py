@@ -471,3 +471,61 @@ def refine_compatible(tree: TreeArrays, split_node, new_leaf, rows, bits, real):
     return jax.vmap(_refine_row, in_axes=(None, None, None, 0, 0, 0))(
         tree, split_node, new_leaf, rows, bits, real
     )
+
+
+# --------------------------------------------------------------------------- growth on the device
+def split_leaves(tree: TreeArrays, n_nodes, n_leaves, split, kind, index, threshold):
+    """Split every leaf ``l`` with ``split[l]`` by the test ``(kind[l], index[l],
+    threshold[l])`` at once, on the device (pure, traceable, ``vmap``-able over trees).
+
+    The result equals :meth:`JointTree.split` applied in ascending leaf order (what
+    ``learner.grow`` does): the ``r``-th split leaf (counting from 0) gets the nodes
+    ``n_nodes + 2r`` (true) and ``n_nodes + 2r + 1`` (false), and its false child the leaf id
+    ``n_leaves + r``. The caller leaves room: ``n_leaves + sum(split) <= C // 2``.
+
+    Args: ``split bool[Lc]``, ``kind, index int32[Lc]``, ``threshold float32[Lc]``;
+    ``n_nodes, n_leaves`` int32 scalars. Returns ``(tree, n_nodes, n_leaves, split_node,
+    new_leaf)``, the last two ``int32[Lc]`` as :func:`refine_leaves` takes them.
+    """
+    cap, lc = tree.kind.shape[0], tree.node_of_leaf.shape[0]
+    split = split.astype(bool)
+    rank = jnp.cumsum(split.astype(jnp.int32)) - 1
+    node = tree.node_of_leaf
+    t = n_nodes + 2 * rank
+    new = n_leaves + rank
+    at_node = jnp.where(split, node, cap)  # out of range: dropped
+    at_t, at_f = jnp.where(split, t, cap), jnp.where(split, t + 1, cap)
+    at_new = jnp.where(split, new, lc)
+    leaves = jnp.arange(lc, dtype=jnp.int32)
+    thr = threshold.astype(jnp.float32)
+    a = tree.action_low.shape[1]
+    is_action = split & (kind == ACTION)
+    hit = is_action[:, None] & (jnp.arange(a)[None, :] == index[:, None])  # [Lc, a]
+    low, high = tree.action_low, tree.action_high
+    grown = TreeArrays(
+        kind=tree.kind.at[at_node].set(kind, mode="drop"),
+        index=tree.index.at[at_node].set(index, mode="drop"),
+        threshold=tree.threshold.at[at_node].set(thr, mode="drop"),
+        true_child=tree.true_child.at[at_node].set(t, mode="drop"),
+        false_child=tree.false_child.at[at_node].set(t + 1, mode="drop"),
+        leaf_id=tree.leaf_id.at[at_node]
+        .set(NO_LEAF, mode="drop")
+        .at[at_t]
+        .set(leaves, mode="drop")
+        .at[at_f]
+        .set(new, mode="drop"),
+        node_of_leaf=node.at[jnp.where(split, leaves, lc)]
+        .set(t, mode="drop")
+        .at[at_new]
+        .set(t + 1, mode="drop"),
+        action_low=low.at[at_new].set(
+            jnp.where(hit, jnp.maximum(low, thr[:, None]), low), mode="drop"
+        ),  # fmt: skip
+        action_high=jnp.where(hit, jnp.minimum(high, thr[:, None]), high)
+        .at[at_new]
+        .set(high, mode="drop"),
+    )
+    count = jnp.sum(split.astype(jnp.int32))
+    split_node = jnp.where(split, node, NO_NODE)
+    new_leaf = jnp.where(split, new, 0)
+    return grown, n_nodes + 2 * count, n_leaves + count, split_node, new_leaf

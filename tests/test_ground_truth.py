@@ -110,3 +110,23 @@ def test_fine_reference_small_and_hard_mazes_fast_settings():
 def test_fine_reference_rejects_bad_settings():
     with pytest.raises(ValueError, match="headings"):
         fine_reference(paper_maze(), headings=2)
+
+
+def test_q_at_matches_the_solver_q_and_policy_agreement_ranks_policies():
+    """``q_at`` at the grid centres and headings equals the solver's Q table (same noise, same
+    V); the reference policy agrees with itself everywhere, a constant heading far less."""
+    from rljc_jax.envs.maze.evaluate import ReferenceSettings, policy_agreement
+    from rljc_jax.envs.maze.ground_truth import grid_centres
+
+    params = paper_maze()
+    ref = fine_reference(params, grid=20, headings=8, samples=4)
+    g = 20
+    points = jnp.asarray(grid_centres(g).reshape(-1, 2))
+    for k in (0, 3):
+        q = ref.q_at(points, jnp.full((g * g,), ref.headings[k]))
+        np.testing.assert_allclose(np.asarray(q), np.asarray(ref.q).reshape(g * g, 8)[:, k],
+                                   rtol=1e-4, atol=1e-3)  # fmt: skip
+    settings = ReferenceSettings(grid=20, headings=8, samples=4)
+    assert policy_agreement(ref.policy, params, reference=settings) > 0.95
+    east = policy_agreement(lambda p: jnp.zeros(p.shape[0]), params, reference=settings)
+    assert east < 0.8

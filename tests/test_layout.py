@@ -8,7 +8,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "rljc_jax"
-ENGINE = ("types", "tree", "fqi", "splits", "learner", "rljc", "rlvc", "models", "_prep", "io")
+ENGINE = (
+    "types", "tree", "fqi", "splits", "learner", "rljc", "rlvc", "models", "_prep", "io", "forest",
+    "forest_fit", "forest_model",
+)  # fmt: skip
 
 
 def _imports() -> dict[str, set[str]]:

@@ -52,9 +52,8 @@ from rljc_jax.envs import (
     collect_discrete,
     collect_random,
     get_maze,
-    is_free,
 )
-from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate
+from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate, policy_points
 from rljc_jax.envs.maze.ground_truth import (
     GRID_HEADINGS,
     fine_reference,
@@ -318,6 +317,9 @@ def score(cfg: TrainConfig, params, policy, value_map, reference_map, is_exit) -
         "mean_return": _finite(result.J),
         "steps_to_exit": _finite(result.mean_steps),
         "value_correlation": _finite(pearson(value_map[keep], reference_map[keep])),
+        "policy_agreement": policy_agreement(
+            policy, params, gamma=cfg.gamma, reference=ReferenceSettings(grid=cfg.reference_grid)
+        ),
     }, result
 
 
@@ -327,13 +329,6 @@ def _episode_dict(stats) -> dict:
         "success_rate": _finite(stats.success_rate),
         "steps_to_exit": _finite(stats.mean_steps),
     }
-
-
-def policy_points(params, n: int = 25):
-    """Free cell centres of an ``n x n`` grid, ``f32[m, 2]`` (the arrows of Fig. 2b)."""
-    centres = grid_centres(n).reshape(-1, 2)
-    free = np.asarray(jax.vmap(is_free, in_axes=(0, None))(centres, params))
-    return np.asarray(centres)[free]
 
 
 # ------------------------------------------------------------------------------------- run

@@ -10,6 +10,11 @@ reports:
 - ``score = (J - J_random) / (J_reference - J_random)``: 0 for uniformly random headings, 1 for
   the fine reference policy (``ground_truth.fine_reference``), on the same starts.
 
+``policy_agreement(policy)`` is the open-loop check of the paper's Fig. 2b ("the correct action
+at most locations"): at the free centres of a regular ``25 x 25`` grid, the fraction where the
+greedy heading loses at most one step against the fine reference,
+``Q_ref(p, pi(p)) >= gamma * V_ref(p)``.
+
 The random and reference numbers are cached in memory per (maze, seed, n_starts, horizon, gamma,
 reference settings), so repeated calls only roll out the policy under test.
 
@@ -32,14 +37,23 @@ import numpy as np
 from .dynamics import (
     GAMMA,
     MazeParams,
+    is_free,
     paper_maze,
     random_policy,
     rollout,
     sample_free_positions,
 )
-from .ground_truth import _params_key, fine_reference
+from .ground_truth import _params_key, fine_reference, grid_centres
 
-__all__ = ["ReferenceSettings", "EpisodeStats", "EvalResult", "evaluate", "baselines"]
+__all__ = [
+    "ReferenceSettings",
+    "EpisodeStats",
+    "EvalResult",
+    "evaluate",
+    "baselines",
+    "policy_agreement",
+    "policy_points",
+]
 
 
 @dataclass(frozen=True)
@@ -179,3 +193,35 @@ def evaluate(
         horizon=horizon,
         seed=seed,
     )
+
+
+def policy_points(params: MazeParams, n: int = 25) -> np.ndarray:
+    """Free cell centres of an ``n x n`` grid, ``float32[m, 2]`` (the arrows of Fig. 2b)."""
+    centres = grid_centres(n).reshape(-1, 2)
+    free = np.asarray(jax.vmap(is_free, in_axes=(0, None))(centres, params))
+    return np.asarray(centres)[free]
+
+
+def policy_agreement(
+    policy: Callable,
+    params: MazeParams | None = None,
+    gamma: float = GAMMA,
+    n: int = 25,
+    reference: ReferenceSettings = ReferenceSettings(),  # noqa: B008 (frozen, immutable)
+) -> float:
+    """Fraction of the free ``n x n`` grid centres where ``policy``'s heading loses at most one
+    step: ``Q_ref(p, pi(p)) >= gamma * V_ref(p)`` (see the module docstring).
+
+    ``policy``: ``positions float32[m, 2] -> headings float32[m]`` (degrees), as for
+    :func:`evaluate`.
+    """
+    params = paper_maze() if params is None else params
+    ref = fine_reference(
+        params, grid=reference.grid, headings=reference.headings, samples=reference.samples,
+        gamma=gamma,
+    )  # fmt: skip
+    points = jax.numpy.asarray(policy_points(params, n))
+    heading = jax.numpy.asarray(policy(points), jax.numpy.float32).reshape(-1)
+    q = np.asarray(ref.q_at(points, heading))
+    v = np.asarray(ref.value_at(points))
+    return float(np.mean(q >= gamma * v))

@@ -234,12 +234,27 @@ def _greedy_heading(q_flat, headings, params, g, positions):
     return headings[best]
 
 
+def _q_at(v_flat, params, g, noise, gamma, positions, headings):
+    """float32[m] one-step ``Q(p, h) = mean_s [r + gamma (1 - done) V(next)]`` at arbitrary
+    positions and headings, with the solver's noise samples and its interpolated ``V``."""
+    rad = jnp.deg2rad(headings)
+    dirs = jnp.stack([jnp.cos(rad), jnp.sin(rad)], axis=-1)  # [m, 2]
+    targets = positions[:, None, :] + params.step * dirs[:, None, :] + noise[None]  # [m, S, 2]
+    resolve_ms = jax.vmap(jax.vmap(resolve_move, (None, 0, None)), (0, 0, None))
+    nxt, reward, done = resolve_ms(positions, targets, params)
+    m, s = reward.shape
+    v = _value_at(v_flat, g, params.walls, nxt.reshape(m * s, 2)).reshape(m, s)
+    return jnp.mean(reward + jnp.where(done, 0.0, gamma * v), axis=1)
+
+
 @dataclass(frozen=True, eq=False)
 class FineReference:
     """Solved fine reference. ``policy`` and ``value_at`` are jittable, hashable closures.
 
     ``policy(positions float32[m, 2]) -> float32[m]`` headings (degrees), for ``rollout``;
-    ``value_at(positions float32[m, 2]) -> float32[m]`` interpolated ``V``.
+    ``value_at(positions float32[m, 2]) -> float32[m]`` interpolated ``V``;
+    ``q_at(positions float32[m, 2], headings float32[m]) -> float32[m]`` the one-step ``Q`` of
+    any heading (degrees) from the interpolated ``V``, with the solver's noise samples.
     """
 
     values: jax.Array  # float32[G, G]  V[iy, ix] at the cell centres
@@ -248,6 +263,7 @@ class FineReference:
     iterations: int
     policy: Callable
     value_at: Callable
+    q_at: Callable
 
 
 _FINE_CACHE: dict = {}
@@ -290,6 +306,11 @@ def fine_reference(
     def policy(positions):
         return _greedy_heading(q, heading_values, params, grid, positions)
 
+    noise = _noise_samples(seed, samples, params.noise)
+
+    def q_at(positions, headings):
+        return _q_at(v, params, grid, noise, gamma, positions, headings)
+
     ref = FineReference(
         values=v.reshape(grid, grid),
         q=q.reshape(grid, grid, headings),
@@ -297,6 +318,7 @@ def fine_reference(
         iterations=int(it),
         policy=jax.jit(policy),
         value_at=jax.jit(value_at),
+        q_at=jax.jit(q_at),
     )
     _FINE_CACHE[key] = ref
     return ref

@@ -1,0 +1,208 @@
+"""Forests of joint trees: stacked flat arrays and the kernels over them (``docs/design.md`` §10).
+
+A forest of ``T`` joint trees is the nine arrays of :class:`~rljc_jax.tree.TreeArrays` with a
+leading tree axis (``int32[T, C]``, ...; one node capacity ``C`` for all) and the per-leaf
+values ``float32[T, C // 2]``. Its Q function is the mean of the trees',
+
+    Q(s, a) = mean_b r_b[J_b(s, a)],
+
+and every kernel here is one ``vmap`` over the tree axis of the single-tree walks.
+
+The max over the action (Eq. 15 for a forest) is a max over a finite candidate set:
+
+- one action component (``a = 1``): **exact**. For a percept, the compatible leaves of each
+  tree (Eq. 14) partition the action interval; the mean is constant on every cell of the
+  common refinement of those ``T`` partitions, and each cell starts at the lower bound of some
+  compatible leaf. A sweep over the sorted lower bounds, accumulating each tree's change of
+  value, gives the mean on every cell, hence the max and the cell that attains it (the greedy
+  action is the cell's centre);
+- several components: the centres of every compatible leaf's action box, in every tree
+  (``T * M`` candidates), each scored by the whole forest. Exact for one tree; for a forest it
+  is a lower bound of the max (``tests/test_forest.py`` measures how close it comes on small
+  cases against a dense grid).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .tree import (
+    ACTION,
+    BIT,
+    LEAF,
+    REAL,
+    TreeArrays,
+    _leaf_of,
+    _test,
+    canonical_bits,
+)
+
+__all__ = [
+    "forest_q",
+    "forest_compatible",
+    "forest_max",
+    "compatible_width",
+]
+
+
+# ------------------------------------------------------------------------------- Q(s, a)
+@jax.jit
+def forest_q(trees: TreeArrays, values, bits, real, action):
+    """``float32[n]``: the forest's Q of every (percept, action) pair (trees stacked on axis 0,
+    ``values float32[T, Lc]``)."""
+    bits = canonical_bits(bits)
+
+    def one(tree, v):
+        leaf = jax.vmap(_leaf_of, in_axes=(None, 0, 0, 0))(tree, bits, real, action)
+        return v[leaf]
+
+    return jnp.mean(jax.vmap(one)(trees, values), axis=0)
+
+
+# ------------------------------------------------------------------------------- C_J(s) per tree
+def _compatible_in_order(tree, bits_row, real_row, stack_cap: int, width: int):
+    """Compatible leaf ids of one percept in DFS order (true child first, so in one action
+    dimension ascending along the action), padded with the leaf capacity; and their count.
+
+    The same walk as ``tree._fold_compatible``, with the leaf written by a scatter that drops
+    non-leaves (no ``cond``: under ``vmap`` a ``cond`` would copy the whole row every step).
+    """
+    sentinel = tree.node_of_leaf.shape[0]
+
+    def body(state):
+        stack, sp, out, count = state
+        node = stack[sp - 1]
+        sp = sp - 1
+        is_leaf = tree.kind[node] == LEAF
+        percept = (tree.kind[node] == BIT) | (tree.kind[node] == REAL)
+        go_true = _test(tree, node, bits_row, real_row, None)
+        tc, fc = tree.true_child[node], tree.false_child[node]
+        first = jnp.where(percept, jnp.where(go_true, tc, fc), fc)
+        n_push = jnp.where(is_leaf, 0, jnp.where(percept, 1, 2))
+        stack = stack.at[jnp.where(n_push > 0, sp, stack_cap)].set(first, mode="drop")
+        stack = stack.at[jnp.where(n_push > 1, sp + 1, stack_cap)].set(tc, mode="drop")
+        out = out.at[jnp.where(is_leaf, count, width)].set(tree.leaf_id[node], mode="drop")
+        return stack, sp + n_push, out, count + is_leaf.astype(jnp.int32)
+
+    state = (
+        jnp.zeros((stack_cap,), jnp.int32),
+        jnp.int32(1),
+        jnp.full((width,), sentinel, jnp.int32),
+        jnp.int32(0),
+    )
+    _, _, out, count = jax.lax.while_loop(lambda s: s[1] > 0, body, state)
+    return out, count
+
+
+@partial(jax.jit, static_argnames=("stack_cap", "width"))
+def forest_compatible(trees: TreeArrays, bits, real, *, stack_cap: int, width: int):
+    """``(rows int32[T, n, width], counts int32[T, n])``: each tree's compatible set of every
+    percept in DFS order (see :func:`_compatible_in_order`); a count above ``width`` means the
+    row overflowed (the caller widens)."""
+    bits = canonical_bits(bits)
+    per_percept = jax.vmap(_compatible_in_order, in_axes=(None, 0, 0, None, None))
+    return jax.lax.map(lambda tree: per_percept(tree, bits, real, stack_cap, width), trees)
+
+
+# ------------------------------------------------------------------------------- the max
+def _gather(table, rows):
+    """``table[b, rows[b, i, m]]`` for a per-tree table ``[T, Lc, ...]`` and rows ``[T, n, M]``
+    (the sentinel ``Lc`` reads row ``Lc - 1``: callers mask it)."""
+    lc = table.shape[1]
+    safe = jnp.minimum(rows, lc - 1)
+    return jax.vmap(lambda t, r: t[r])(table, safe)
+
+
+def _max_1d(low, high_full, values):
+    """Exact max for one action component: ``low, values float32[T, n, M]`` (the valid entries
+    of each row in ascending action order, the others ``low = +inf``) -> ``(value [n],
+    action [n])``."""
+    t, n, m = low.shape
+    valid = jnp.isfinite(low)
+    # each tree's change of value at its bounds, from its previous valid (non-empty) leaf
+    at = jnp.arange(m, dtype=jnp.int32)
+    upto = jax.lax.cummax(jnp.where(valid, at, -1), axis=2)
+    before = jnp.concatenate([jnp.full((t, n, 1), -1, jnp.int32), upto[..., :-1]], axis=2)
+    prev = jnp.take_along_axis(values, jnp.maximum(before, 0), axis=2)
+    delta = jnp.where(valid, values - jnp.where(before >= 0, prev, 0.0), 0.0)
+    pos = jnp.moveaxis(low, 0, 1).reshape(n, t * m)
+    delta = jnp.moveaxis(delta, 0, 1).reshape(n, t * m)
+    pos, delta = jax.lax.sort((pos, delta), dimension=1, num_keys=1)
+    total = jnp.cumsum(delta, axis=1) / t
+    nxt = jnp.concatenate([pos[:, 1:], jnp.full((n, 1), jnp.inf, pos.dtype)], axis=1)
+    last = (nxt != pos) & jnp.isfinite(pos)  # the value of a cell: after all its bounds
+    q = jnp.where(last, total, -jnp.inf)
+    best = jnp.argmax(q, axis=1)
+    value = jnp.take_along_axis(q, best[:, None], axis=1)[:, 0]
+    start = jnp.take_along_axis(pos, best[:, None], axis=1)[:, 0]
+    end = jnp.take_along_axis(nxt, best[:, None], axis=1)[:, 0]
+    end = jnp.where(jnp.isfinite(end), end, high_full)
+    return value, 0.5 * (start + end)
+
+
+def _max_boxes(low, high, values, full_high):
+    """Candidate max for several components: the centres of every compatible box, scored by
+    every tree. ``low, high float32[T, n, M, a]``, ``values float32[T, n, M]``."""
+    t, n, m, a = low.shape
+    valid = jnp.all(jnp.isfinite(low), axis=-1)  # [T, n, M]
+    centre = 0.5 * (low + jnp.where(jnp.isfinite(high), high, low))
+    cand = jnp.moveaxis(centre, 0, 1).reshape(n, t * m, a)  # [n, K, a]
+    cand_ok = jnp.moveaxis(valid, 0, 1).reshape(n, t * m)
+    top = high >= full_high.reshape(1, 1, 1, a)  # the upper face of the full box is closed
+
+    def score(c):  # c [n, a] -> Q [n]: per tree, the compatible box that holds c
+        inside = (low <= c[None, :, None, :]) & (
+            (c[None, :, None, :] < high) | (top & (c[None, :, None, :] <= high))
+        )
+        hold = jnp.all(inside, axis=-1) & valid  # [T, n, M]
+        return jnp.mean(jnp.sum(jnp.where(hold, values, 0.0), axis=2), axis=0)
+
+    q = jax.lax.map(score, jnp.moveaxis(cand, 1, 0))  # [K, n]
+    q = jnp.where(cand_ok.T, q, -jnp.inf)
+    best = jnp.argmax(q, axis=0)
+    value = jnp.take_along_axis(q, best[None, :], axis=0)[0]
+    action = jnp.take_along_axis(cand, best[:, None, None], axis=1)[:, 0]
+    return value, action
+
+
+@partial(jax.jit, static_argnames=("stack_cap", "width"))
+def forest_max(trees: TreeArrays, values, bits, real, full_low, full_high, *, stack_cap: int,
+               width: int):  # fmt: skip
+    """``(value float32[n], action float32[n, a], overflow bool)``: the forest's max over the
+    action of each percept and the action that attains it (see the module docstring);
+    ``overflow`` says that some compatible set outgrew ``width`` (the result is then wrong:
+    widen and call again)."""
+    rows, counts = forest_compatible(trees, bits, real, stack_cap=stack_cap, width=width)
+    low, high = _gather(trees.action_low, rows), _gather(trees.action_high, rows)
+    # padding, and the empty boxes a hand-made tree may hold (a test outside its box)
+    valid = (rows < values.shape[1]) & jnp.all(low < high, axis=-1)
+    v = jnp.where(valid, _gather(values, rows), 0.0)
+    low = jnp.where(valid[..., None], low, jnp.inf)
+    high = jnp.where(valid[..., None], high, jnp.inf)
+    a = full_low.shape[0]
+    if a == 1:
+        value, act = _max_1d(low[..., 0], full_high[0], v)
+        action = act[:, None]
+    else:
+        value, action = _max_boxes(low, high, v, full_high)
+    action = jnp.clip(action, full_low[None, :], full_high[None, :])
+    return value, action, jnp.max(counts) > width
+
+
+# ------------------------------------------------------------------------------- static sizes
+def compatible_width(kind: np.ndarray, true_child: np.ndarray, false_child: np.ndarray,
+                     n_nodes: int) -> int:  # fmt: skip
+    """An upper bound of the compatible-set size of any percept in one tree (host): a leaf
+    counts 1, a percept test the larger child, an action test both children."""
+    w = np.ones(max(n_nodes, 1), np.int64)
+    for i in range(n_nodes - 1, -1, -1):  # children ids exceed their parent's
+        k = kind[i]
+        if k == LEAF:
+            continue
+        t, f = true_child[i], false_child[i]
+        w[i] = w[t] + w[f] if k == ACTION else max(w[t], w[f])
+    return int(w[0])

@@ -1,0 +1,312 @@
+"""``fit_forest``: Fitted Q Iteration with a forest of joint trees re-grown on every iteration.
+
+Each FQI iteration ``k`` (``docs/design.md`` §10):
+
+1. targets ``y = r + gamma (1 - done) max_a' mean_b Q_b(s', a')`` from the forest of iteration
+   ``k - 1`` (``y = r`` at ``k = 0``), the max exact in one action dimension
+   (:func:`rljc_jax.forest.forest_max`);
+2. every tree is grown again from the root on its own sample of ``(s, a, y)`` (a bootstrap,
+   drawn once from ``RLJCConfig.seed``) by RLJC's split search: the residuals ``y - mean`` of
+   each joint class, the best perceptual or action test per aliased class, the t-test gate
+   (section 3.4). The rounds of one growth split every aliased class of every tree at once,
+   all trees in one ``vmap``-ped jitted call (:func:`rljc_jax.tree.split_leaves` grows the
+   stacked flat arrays on the device);
+3. each leaf's value is the mean target of its samples.
+
+Why re-grow: the structure then follows the current targets, as Extra-Trees and bagged
+regression trees do in FQI, while every cut is still RLJC's significant best cut. Growing one
+tree once, on its own fixed point (``rljc.fit``), keeps the structure that the first, poorer
+value estimates chose; ``docs/policy_quality.md`` measures both.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _prep
+from .forest import forest_max
+from .forest_model import ForestStats, RLJCForest
+from .learner import initial_capacity
+from .splits import (
+    _bit_pass_jit,
+    bit_entries,
+    choose_splits,
+    chunk_for,
+    count_aliased,
+    refine_orders,
+    segment_orders,
+)
+from .tree import JointTree, TreeArrays, refine_leaves, split_leaves, stack_capacity
+from .types import RLJCConfig, Transitions
+
+__all__ = ["FOREST_CONFIG", "fit_forest", "progress_line"]
+
+FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_leaves=16384)
+"""The default gate of a forest's trees: small leaves, a loose test (averaging over trees and
+bootstraps pays for the variance of each; ``docs/policy_quality.md``)."""
+
+
+@jax.jit
+def _leaf_means(y, leaf, zeros):
+    """Per-tree ``float32[T, Lc]`` mean of ``y`` over each leaf (0 for empty leaves)."""
+
+    def one(y, leaf, z):
+        count = z.at[leaf].add(1.0)
+        total = z.at[leaf].add(y)
+        return total / jnp.maximum(count, 1.0), count
+
+    return jax.vmap(one, in_axes=(0, 0, None))(y, leaf, zeros)
+
+
+def _residuals(y, leaf, lc: int):
+    count = jax.ops.segment_sum(jnp.ones_like(y), leaf, lc)
+    mean = jax.ops.segment_sum(y, leaf, lc) / jnp.maximum(count, 1.0)
+    return y - mean[leaf]
+
+
+@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk"))
+def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, *, num_segments: int,
+              vocab_size: int, chunk: int):  # fmt: skip
+    """One BIT pass of every tree (``vmap`` of ``splits._bit_pass_jit``)."""
+
+    def one(y, leaf, e_sample, e_word, acc):
+        return _bit_pass_jit(
+            _residuals(y, leaf, num_segments), leaf, (e_sample, e_word), tau, min_leaf, start,
+            acc, num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
+        )  # fmt: skip
+
+    return jax.vmap(one)(y, leaf, entries[0], entries[1], acc)
+
+
+@partial(
+    jax.jit,
+    static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni"),
+)
+def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, tau, alpha,
+           min_leaf, max_leaves, *, vocab_size: int, percept_splits: bool, action_splits: bool,
+           bonferroni: bool):  # fmt: skip
+    """One split round of every tree: residuals, split search (t-test inside), the room cap,
+    growth of the flat arrays and the refinement of every sample's leaf and of the kept
+    threshold orders. Returns the new state, the splits made per tree and the aliased count
+    of the next round (which sizes its BIT passes)."""
+    lc = trees.node_of_leaf.shape[1]
+
+    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit):
+        residual = _residuals(y, leaf, lc)
+        choice = choose_splits(
+            residual, leaf, bits, real, action, num_segments=lc, vocab_size=vocab_size,
+            tau=tau, alpha=alpha, min_leaf_size=min_leaf, percept_splits=percept_splits,
+            action_splits=action_splits, bonferroni=bonferroni, bit=bit, orders=orders,
+        )  # fmt: skip
+        ids = jnp.arange(lc, dtype=jnp.int32)
+        cand = choice.accept & (ids < nl)
+        # the room cap: the best scores first, ties to the lower id (learner.select_best)
+        key = jnp.where(cand, -choice.score, jnp.inf)
+        rank = jnp.zeros((lc,), jnp.int32).at[jnp.argsort(key, stable=True)].set(ids)
+        split = cand & (rank < max_leaves - nl)
+        tree, nn, nl, split_node, new_leaf = split_leaves(
+            tree, nn, nl, split, choice.kind, choice.index, choice.threshold
+        )
+        new = refine_leaves(tree, split_node, new_leaf, leaf, bits, real, action)
+        if orders is not None:
+            orders = refine_orders(orders, leaf, new, num_segments=lc)
+        n_aliased = count_aliased(_residuals(y, new, lc), new, lc, tau, min_leaf)
+        return tree, nn, nl, new, orders, jnp.sum(split), n_aliased
+
+    return jax.vmap(one)(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit)
+
+
+def _roots(low, high, n_trees: int, capacity: int) -> TreeArrays:
+    """``T`` single-leaf trees (J_0) of one capacity, stacked (device arrays)."""
+    root = JointTree.root(low, high, capacity=capacity)
+    return TreeArrays(
+        *(jnp.asarray(np.broadcast_to(getattr(root, k), (n_trees, *getattr(root, k).shape)))
+          for k in JointTree.ARRAY_FIELDS)
+    )  # fmt: skip
+
+
+def _samples(key, n_trees: int, n: int, bootstrap: bool):
+    """``int32[T, n]``: each tree's sample of the database (a bootstrap, or all of it)."""
+    if not bootstrap:
+        return jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (n_trees, n))
+    return jax.random.randint(key, (n_trees, n), 0, n, dtype=jnp.int32)
+
+
+def _take(x, idx):
+    return None if x is None else x[idx]
+
+
+class _Grower:
+    """The per-tree data of a forest fit and the growth of all trees from the root."""
+
+    def __init__(self, prep, config: RLJCConfig, idx, low, high):
+        self.prep, self.config = prep, config
+        self.bits, self.real = _take(prep.bits, idx), _take(prep.real, idx)
+        self.action = _take(prep.action, idx)
+        self.n_trees, self.n = idx.shape
+        self.capacity = initial_capacity(prep.n, config)
+        self.lc = self.capacity // 2
+        self.low, self.high = jnp.asarray(low), jnp.asarray(high)
+        self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
+        self.entries = jax.vmap(bit_entries)(self.bits) if self.has_words else None
+        columns = _columns(self.real, self.action, config)
+        self.orders0 = None
+        if columns:  # the root's orders: every sample in segment 0, sorted by value
+            root_segment = jnp.zeros((self.n_trees, self.n), jnp.int32)
+            self.orders0 = jax.vmap(segment_orders)(jnp.stack(columns, axis=2), root_segment)
+        self.roots = _roots(low, high, self.n_trees, self.capacity)
+        f32 = np.float32
+        self.tau, self.alpha, self.min_leaf = jax.device_put(
+            (f32(config.tau), f32(config.alpha), f32(config.min_leaf_size))
+        )
+        self.max_leaves = jnp.int32(min(config.max_leaves, self.lc))
+
+    def grow(self, y):
+        """Trees grown from the root on targets ``y float32[T, n]``: ``(trees, n_nodes,
+        n_leaves, leaf int32[T, n], rounds)``."""
+        t, c = self.n_trees, self.config
+        trees = self.roots
+        n_nodes = jnp.ones((t,), jnp.int32)
+        n_leaves = jnp.ones((t,), jnp.int32)
+        leaf = jnp.zeros((t, self.n), jnp.int32)
+        orders = self.orders0
+        n_aliased, rounds = 1, 0
+        while True:
+            bit = None
+            if self.has_words:
+                chunk = chunk_for(n_aliased, self.prep.vocab_size, self.lc)
+                for start in range(0, max(n_aliased, 1), chunk):
+                    bit = _bit_pass(
+                        y, leaf, self.entries, self.tau, self.min_leaf, np.int32(start), bit,
+                        num_segments=self.lc, vocab_size=self.prep.vocab_size, chunk=chunk,
+                    )  # fmt: skip
+            trees, n_nodes, n_leaves, leaf, orders, made, aliased = _round(
+                trees, n_nodes, n_leaves, leaf, orders, y, self.bits, self.real, self.action,
+                bit, self.tau, self.alpha, self.min_leaf, self.max_leaves,
+                vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,
+                action_splits=c.action_splits, bonferroni=c.bonferroni,
+            )  # fmt: skip
+            made, aliased = np.asarray(jnp.stack([jnp.sum(made), jnp.max(aliased)])).tolist()
+            if made == 0:
+                return trees, n_nodes, n_leaves, leaf, rounds
+            rounds += 1
+            n_aliased = int(aliased)
+            if rounds >= c.max_iterations:
+                return trees, n_nodes, n_leaves, leaf, rounds
+
+
+def _columns(real, action, config):
+    cols = []
+    if config.percept_splits and real is not None:
+        cols += [real[..., i] for i in range(real.shape[-1])]
+    if config.action_splits and action is not None:
+        cols += [action[..., i] for i in range(action.shape[-1])]
+    return cols
+
+
+def _forest_values(trees, values, prep, low, high, depth: int, width: int):
+    """The forest's V at every next percept (exact max in one action dimension), widening the
+    compatible rows until none overflows. Returns ``(V float32[n], width)``."""
+    cap = stack_capacity(depth)
+    while True:
+        v, _, overflow = forest_max(
+            trees, values, prep.next_bits, prep.next_real, low, high, stack_cap=cap, width=width
+        )
+        if not bool(overflow):
+            return v, width
+        width *= 2
+
+
+@jax.jit
+def _targets(reward, done, v_next, gamma, idx):
+    y = reward + jnp.where(done, 0.0, gamma * v_next)
+    return y, y[idx]
+
+
+def fit_forest(
+    data: Transitions,
+    config: RLJCConfig | None = None,
+    n_trees: int = 10,
+    *,
+    iterations: int = 40,
+    bootstrap: bool = True,
+    action_low=None,
+    action_high=None,
+    verbose: bool = False,
+    callback: Callable[[ForestStats], None] | None = None,
+):
+    """Learn a forest of joint classifiers and its Q function by Fitted Q Iteration with
+    trees re-grown on every iteration (module docstring).
+
+    Args:
+      data: the database, as for :func:`rljc_jax.fit`.
+      config: the trees' gate and the discount (default :data:`FOREST_CONFIG`); ``seed``
+        draws the bootstraps, ``max_iterations`` caps the split rounds of one growth.
+      n_trees: trees of the forest.
+      iterations: FQI iterations (each re-grows every tree).
+      bootstrap: each tree learns from a bootstrap of the database (else from all of it).
+      action_low, action_high: the action box (default: the data's range).
+      verbose: one progress line per FQI iteration.
+      callback: called with each iteration's :class:`ForestStats`.
+    Returns:
+      an :class:`~rljc_jax.forest_model.RLJCForest`.
+    """
+    config = FOREST_CONFIG if config is None else config
+    if not isinstance(config, RLJCConfig):
+        raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
+    for name, v in (("n_trees", n_trees), ("iterations", iterations)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ValueError(f"fit_forest: {name} must be an int >= 1, got {v!r}")
+    prep, host = _prep.prepare(data, discrete=False)
+    low, high = _prep.check_action_bounds(host.action, action_low, action_high)
+    key = jax.random.key(config.seed)
+    idx = _samples(key, int(n_trees), prep.n, bootstrap)
+    grower = _Grower(prep, config, idx, low, high)
+    gamma = jnp.float32(config.gamma)
+    low_d, high_d = jnp.asarray(low), jnp.asarray(high)
+    zeros = jnp.zeros((grower.lc,), jnp.float32)
+
+    y, y_b = prep.reward, prep.reward[idx]
+    v_prev, width, history = None, 16, []
+    for k in range(int(iterations)):
+        t0 = time.perf_counter()
+        trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y_b)
+        values, counts = _leaf_means(y_b, leaf, zeros)
+        v_next, width = _forest_values(trees, values, prep, low_d, high_d, rounds + 1, width)
+        change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
+        v_prev = v_next
+        resvar = float(jnp.mean(jnp.var(y_b - jnp.take_along_axis(values, leaf, axis=1), axis=1)))
+        stats = ForestStats(
+            iteration=k,
+            mean_leaves=float(jnp.mean(n_leaves)),
+            rounds=rounds,
+            residual_variance=resvar,
+            value_change=change,
+            seconds=time.perf_counter() - t0,
+        )
+        history.append(stats)
+        if verbose:
+            print(progress_line(stats), flush=True)
+        if callback is not None:
+            callback(stats)
+        if k + 1 < iterations:
+            y, y_b = _targets(prep.reward, prep.done, v_next, gamma, idx)
+
+    return RLJCForest.from_device(
+        trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,
+        vocab_size=prep.vocab_size, real_dim=prep.real_dim, has_bits=prep.bits is not None,
+        history=history, n_samples=prep.n, bootstrap=bootstrap,
+    )  # fmt: skip
+
+
+def progress_line(s: ForestStats) -> str:
+    return (
+        f"fqi {s.iteration:4d}  leaves/tree {s.mean_leaves:8.1f}  rounds {s.rounds:3d}  "
+        f"resvar {s.residual_variance:9.4g}  dV {s.value_change:9.4g}  {s.seconds:6.2f}s"
+    )

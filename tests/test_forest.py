@@ -1,0 +1,267 @@
+"""Forests of joint trees: the stacked kernels against the NumPy oracle and brute force, the
+device-side growth against ``JointTree.split``, and ``fit_forest``'s contract."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import CAPACITY, VOCAB, D, random_percepts
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import rljc_jax as rj
+from rljc_jax.forest import compatible_width, forest_compatible, forest_max, forest_q
+from rljc_jax.learner import Decision, grow
+from rljc_jax.testing import reference
+from rljc_jax.tree import ACTION, BIT, REAL, JointTree, TreeArrays, split_leaves, stack_capacity
+
+seeds = st.integers(0, 2**31 - 1)
+SETTINGS = settings(max_examples=20, deadline=None)
+
+
+def _tree(rng, n_splits: int, a: int) -> JointTree:
+    tree = JointTree.root(np.zeros(a), np.ones(a), capacity=CAPACITY)
+    for _ in range(n_splits):
+        leaf = int(rng.integers(tree.n_leaves))
+        kind = int(rng.choice([BIT, REAL, ACTION, ACTION]))
+        if kind == BIT:
+            tree.split(leaf, BIT, int(rng.integers(VOCAB)), 0.0)
+        elif kind == REAL:
+            t = float(np.round(rng.uniform(0.05, 0.95), 2))
+            tree.split(leaf, REAL, int(rng.integers(D)), t)
+        else:  # inside the leaf's action box, as the split search chooses (no empty box)
+            i = int(rng.integers(a))
+            lo, hi = tree.action_low[leaf, i], tree.action_high[leaf, i]
+            t = np.float32(np.round(rng.uniform(lo, hi), 2))
+            if lo < t < hi:
+                tree.split(leaf, ACTION, i, float(t))
+    return tree
+
+
+def _forest(rng, n_trees: int, a: int, max_splits: int = 12):
+    trees = [_tree(rng, int(rng.integers(0, max_splits)), a) for _ in range(n_trees)]
+    values = rng.normal(0, 1, (n_trees, CAPACITY // 2)).astype(np.float32)
+    stacked = TreeArrays(
+        *(jnp.asarray(np.stack([getattr(t, k) for t in trees])) for k in JointTree.ARRAY_FIELDS)
+    )
+    return trees, values, stacked
+
+
+def _statics(trees):
+    """One static (stack, width) for every random forest (no recompilation per example): at
+    most 12 splits, so depth <= 12 and compatible sets of at most 13 leaves."""
+    bound = max(compatible_width(t.kind, t.true_child, t.false_child, t.n_nodes) for t in trees)
+    assert bound <= 16 and max(t.depth() for t in trees) <= 14
+    return stack_capacity(14), 16
+
+
+def _oracle_q(trees, values, obs, action):
+    per_tree = [
+        values[b][reference.assign_leaves(t, obs.bits, obs.real, action)]
+        for b, t in enumerate(trees)
+    ]
+    return np.mean(per_tree, axis=0)
+
+
+@SETTINGS
+@given(seeds, st.sampled_from([1, 3]), st.sampled_from([1, 2]))
+def test_forest_q_is_the_mean_of_the_trees(seed, n_trees, a):
+    rng = np.random.default_rng(seed)
+    trees, values, stacked = _forest(rng, n_trees, a)
+    obs = random_percepts(rng)
+    action = np.round(rng.uniform(0, 1, (obs.n, a)), 2).astype(np.float32)
+    got = forest_q(stacked, jnp.asarray(values), obs.bits, obs.real, jnp.asarray(action))
+    np.testing.assert_allclose(np.asarray(got), _oracle_q(trees, values, obs, action), rtol=1e-6)
+
+
+@SETTINGS
+@given(seeds, st.sampled_from([1, 2, 4]))
+def test_compatible_sets_in_action_order_within_the_width_bound(seed, n_trees):
+    rng = np.random.default_rng(seed)
+    trees, _, stacked = _forest(rng, n_trees, 1)
+    cap, width = _statics(trees)
+    obs = random_percepts(rng)
+    rows, counts = forest_compatible(stacked, obs.bits, obs.real, stack_cap=cap, width=width)
+    rows, counts = np.asarray(rows), np.asarray(counts)
+    assert counts.max() <= width
+    for b, t in enumerate(trees):
+        want = reference.compatible_leaves(t, obs.bits, obs.real)
+        for i, w in enumerate(want):
+            got = rows[b, i, : counts[b, i]]
+            assert sorted(got.tolist()) == sorted(w)
+            assert np.all(np.diff(t.action_low[got, 0]) > 0)  # ascending along the action
+
+
+@SETTINGS
+@given(seeds, st.sampled_from([1, 2, 5]))
+def test_one_dimensional_max_is_exact(seed, n_trees):
+    """Against brute force: the forest's Q at every cell start (each tree's action bounds)."""
+    rng = np.random.default_rng(seed)
+    trees, values, stacked = _forest(rng, n_trees, 1)
+    cap, width = _statics(trees)
+    obs = random_percepts(rng)
+    low, high = jnp.zeros(1), jnp.ones(1)
+    v, act, overflow = forest_max(
+        stacked, jnp.asarray(values), obs.bits, obs.real, low, high, stack_cap=cap, width=width
+    )
+    assert not bool(overflow)
+    bounds = np.unique(np.concatenate([[0.0]] + [t.threshold[t.kind == ACTION] for t in trees]))
+    n = obs.n
+    grid = np.repeat(bounds[None, :], n, axis=0).reshape(-1, 1).astype(np.float32)
+    m = len(bounds)
+    rep = rj.Percepts(bits=np.repeat(obs.bits, m, 0), real=np.repeat(obs.real, m, 0))
+    brute = _oracle_q(trees, values, rep, grid).reshape(n, len(bounds)).max(axis=1)
+    np.testing.assert_allclose(np.asarray(v), brute, rtol=1e-5, atol=1e-6)
+    # the greedy action attains the max
+    at = _oracle_q(trees, values, obs, np.asarray(act))
+    np.testing.assert_allclose(at, brute, rtol=1e-5, atol=1e-6)
+
+
+@SETTINGS
+@given(seeds)
+def test_one_tree_max_equals_the_single_tree_model(seed):
+    rng = np.random.default_rng(seed)
+    trees, values, stacked = _forest(rng, 1, 2)
+    cap, width = _statics(trees)
+    obs = random_percepts(rng)
+    v, _, _ = forest_max(stacked, jnp.asarray(values), obs.bits, obs.real, jnp.zeros(2),
+                         jnp.ones(2), stack_cap=cap, width=width)  # fmt: skip
+    model = rj.RLJCModel(trees[0], values[0], rj.RLJCConfig(), np.zeros(2, np.float32),
+                         np.ones(2, np.float32), VOCAB, D, True)  # fmt: skip
+    np.testing.assert_allclose(np.asarray(v), model.value(obs), rtol=1e-6)
+
+
+def test_several_components_candidate_max_against_a_dense_grid():
+    """The box-centre candidates (a = 2) never exceed the true max and come close to it: on
+    30 random forests of 3 trees (values of standard deviation 1), the mean shortfall against
+    a 100 x 100 grid is 0.06, the median 0.002."""
+    gaps = []
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        trees, values, stacked = _forest(rng, 3, 2)
+        cap, width = _statics(trees)
+        obs = random_percepts(rng, 16)
+        v, act, _ = forest_max(stacked, jnp.asarray(values), obs.bits, obs.real, jnp.zeros(2),
+                               jnp.ones(2), stack_cap=cap, width=width)  # fmt: skip
+        g = (np.arange(100) + 0.5) / 100
+        grid = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2).astype(np.float32)
+        m = len(grid)
+        rep = rj.Percepts(bits=np.repeat(obs.bits, m, 0), real=np.repeat(obs.real, m, 0))
+        q = forest_q(stacked, jnp.asarray(values), rep.bits, rep.real,  # tested above
+                     jnp.asarray(np.tile(grid, (obs.n, 1))))  # fmt: skip
+        dense = np.asarray(q).reshape(obs.n, m).max(1)
+        np.testing.assert_allclose(_oracle_q(trees, values, obs, np.asarray(act)), np.asarray(v),
+                                   rtol=1e-5, atol=1e-6)  # fmt: skip
+        assert np.all(np.asarray(v) <= dense + 1e-5)
+        gaps.append(np.mean(dense - np.asarray(v)) / (values.std() + 1e-9))
+    assert np.mean(gaps) < 0.1 and np.median(gaps) < 0.01
+
+
+@SETTINGS
+@given(seeds, st.sampled_from([1, 2]))
+def test_split_leaves_on_the_device_equals_jointtree_split(seed, a):
+    rng = np.random.default_rng(seed)
+    tree = JointTree.root(np.zeros(a), np.ones(a) * 10, capacity=256)
+    run = jax.jit(split_leaves)
+    for _ in range(4):
+        lc = tree.leaf_capacity
+        split = (rng.random(lc) < 0.5) & (np.arange(lc) < tree.n_leaves)
+        kind = rng.choice([BIT, REAL, ACTION], lc).astype(np.int32)
+        index = rng.integers(0, a, lc).astype(np.int32)
+        thr = rng.uniform(0, 10, lc).astype(np.float32)
+        got, nn, nl, split_node, new_leaf = run(
+            tree.as_arrays(), jnp.int32(tree.n_nodes), jnp.int32(tree.n_leaves), split, kind,
+            index, thr,
+        )  # fmt: skip
+        want_node, want_leaf = grow(
+            tree,
+            [
+                Decision(int(l), int(kind[l]), int(index[l]), float(thr[l]))
+                for l in np.flatnonzero(split)
+            ],  # fmt: skip
+        )
+        assert (int(nn), int(nl)) == (tree.n_nodes, tree.n_leaves)
+        for f in JointTree.ARRAY_FIELDS:
+            np.testing.assert_array_equal(np.asarray(getattr(got, f)), getattr(tree, f), f)
+        np.testing.assert_array_equal(np.asarray(split_node), want_node)
+        np.testing.assert_array_equal(np.asarray(new_leaf)[split], want_leaf[split])
+
+
+# ------------------------------------------------------------------------------- fit_forest
+def _data(seed=0, n=400):
+    rng = np.random.default_rng(seed)
+    real = rng.uniform(0, 1, (n, 2)).astype(np.float32)
+    action = rng.uniform(0, 1, (n, 1)).astype(np.float32)
+    nxt = np.clip(real + 0.1 * (action - 0.5), 0, 1).astype(np.float32)
+    reward = ((nxt[:, 0] > 0.8) & (action[:, 0] > 0.5)).astype(np.float32)
+    done = reward > 0
+    return rj.Transitions(rj.Percepts(real=real), action, reward, rj.Percepts(real=nxt), done)
+
+
+CONF = rj.RLJCConfig(min_leaf_size=3, alpha=0.2, bonferroni=False, max_leaves=256)
+
+
+def test_one_tree_without_bootstrap_is_fqi_with_rljc_regression_trees():
+    """A forest of one tree on all the data equals the loop it stands for: grow a tree with
+    ``rj.fit`` on fixed targets (terminal transitions: the targets are the rewards), then
+    targets ``r + gamma V(s')`` from that tree, and again."""
+    data = _data()
+    forest = rj.fit_forest(data, CONF, 1, iterations=3, bootstrap=False,
+                           action_low=[0.0], action_high=[1.0])  # fmt: skip
+    y = data.reward
+    for _ in range(3):
+        regression = rj.Transitions(data.obs, data.action, y.astype(np.float32), data.next_obs,
+                                    np.ones(data.n, bool))  # fmt: skip
+        model = rj.fit(regression, CONF, action_low=[0.0], action_high=[1.0])
+        y = data.reward + CONF.gamma * (~data.done) * model.value(data.next_obs)
+    tree = forest.tree(0)
+    assert tree.n_leaves == model.n_leaves
+    for f in ("kind", "index", "threshold", "true_child", "false_child"):
+        np.testing.assert_array_equal(getattr(tree, f)[: tree.n_nodes],
+                                      getattr(model.tree, f)[: tree.n_nodes])  # fmt: skip
+    np.testing.assert_allclose(forest.values[0, : tree.n_leaves], model.leaf_values, rtol=1e-5,
+                               atol=1e-6)  # fmt: skip
+
+
+def test_deterministic_under_the_seed_and_the_seed_matters(tmp_path):
+    data = _data()
+    a = rj.fit_forest(data, CONF, 3, iterations=2)
+    b = rj.fit_forest(data, CONF, 3, iterations=2)
+    c = rj.fit_forest(data, CONF.__class__(**{**CONF.__dict__, "seed": 1}), 3, iterations=2)
+    np.testing.assert_array_equal(a.values, b.values)
+    assert not np.array_equal(a.values, c.values)
+    assert a.n_trees == 3 and a.n_leaves == a.tree_leaves.sum() > 3
+    assert len(a.history) == 2 and a.history[1].iteration == 1
+    path = tmp_path / "forest.npz"
+    a.save(path)
+    back = rj.load(path)
+    assert isinstance(back, rj.RLJCForest)
+    np.testing.assert_array_equal(back.values, a.values)
+    np.testing.assert_array_equal(back.value(data.obs), a.value(data.obs))
+    np.testing.assert_array_equal(back.act(data.obs), a.act(data.obs))
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(ValueError):
+        rj.load(path)
+
+
+def test_forest_policy_acts_inside_the_box_and_attains_its_value():
+    data = _data()
+    f = rj.fit_forest(data, CONF, 4, iterations=3, action_low=[0.0], action_high=[1.0])
+    act = f.act(data.obs)
+    assert act.shape == (data.n, 1) and np.all((act >= 0) & (act <= 1))
+    np.testing.assert_allclose(f.q(data.obs, act), f.value(data.obs), rtol=1e-5, atol=1e-6)
+    v = jax.jit(f.value_fn())(None, jnp.asarray(data.obs.real))
+    np.testing.assert_allclose(np.asarray(v), f.value(data.obs), rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [({"n_trees": 0}, "n_trees"), ({"iterations": 0}, "iterations")],
+)
+def test_bad_arguments_are_one_line_errors(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        rj.fit_forest(_data(), CONF, **{"n_trees": 2, **kwargs})
+    with pytest.raises(TypeError):
+        rj.fit_forest(_data(), {"gamma": 0.9})

@@ -33,7 +33,14 @@ FILES = [
     "checkpoint.npz",
     "state.json",
 ]
-SCORES = ["normalized_score", "success_rate", "mean_return", "steps_to_exit", "value_correlation"]
+SCORES = [
+    "normalized_score",
+    "success_rate",
+    "mean_return",
+    "steps_to_exit",
+    "value_correlation",
+    "policy_agreement",
+]
 STAGES = ["tapestry_sift", "collection", "learning", "evaluation", "rlvc", "figures", "total"]
 
 
@@ -84,6 +91,7 @@ def test_metrics_keys_and_ranges(full_run):
         assert 0.0 <= block["success_rate"] <= 1.0
         assert 0.0 <= block["mean_return"] <= 100.0
         assert -1.0 <= block["value_correlation"] <= 1.0
+        assert 0.0 <= block["policy_agreement"] <= 1.0
         assert math.isfinite(block["normalized_score"])
     rlvc = m["rlvc"]
     assert rlvc["n_values"] == 4 * rlvc["classes"] and rlvc["interactions"] == 1500

@@ -53,7 +53,12 @@ from rljc_jax.envs import (
     collect_random,
     get_maze,
 )
-from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate, policy_points
+from rljc_jax.envs.maze.evaluate import (
+    ReferenceSettings,
+    evaluate,
+    policy_agreement,
+    policy_points,
+)
 from rljc_jax.envs.maze.ground_truth import (
     GRID_HEADINGS,
     fine_reference,

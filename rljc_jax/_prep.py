@@ -168,3 +168,13 @@ def query_percepts(obs: Percepts, has_bits: bool, real_dim: int, name: str = "ob
     bits = jnp.asarray(p.bits) if has_bits else None
     real = jnp.asarray(p.real) if real_dim else None
     return bits, real, p.n
+
+
+def query_action(action, n: int, action_dim: int) -> np.ndarray:
+    """Validate query actions ``float32[n, action_dim]`` (shape, finiteness)."""
+    action = np.asarray(action, np.float32)
+    if action.shape != (n, action_dim):
+        raise ValueError(f"action must have shape ({n}, {action_dim}), got {action.shape}")
+    if not np.all(np.isfinite(action)):
+        raise ValueError("action contains NaN or inf")
+    return action

@@ -57,9 +57,7 @@ def _leaf_means(y, leaf, zeros):
     """Per-tree ``float32[T, Lc]`` mean of ``y`` over each leaf (0 for empty leaves)."""
 
     def one(y, leaf, z):
-        count = z.at[leaf].add(1.0)
-        total = z.at[leaf].add(y)
-        return total / jnp.maximum(count, 1.0), count
+        return z.at[leaf].add(y) / jnp.maximum(z.at[leaf].add(1.0), 1.0)
 
     return jax.vmap(one, in_axes=(0, 0, None))(y, leaf, zeros)
 
@@ -152,7 +150,6 @@ class _Grower:
         self.n_trees, self.n = idx.shape
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
-        self.low, self.high = jnp.asarray(low), jnp.asarray(high)
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
         self.entries = jax.vmap(bit_entries)(self.bits) if self.has_words else None
         columns = _columns(self.real, self.action, config)
@@ -277,7 +274,7 @@ def fit_forest(
     for k in range(int(iterations)):
         t0 = time.perf_counter()
         trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y_b)
-        values, counts = _leaf_means(y_b, leaf, zeros)
+        values = _leaf_means(y_b, leaf, zeros)
         v_next, width = _forest_values(trees, values, prep, low_d, high_d, rounds + 1, width)
         change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
         v_prev = v_next

@@ -138,11 +138,7 @@ class RLJCForest:
     def q(self, obs, action) -> np.ndarray:
         """Q(s, a) = mean over the trees of r_b[J_b(s, a)], ``float32[n]``."""
         bits, real, n = self._percepts(obs)
-        action = np.asarray(action, np.float32)
-        if action.shape != (n, self.action_dim):
-            raise ValueError(f"action must have shape ({n}, {self.action_dim}), got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError("action contains NaN or inf")
+        action = _prep.query_action(action, n, self.action_dim)
         trees, values, *_ = self._static()
         return np.asarray(forest_q(trees, values, bits, real, jnp.asarray(action)))
 

@@ -130,11 +130,7 @@ class RLJCModel(TreeModel):
     def leaves(self, obs, action) -> np.ndarray:
         """Joint class J(s, a) of each pair, ``int32[n]``."""
         bits, real, n = self._percepts(obs)
-        action = np.asarray(action, np.float32)
-        if action.shape != (n, self.action_dim):
-            raise ValueError(f"action must have shape ({n}, {self.action_dim}), got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError("action contains NaN or inf")
+        action = _prep.query_action(action, n, self.action_dim)
         return np.asarray(assign_leaves(self.tree.as_arrays(), bits, real, jnp.asarray(action)))
 
     def q(self, obs, action) -> np.ndarray:

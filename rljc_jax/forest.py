@@ -45,6 +45,7 @@ __all__ = [
     "forest_q",
     "forest_compatible",
     "forest_max",
+    "max_over_rows",
     "compatible_width",
 ]
 
@@ -177,6 +178,15 @@ def forest_max(trees: TreeArrays, values, bits, real, full_low, full_high, *, st
     ``overflow`` says that some compatible set outgrew ``width`` (the result is then wrong:
     widen and call again)."""
     rows, counts = forest_compatible(trees, bits, real, stack_cap=stack_cap, width=width)
+    value, action = max_over_rows(trees, values, rows, full_low, full_high)
+    return value, action, jnp.max(counts) > width
+
+
+@jax.jit
+def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high):
+    """The max of :func:`forest_max` from given compatible rows ``int32[T, n, M]`` (as
+    :func:`forest_compatible` returns them): with the structure fixed, only ``values``
+    changes between calls, and the walk of the trees is not repeated."""
     low, high = _gather(trees.action_low, rows), _gather(trees.action_high, rows)
     # padding, and the empty boxes a hand-made tree may hold (a test outside its box)
     valid = (rows < values.shape[1]) & jnp.all(low < high, axis=-1)
@@ -190,7 +200,7 @@ def forest_max(trees: TreeArrays, values, bits, real, full_low, full_high, *, st
     else:
         value, action = _max_boxes(low, high, v, full_high)
     action = jnp.clip(action, full_low[None, :], full_high[None, :])
-    return value, action, jnp.max(counts) > width
+    return value, action
 
 
 # ------------------------------------------------------------------------------- static sizes

@@ -30,19 +30,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
-from .forest import forest_max
+from .forest import forest_compatible, max_over_rows
 from .forest_model import ForestStats, RLJCForest
 from .learner import initial_capacity
 from .splits import (
     _bit_pass_jit,
-    bit_entries,
     choose_splits,
     chunk_for,
     count_aliased,
     refine_orders,
     segment_orders,
 )
-from .tree import JointTree, TreeArrays, refine_leaves, split_leaves, stack_capacity
+from .tree import PAD_KEY, JointTree, TreeArrays, refine_leaves, split_leaves, stack_capacity
 from .types import RLJCConfig, Transitions
 
 __all__ = ["FOREST_CONFIG", "fit_forest", "progress_line"]
@@ -151,7 +150,7 @@ class _Grower:
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
-        self.entries = jax.vmap(bit_entries)(self.bits) if self.has_words else None
+        self.entries = _tree_entries(prep.bits, idx) if self.has_words else None
         columns = _columns(self.real, self.action, config)
         self.orders0 = None
         if columns:  # the root's orders: every sample in segment 0, sorted by value
@@ -198,6 +197,23 @@ class _Grower:
                 return trees, n_nodes, n_leaves, leaf, rounds
 
 
+def _tree_entries(bits, idx):
+    """Each tree's present ``(position in its sample, word)`` pairs, in row order, padded
+    (word ``-1``) to the longest tree: ``(int32[T, E], int32[T, E])``. Only the words a percept
+    holds cost a scatter in the BIT passes (a canonical row is mostly padding)."""
+    bits, idx = np.asarray(bits), np.asarray(idx)
+    present = (bits >= 0) & (bits < PAD_KEY)
+    counts = present.sum(axis=1)
+    length = int(max(1, counts[idx].sum(axis=1).max()))
+    e_sample = np.zeros((idx.shape[0], length), np.int32)
+    e_word = np.full((idx.shape[0], length), -1, np.int32)
+    for b, rows in enumerate(idx):  # trees (a handful), not samples
+        c = counts[rows]
+        e_sample[b, : c.sum()] = np.repeat(np.arange(rows.size, dtype=np.int32), c)
+        e_word[b, : c.sum()] = bits[rows][present[rows]]
+    return jnp.asarray(e_sample), jnp.asarray(e_word)
+
+
 def _columns(real, action, config):
     cols = []
     if config.percept_splits and real is not None:
@@ -207,16 +223,16 @@ def _columns(real, action, config):
     return cols
 
 
-def _forest_values(trees, values, prep, low, high, depth: int, width: int):
-    """The forest's V at every next percept (exact max in one action dimension), widening the
-    compatible rows until none overflows. Returns ``(V float32[n], width)``."""
+def _next_rows(trees, prep, depth: int, width: int):
+    """Every tree's compatible leaves at every next percept (``forest_compatible``), widening
+    the rows until none overflows. Returns ``(rows int32[T, n, M], width)``."""
     cap = stack_capacity(depth)
     while True:
-        v, _, overflow = forest_max(
-            trees, values, prep.next_bits, prep.next_real, low, high, stack_cap=cap, width=width
+        rows, counts = forest_compatible(
+            trees, prep.next_bits, prep.next_real, stack_cap=cap, width=width
         )
-        if not bool(overflow):
-            return v, width
+        if int(jnp.max(counts)) <= width:
+            return rows, width
         width *= 2
 
 
@@ -235,6 +251,7 @@ def fit_forest(
     bootstrap: bool = True,
     action_low=None,
     action_high=None,
+    regrow_every: int = 4,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
 ):
@@ -248,6 +265,9 @@ def fit_forest(
       n_trees: trees of the forest.
       iterations: FQI iterations (each re-grows every tree).
       bootstrap: each tree learns from a bootstrap of the database (else from all of it).
+      regrow_every: the trees are re-grown on iterations ``0, r, 2r, ...``; in between only
+        the leaf values follow the targets (the structure and its compatible sets at the next
+        percepts are kept, which makes those iterations cheap).
       action_low, action_high: the action box (default: the data's range).
       verbose: one progress line per FQI iteration.
       callback: called with each iteration's :class:`ForestStats`.
@@ -257,7 +277,8 @@ def fit_forest(
     config = FOREST_CONFIG if config is None else config
     if not isinstance(config, RLJCConfig):
         raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
-    for name, v in (("n_trees", n_trees), ("iterations", iterations)):
+    for name, v in (("n_trees", n_trees), ("iterations", iterations),
+                    ("regrow_every", regrow_every)):  # fmt: skip
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"fit_forest: {name} must be an int >= 1, got {v!r}")
     prep, host = _prep.prepare(data, discrete=False)
@@ -273,16 +294,19 @@ def fit_forest(
     v_prev, width, history = None, 16, []
     for k in range(int(iterations)):
         t0 = time.perf_counter()
-        trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y_b)
+        regrown = k % int(regrow_every) == 0
+        if regrown:
+            trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y_b)
+            rows, width = _next_rows(trees, prep, rounds + 1, width)
         values = _leaf_means(y_b, leaf, zeros)
-        v_next, width = _forest_values(trees, values, prep, low_d, high_d, rounds + 1, width)
+        v_next = max_over_rows(trees, values, rows, low_d, high_d)[0]
         change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
         v_prev = v_next
         resvar = float(jnp.mean(jnp.var(y_b - jnp.take_along_axis(values, leaf, axis=1), axis=1)))
         stats = ForestStats(
             iteration=k,
             mean_leaves=float(jnp.mean(n_leaves)),
-            rounds=rounds,
+            rounds=rounds if regrown else 0,
             residual_variance=resvar,
             value_change=change,
             seconds=time.perf_counter() - t0,

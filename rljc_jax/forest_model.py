@@ -31,7 +31,7 @@ class ForestStats:
 
     iteration: int
     mean_leaves: float  # leaves per tree
-    rounds: int  # split rounds of the growth (the trees' depth)
+    rounds: int  # split rounds of the growth (the trees' depth); 0: kept, not re-grown
     residual_variance: float  # mean within-leaf variance of the targets
     value_change: float  # max |V_k - V_{k-1}| at the next percepts (NaN at k = 0)
     seconds: float

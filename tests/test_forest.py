@@ -1,6 +1,8 @@
 """Forests of joint trees: the stacked kernels against the NumPy oracle and brute force, the
 device-side growth against ``JointTree.split``, and ``fit_forest``'s contract."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,7 +15,16 @@ import rljc_jax as rj
 from rljc_jax.forest import compatible_width, forest_compatible, forest_max, forest_q
 from rljc_jax.learner import Decision, grow
 from rljc_jax.testing import reference
-from rljc_jax.tree import ACTION, BIT, REAL, JointTree, TreeArrays, split_leaves, stack_capacity
+from rljc_jax.tree import (
+    ACTION,
+    BIT,
+    REAL,
+    JointTree,
+    TreeArrays,
+    assign_leaves,
+    split_leaves,
+    stack_capacity,
+)
 
 seeds = st.integers(0, 2**31 - 1)
 SETTINGS = settings(max_examples=20, deadline=None)
@@ -206,7 +217,7 @@ def test_one_tree_without_bootstrap_is_fqi_with_rljc_regression_trees():
     ``rj.fit`` on fixed targets (terminal transitions: the targets are the rewards), then
     targets ``r + gamma V(s')`` from that tree, and again."""
     data = _data()
-    forest = rj.fit_forest(data, CONF, 1, iterations=3, bootstrap=False,
+    forest = rj.fit_forest(data, CONF, 1, iterations=3, bootstrap=False, regrow_every=1,
                            action_low=[0.0], action_high=[1.0])  # fmt: skip
     y = data.reward
     for _ in range(3):
@@ -221,6 +232,34 @@ def test_one_tree_without_bootstrap_is_fqi_with_rljc_regression_trees():
                                       getattr(model.tree, f)[: tree.n_nodes])  # fmt: skip
     np.testing.assert_allclose(forest.values[0, : tree.n_leaves], model.leaf_values, rtol=1e-5,
                                atol=1e-6)  # fmt: skip
+
+
+def test_kept_structure_between_regrowths_is_fqi_on_that_structure():
+    """``regrow_every=3``, 3 iterations: the tree grown on the rewards, then two FQI sweeps of
+    its leaf values on that fixed structure (the loop written out with ``rj.fit``'s tree)."""
+    data = _data()
+    forest = rj.fit_forest(data, CONF, 1, iterations=3, bootstrap=False, regrow_every=3,
+                           action_low=[0.0], action_high=[1.0])  # fmt: skip
+    regression = rj.Transitions(data.obs, data.action, data.reward, data.next_obs,
+                                np.ones(data.n, bool))  # fmt: skip
+    model = rj.fit(regression, CONF, action_low=[0.0], action_high=[1.0])
+    tree = forest.tree(0)
+    assert tree.n_leaves == model.n_leaves
+    np.testing.assert_array_equal(tree.threshold[: tree.n_nodes],
+                                  model.tree.threshold[: tree.n_nodes])  # fmt: skip
+    leaf = np.asarray(assign_leaves(model.tree.as_arrays(), None, jnp.asarray(data.obs.real),
+                                    jnp.asarray(data.action)))  # fmt: skip
+    y = data.reward
+    for _ in range(2):
+        means = np.zeros_like(model.values)
+        for i in range(model.n_leaves):  # the oracle: a loop over leaves
+            means[i] = y[leaf == i].mean() if np.any(leaf == i) else 0.0
+        model = dataclasses.replace(model, values=means.astype(np.float32))
+        y = data.reward + CONF.gamma * (~data.done) * model.value(data.next_obs)
+    means = np.array([y[leaf == i].mean() if np.any(leaf == i) else 0.0
+                      for i in range(model.n_leaves)])  # fmt: skip
+    np.testing.assert_allclose(forest.values[0, : tree.n_leaves], means, rtol=1e-5, atol=1e-5)
+    assert [h.rounds > 0 for h in forest.history] == [True, False, False]
 
 
 def test_deterministic_under_the_seed_and_the_seed_matters(tmp_path):
@@ -258,7 +297,11 @@ def test_forest_policy_acts_inside_the_box_and_attains_its_value():
 
 @pytest.mark.parametrize(
     "kwargs, message",
-    [({"n_trees": 0}, "n_trees"), ({"iterations": 0}, "iterations")],
+    [
+        ({"n_trees": 0}, "n_trees"),
+        ({"iterations": 0}, "iterations"),
+        ({"regrow_every": 0}, "regrow_every"),
+    ],
 )
 def test_bad_arguments_are_one_line_errors(kwargs, message):
     with pytest.raises(ValueError, match=message):

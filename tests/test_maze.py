@@ -15,6 +15,7 @@ from rljc_jax.envs.maze import (
     GAMMA,
     NOT_REACHED,
     MazeParams,
+    collect_policy,
     collect_random,
     get_maze,
     make_maze,
@@ -404,3 +405,30 @@ def test_registry():
     assert float(get_maze("paper", step=0.1).step) == pytest.approx(0.1)
     with pytest.raises(ValueError, match="unknown maze 'nope'.*hard.*paper.*small"):
         get_maze("nope")
+
+
+def _east(positions):
+    return jnp.zeros(positions.shape[:1], jnp.float32)
+
+
+def test_collect_policy_follows_the_policy_and_the_dynamics():
+    params = paper_maze()
+    key = jax.random.PRNGKey(3)
+    n, length = 250, 20  # 13 walkers; the last one's transitions are cut at n
+    t = collect_policy(key, params, _east, n, 0.0, length)
+    assert t.pos.shape == (n, 2) and t.action.shape == (n, 1) and t.done.shape == (n,)
+    np.testing.assert_array_equal(np.asarray(t.action), 0.0)  # epsilon 0: the policy's heading
+    pos, nxt, done = (np.asarray(x) for x in (t.pos, t.next_pos, t.done))
+    # within a walker, each move starts where the last one ended, unless it entered an exit
+    same = np.arange(1, n) % length != 0
+    cont = same & ~done[:-1]
+    np.testing.assert_array_equal(pos[1:][cont], nxt[:-1][cont])
+    assert np.all(np.asarray(jax.vmap(maze.is_free, in_axes=(0, None))(t.pos, params)))
+    # every transition is one step of the simulator (the reward and the exit flag agree)
+    np.testing.assert_array_equal(np.asarray(t.reward) > 0, done)
+    # deterministic under the key; epsilon 1 is the uniform exploration
+    t2 = collect_policy(key, params, _east, n, 0.0, length)
+    np.testing.assert_array_equal(np.asarray(t2.next_pos), nxt)
+    r = collect_policy(key, params, _east, n, 1.0, length)
+    heading = np.asarray(r.action[:, 0])
+    assert np.all((heading >= 0) & (heading < 360)) and heading.std() > 80

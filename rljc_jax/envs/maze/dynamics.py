@@ -60,6 +60,7 @@ __all__ = [
     "step_batch",
     "sample_free_positions",
     "RandomTransitions",
+    "collect_policy",
     "collect_random",
     "RolloutResult",
     "rollout",
@@ -424,6 +425,43 @@ def collect_discrete(key, params: MazeParams, n: int, headings: tuple[float, ...
     heading = jnp.asarray(headings, jnp.float32)[action]
     next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, heading, params)
     return pos, action, reward, next_pos, done
+
+
+@functools.partial(jax.jit, static_argnames=("policy", "n", "episode_length"))
+def collect_policy(
+    key, params: MazeParams, policy: Callable, n: int, epsilon=0.1, episode_length: int = 20
+) -> RandomTransitions:
+    """``n`` transitions of an epsilon-greedy version of ``policy`` (one jit; closed-loop
+    refinement of the database, issue 10).
+
+    ``ceil(n / episode_length)`` walkers start at uniform free positions and move
+    ``episode_length`` times: with probability ``epsilon`` a uniform heading, else
+    ``policy(positions)`` (jittable ``float32[m, 2] -> float32[m]`` degrees, static: pass the
+    same object to reuse the compilation); a walker that enters an exit restarts at a new free
+    position. The first ``n`` transitions, walker by walker, are returned; headings are
+    reduced to ``[0, 360)``.
+    """
+    walkers = -(-n // episode_length)
+    k_start, k_scan = jax.random.split(key)
+    start = sample_free_positions(k_start, params, walkers)
+
+    def body(pos, k):
+        k_eps, k_head, k_step, k_reset = jax.random.split(k, 4)
+        greedy = jnp.asarray(policy(pos), jnp.float32).reshape(walkers)
+        explore = jax.random.uniform(k_eps, (walkers,)) < epsilon
+        uniform = jax.random.uniform(k_head, (walkers,), jnp.float32, 0.0, 360.0)
+        heading = jnp.mod(jnp.where(explore, uniform, greedy), 360.0)
+        next_pos, reward, done = step_batch(jax.random.split(k_step, walkers), pos, heading,
+                                            params)  # fmt: skip
+        fresh = sample_free_positions(k_reset, params, walkers)
+        return jnp.where(done[:, None], fresh, next_pos), (pos, heading, reward, next_pos, done)
+
+    _, out = jax.lax.scan(body, start, jax.random.split(k_scan, episode_length))
+    # [L, W, ...] -> walker-major [W * L, ...], the first n
+    pos, heading, reward, next_pos, done = (
+        jnp.swapaxes(x, 0, 1).reshape(walkers * episode_length, *x.shape[2:])[:n] for x in out
+    )
+    return RandomTransitions(pos, heading[:, None], reward, next_pos, done)
 
 
 # --------------------------------------------------------------------------------------------

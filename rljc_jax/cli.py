@@ -3,7 +3,9 @@
 - ``train``: the paper's visual navigation experiment (section 4), RLJC beside RLVC;
 - ``data-scaling``: closed-loop quality against the number of interactions, visual percepts
   beside a position oracle;
-- ``scaling-actions``: RLJC against the dimensionality of the action.
+- ``scaling-actions``: RLJC against the dimensionality of the action;
+- ``compare``: every learner of the maze (paper RLJC, forest, refined forest, FQI+Extra-Trees,
+  RLVC) on the same data and evaluation.
 
 Each command's options: ``rljc COMMAND --help``.
 """
@@ -19,6 +21,7 @@ COMMANDS = {
     "train": "rljc_jax.experiments.train",
     "data-scaling": "rljc_jax.experiments.data_scaling",
     "scaling-actions": "rljc_jax.experiments.scaling_action_dims",
+    "compare": "rljc_jax.experiments.compare",
 }
 
 

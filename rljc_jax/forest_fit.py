@@ -142,21 +142,22 @@ def _take(x, idx):
 class _Grower:
     """The per-tree data of a forest fit and the growth of all trees from the root."""
 
-    def __init__(self, prep, config: RLJCConfig, idx, low, high):
-        self.prep, self.config = prep, config
-        self.bits, self.real = _take(prep.bits, idx), _take(prep.real, idx)
-        self.action = _take(prep.action, idx)
+    def __init__(self, prep, config: RLJCConfig, idx, low, high, place=lambda x: x):
+        self.prep, self.config, self.place = prep, config, place
+        self.bits, self.real = place(_take(prep.bits, idx)), place(_take(prep.real, idx))
+        self.action = place(_take(prep.action, idx))
         self.n_trees, self.n = idx.shape
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
-        self.entries = _tree_entries(prep.bits, idx) if self.has_words else None
+        self.entries = place(_tree_entries(prep.bits, idx)) if self.has_words else None
         columns = _columns(self.real, self.action, config)
         self.orders0 = None
         if columns:  # the root's orders: every sample in segment 0, sorted by value
             root_segment = jnp.zeros((self.n_trees, self.n), jnp.int32)
             self.orders0 = jax.vmap(segment_orders)(jnp.stack(columns, axis=2), root_segment)
-        self.roots = _roots(low, high, self.n_trees, self.capacity)
+            self.orders0 = place(self.orders0)
+        self.roots = place(_roots(low, high, self.n_trees, self.capacity))
         f32 = np.float32
         self.tau, self.alpha, self.min_leaf = jax.device_put(
             (f32(config.tau), f32(config.alpha), f32(config.min_leaf_size))
@@ -168,9 +169,9 @@ class _Grower:
         n_leaves, leaf int32[T, n], rounds)``."""
         t, c = self.n_trees, self.config
         trees = self.roots
-        n_nodes = jnp.ones((t,), jnp.int32)
-        n_leaves = jnp.ones((t,), jnp.int32)
-        leaf = jnp.zeros((t, self.n), jnp.int32)
+        n_nodes = self.place(jnp.ones((t,), jnp.int32))
+        n_leaves = self.place(jnp.ones((t,), jnp.int32))
+        leaf = self.place(jnp.zeros((t, self.n), jnp.int32))
         orders = self.orders0
         n_aliased, rounds = 1, 0
         while True:
@@ -252,6 +253,7 @@ def fit_forest(
     action_low=None,
     action_high=None,
     regrow_every: int = 4,
+    sharding=None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
 ):
@@ -269,6 +271,11 @@ def fit_forest(
         the leaf values follow the targets (the structure and its compatible sets at the next
         percepts are kept, which makes those iterations cheap).
       action_low, action_high: the action box (default: the data's range).
+      sharding: a ``jax.sharding.Sharding`` of the tree axis, e.g.
+        ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
+        per-tree array (its sample, structure, leaf assignment, targets) is placed with it, so
+        each device grows its share of the trees; the database is replicated. ``n_trees``
+        must be a multiple of its device count. The result equals the one-device forest.
       verbose: one progress line per FQI iteration.
       callback: called with each iteration's :class:`ForestStats`.
     Returns:
@@ -281,16 +288,23 @@ def fit_forest(
                     ("regrow_every", regrow_every)):  # fmt: skip
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"fit_forest: {name} must be an int >= 1, got {v!r}")
+    place = lambda x: x  # noqa: E731
+    if sharding is not None:
+        devices = len(sharding.device_set)
+        if n_trees % devices:
+            raise ValueError(f"fit_forest: n_trees ({n_trees}) must be a multiple of the "
+                             f"sharding's {devices} devices")  # fmt: skip
+        place = partial(jax.device_put, device=sharding)
     prep, host = _prep.prepare(data, discrete=False)
     low, high = _prep.check_action_bounds(host.action, action_low, action_high)
     key = jax.random.key(config.seed)
-    idx = _samples(key, int(n_trees), prep.n, bootstrap)
-    grower = _Grower(prep, config, idx, low, high)
+    idx = place(_samples(key, int(n_trees), prep.n, bootstrap))
+    grower = _Grower(prep, config, idx, low, high, place)
     gamma = jnp.float32(config.gamma)
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
 
-    y, y_b = prep.reward, prep.reward[idx]
+    y, y_b = prep.reward, place(prep.reward[idx])
     v_prev, width, history = None, 16, []
     for k in range(int(iterations)):
         t0 = time.perf_counter()
@@ -318,6 +332,7 @@ def fit_forest(
             callback(stats)
         if k + 1 < iterations:
             y, y_b = _targets(prep.reward, prep.done, v_next, gamma, idx)
+            y_b = place(y_b)
 
     return RLJCForest.from_device(
         trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,

@@ -56,6 +56,15 @@ class TreeModel:
     def n_action_tests(self) -> int:
         return self.tree.n_tests((ACTION,))
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the live part of the model: 24 per node (kind, index, threshold, two
+        children, leaf id), per leaf its node, action box and values (the forest's count)."""
+        box = 2 * int(np.asarray(self.tree.full_low).reshape(-1).shape[0])
+        per_value = int(np.prod(np.shape(self.values)[1:], dtype=np.int64))
+        per_leaf = 4 * (1 + box + per_value)
+        return int(self.tree.n_nodes * 24 + self.tree.n_leaves * per_leaf)
+
     def _write(self, path, fmt: str, arrays: dict, meta: dict) -> None:
         """Save the tree, ``arrays`` and the metadata common to both models (atomic)."""
         arrays = {**{f"tree_{k}": getattr(self.tree, k) for k in JointTree.ARRAY_FIELDS}, **arrays}

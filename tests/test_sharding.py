@@ -16,6 +16,11 @@ Two databases:
   sums in another order than the single-device reduction, so the values differ in the last
   float32 bits (about 5e-7 here). The tree is still identical (no split decision sits on a
   rounding-level tie for this seed) and the values agree to ``atol=1e-5``.
+
+The forest (``fit_forest(..., sharding=...)``) is split on the tree axis instead: two trees per
+device, the database replicated, on the ``exact`` kind of data (with noise, tiny leaves hold
+ties between a word test and a threshold of the same partition, which the last float32 bit of
+another fusion breaks differently). Its trees are equal bit for bit.
 """
 
 import json
@@ -130,3 +135,82 @@ def test_sharded_fit_equals_single_device_fit():
             np.testing.assert_array_equal(v_multi, v_single)
         else:  # float32 sums of the two shards in another order: last-bit differences
             np.testing.assert_allclose(v_multi, v_single, rtol=0, atol=1e-5)
+
+
+FOREST_SCRIPT = textwrap.dedent(
+    """
+    import json
+    import jax
+    import numpy as np
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    import rljc_jax as rj
+    from rljc_jax import forest_fit
+
+    assert jax.device_count() == 2, jax.devices()
+    sharding = NamedSharding(Mesh(np.array(jax.devices()), ("trees",)), PartitionSpec("trees"))
+    rng = np.random.default_rng(0)
+    n, k, vocab = 400, 3, 8
+
+    def percepts():
+        bits = np.sort(rng.integers(-1, vocab, (n, k)), axis=1).astype(np.int32)
+        bits[:, 1:][bits[:, 1:] == bits[:, :-1]] = -1
+        return rj.Percepts(bits=bits, real=rng.uniform(0, 1, (n, 1)).astype(np.float32))
+
+    obs, next_obs = percepts(), percepts()
+    action = rng.uniform(0, 1, (n, 1)).astype(np.float32)
+    # rewards in eighths, every interaction terminal: every float32 sum is exact in any order
+    # (as the single tree's "exact" case), so a tie between two tests of one partition is
+    # broken the same way whatever the devices
+    reward = (2.0 * ((obs.bits == 2).any(axis=1) & (action[:, 0] < 0.5))
+              + 1.0 * (obs.real[:, 0] < 0.4) + rng.integers(-1, 2, n) / 8.0).astype(np.float32)
+    data = rj.Transitions(obs, action, reward, next_obs, np.ones(n, bool))
+    config = rj.RLJCConfig(min_leaf_size=3, alpha=0.3, bonferroni=False, max_leaves=128)
+    placed = []
+    grow = forest_fit._Grower.grow
+
+    def spy(self, y):  # the per-tree arrays of the growth: on both devices
+        placed.append(len(self.roots.kind.sharding.device_set) == 2
+                      and len(y.sharding.device_set) == 2 and not y.sharding.is_fully_replicated)
+        return grow(self, y)
+
+    forest_fit._Grower.grow = spy
+    kw = dict(iterations=3, regrow_every=2, action_low=[0.0], action_high=[1.0])
+    single = rj.fit_forest(data, config, 4, **kw)
+    multi = rj.fit_forest(data, config, 4, sharding=sharding, **kw)
+    try:
+        rj.fit_forest(data, config, 3, sharding=sharding, **kw)
+        error = None
+    except ValueError as e:
+        error = str(e)
+    out = {
+        "placed": placed[len(placed) // 2:],
+        "leaves": [single.tree_leaves.tolist(), multi.tree_leaves.tolist()],
+        "arrays_equal": {k: bool(np.array_equal(single.arrays[k], multi.arrays[k]))
+                         for k in single.arrays},
+        "values": [single.values.tolist(), multi.values.tolist()],
+        "error": error,
+    }
+    print("RESULT " + json.dumps(out))
+    """
+)
+
+
+def test_forest_sharded_over_trees_equals_the_one_device_forest():
+    env = dict(os.environ)
+    flags = env.get("XLA_FLAGS", "")
+    env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count=2".strip()
+    env["JAX_PLATFORMS"] = "cpu"
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    proc = subprocess.run([sys.executable, "-c", FOREST_SCRIPT], env=env, cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")][-1]
+    out = json.loads(line[len("RESULT ") :])
+    assert out["placed"] and all(out["placed"]), "the growth did not run with the trees split"
+    single, multi = out["leaves"]
+    assert single == multi and min(single) > 2
+    assert all(out["arrays_equal"].values()), out["arrays_equal"]
+    np.testing.assert_allclose(np.asarray(out["values"][1]), np.asarray(out["values"][0]),
+                               rtol=0, atol=1e-5)  # fmt: skip
+    assert out["error"] is not None and "multiple" in out["error"]

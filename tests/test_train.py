@@ -21,7 +21,18 @@ TINY = [
     "--horizon", "30",
     "--reference-grid", "40",
     "--value-grid", "20",
+    "--forest",
+    "--forest-trees", "3",
+    "--forest-iterations", "3",
+    "--forest-regrow-every", "2",
+    "--rounds", "2",
+    "--round-size", "400",
+    "--extra-trees",
+    "--extra-trees-trees", "4",
+    "--extra-trees-iterations", "2",
 ]  # fmt: skip
+PAPER_ONLY = ["--no-forest", "--no-extra-trees", "--rounds", "0"]
+LEARNERS = ["rljc-paper", "rlvc", "rljc-forest", "rljc-forest-refined", "fqi-extra-trees"]
 FILES = [
     "metrics.json",
     "policy.png",
@@ -32,6 +43,10 @@ FILES = [
     "rlvc_model.npz",
     "checkpoint.npz",
     "state.json",
+    "forest_model.npz",
+    "forest_checkpoint.npz",
+    "rounds.json",
+    "rounds_data.npz",
 ]
 SCORES = [
     "normalized_score",
@@ -59,10 +74,16 @@ def full_run(tmp_path_factory):
     return out, proc
 
 
-def _comparable(metrics: dict) -> dict:
-    """Metrics without wall-clock seconds and run bookkeeping."""
-    m = {k: v for k, v in metrics.items() if k not in ("seconds", "resumed", "config")}
-    m["rlvc"] = {k: v for k, v in m["rlvc"].items() if k != "seconds"}
+def _comparable(metrics: dict, paper_only: bool = False) -> dict:
+    """Metrics without wall-clock seconds and run bookkeeping (and, ``paper_only``, without
+    the forest and the baselines)."""
+    drop = ("seconds", "resumed", "config") + (("learners", "rounds") if paper_only else ())
+    m = {k: v for k, v in metrics.items() if k not in drop}
+    if m.get("rlvc"):
+        m["rlvc"] = {k: v for k, v in m["rlvc"].items() if k != "seconds"}
+    for key in ("learners", "rounds"):
+        if m.get(key):
+            m[key] = [{k: v for k, v in e.items() if "seconds" not in k} for e in m[key]]
     return m
 
 
@@ -101,6 +122,29 @@ def test_metrics_keys_and_ranges(full_run):
     assert m["paper"]["joint_classes"] == 896
 
 
+def test_learners_and_rounds(full_run):
+    out, proc = full_run
+    m = json.loads((out / "metrics.json").read_text())
+    assert [e["name"] for e in m["learners"]] == LEARNERS
+    for e in m["learners"]:
+        assert {"interactions", "seconds", "leaves", "bytes", *SCORES[:3]} <= set(e)
+        assert 0.0 <= e["success_rate"] <= 1.0 and 0.0 <= e["policy_agreement"] <= 1.0
+        assert e["leaves"] > 0 and e["bytes"] > 0
+    paper, forest, refined = m["learners"][0], m["learners"][2], m["learners"][3]
+    assert paper["normalized_score"] == m["normalized_score"]  # the top level is rljc-paper
+    assert paper["leaves"] == m["joint_classes"]
+    assert forest["interactions"] == 1500 and refined["interactions"] == 1500 + 2 * 400
+    assert [r["round"] for r in m["rounds"]] == [1, 2]
+    assert [r["interactions"] for r in m["rounds"]] == [1900, 2300]
+    assert refined["normalized_score"] == m["rounds"][-1]["normalized_score"]
+    assert "round 2: 2300 interactions" in proc.stdout
+    import rljc_jax as rj
+
+    model = rj.load(out / "forest_model.npz")
+    assert isinstance(model, rj.RLJCForest) and model.n_leaves == refined["leaves"]
+    assert model.n_samples == 2300
+
+
 def test_model_loads(full_run):
     import numpy as np
 
@@ -118,21 +162,41 @@ def test_model_loads(full_run):
 def test_interrupt_then_resume_equals_uninterrupted(full_run, tmp_path):
     full, _ = full_run
     out = tmp_path / "resumed"
-    stopped = _train(out, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER": "1"})
+    stopped = _train(out, *PAPER_ONLY, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER": "1"})
     assert stopped.returncode == 130, stopped.stderr
     assert "interrupted" in stopped.stderr and "--resume" in stopped.stderr
     state = json.loads((out / "state.json").read_text())
     assert state["iteration"] == 1 and not state["complete"]
     assert not (out / "metrics.json").exists()
 
-    resumed = _train(out, "--resume")
+    resumed = _train(out, *PAPER_ONLY, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming from" in resumed.stdout
     assert "iter    1 |" not in resumed.stdout  # iterations 0 and 1 are not redone
     a = json.loads((full / "metrics.json").read_text())
     b = json.loads((out / "metrics.json").read_text())
     assert b["resumed"] is True
-    assert _comparable(a) == _comparable(b)
+    assert _comparable(a, paper_only=True) == _comparable(b, paper_only=True)
+    assert [e["name"] for e in b["learners"]] == ["rljc-paper", "rlvc"] and b["rounds"] is None
+
+
+def test_refinement_interrupted_after_a_round_resumes_to_the_same_result(full_run, tmp_path):
+    full, _ = full_run
+    out = tmp_path / "rounds"
+    cheap = ["--no-rlvc", "--no-extra-trees", "--max-iterations", "1"]  # the forest's inputs stay
+    stopped = _train(out, *cheap, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER_ROUND": "1"})
+    assert stopped.returncode == 130, stopped.stderr
+    state = json.loads((out / "rounds.json").read_text())
+    assert [r["round"] for r in state["rounds"]] == [1]
+    resumed = _train(out, *cheap, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming the forest after round 1 (1900 interactions)" in resumed.stdout
+    assert "round 1:" not in resumed.stdout and "round 2: 2300 interactions" in resumed.stdout
+    a = _comparable(json.loads((full / "metrics.json").read_text()))
+    b = _comparable(json.loads((out / "metrics.json").read_text()))
+    assert a["rounds"] == b["rounds"]
+    forest = [e for e in a["learners"] if e["name"].startswith("rljc-forest")]
+    assert forest == [e for e in b["learners"] if e["name"].startswith("rljc-forest")]
 
 
 def test_resume_refuses_other_settings(full_run):

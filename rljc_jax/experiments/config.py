@@ -43,6 +43,21 @@ class TrainConfig:
     reference_grid: int = _opt(100, "grid points per axis of the fine continuous reference")
     value_grid: int = _opt(50, "grid points per axis for value_correlation and values.png")
     rlvc: bool = _opt(True, "also fit RLVC on the 4-action version of the task")
+    forest: bool = _opt(
+        False,
+        "also fit the forest of joint trees (rljc-forest, fit_forest; "
+        "4-5 min at 10k visual interactions here)",
+    )
+    forest_trees: int = _opt(10, "trees of the forest")
+    forest_iterations: int = _opt(40, "FQI iterations of the forest")
+    forest_regrow_every: int = _opt(4, "the forest's trees are re-grown every this many "
+                                    "iterations")  # fmt: skip
+    rounds: int = _opt(0, "closed-loop refinement rounds of the forest (collect, add, refit)")
+    round_size: int = _opt(5000, "interactions collected per refinement round")
+    round_epsilon: float = _opt(0.2, "epsilon of the refinement rounds' epsilon-greedy policy")
+    extra_trees: bool = _opt(False, "also fit FQI+Extra-Trees (needs the baselines extra)")
+    extra_trees_trees: int = _opt(50, "trees of FQI+Extra-Trees")
+    extra_trees_iterations: int = _opt(50, "FQI iterations of FQI+Extra-Trees")
     compile_cache: bool = _opt(
         True, "keep compiled XLA kernels in $RLJC_CACHE_DIR/xla (later runs skip compilation)"
     )
@@ -54,7 +69,9 @@ class TrainConfig:
             raise TypeError(f"TrainConfig.rljc must be an RLJCConfig, got {type(self.rljc)}")
         if self.rljc.seed != self.seed:  # one seed per run: the engine's follows the run's
             object.__setattr__(self, "rljc", self.rljc.replace(seed=self.seed))
-        positive = ("n_interactions", "window", "n_eval_starts", "horizon")
+        positive = ("n_interactions", "window", "n_eval_starts", "horizon", "forest_trees",
+                    "forest_iterations", "forest_regrow_every", "round_size",
+                    "extra_trees_trees", "extra_trees_iterations")  # fmt: skip
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -63,6 +80,13 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be >= 2, got {getattr(self, name)}")
         if self.maze not in MAZES:
             raise ValueError(f"TrainConfig.maze: unknown maze {self.maze!r}; known {sorted(MAZES)}")
+        if self.rounds < 0:
+            raise ValueError(f"TrainConfig.rounds must be >= 0, got {self.rounds}")
+        if self.rounds and not self.forest:
+            raise ValueError("TrainConfig.rounds refine the forest: they need --forest")
+        if not 0.0 <= self.round_epsilon <= 1.0:
+            raise ValueError(f"TrainConfig.round_epsilon must be in [0, 1], got "
+                             f"{self.round_epsilon}")  # fmt: skip
         if self.epsilon is not None and self.epsilon <= 0:
             raise ValueError(f"TrainConfig.epsilon must be > 0, got {self.epsilon}")
 
@@ -99,6 +123,11 @@ NON_RESULT_FIELDS = (
     "out",
     "resume",
     "rlvc",
+    "forest",
+    "rounds",
+    "extra_trees",
+    "extra_trees_trees",
+    "extra_trees_iterations",
     "n_eval_starts",
     "horizon",
     "reference_grid",

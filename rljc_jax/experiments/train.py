@@ -66,6 +66,7 @@ from rljc_jax.envs.maze.ground_truth import (
     grid_value_iteration,
 )
 from rljc_jax.experiments import figures
+from rljc_jax.experiments import refine as refinement
 from rljc_jax.experiments.config import TrainConfig, build_parser, config_from_args
 from rljc_jax.io import check_writable, write_json
 from rljc_jax.vision import build_vocabulary, make_sensor, make_tapestry
@@ -81,6 +82,7 @@ __all__ = [
     "value_grid",
     "learnt_values",
     "score",
+    "score_model",
     "build_sensor",
     "data_keys",
 ]
@@ -328,6 +330,13 @@ def score(cfg: TrainConfig, params, policy, value_map, reference_map, is_exit) -
     }, result
 
 
+def score_model(cfg: TrainConfig, params, sense, model, positions, reference_map, is_exit):
+    """:func:`score` of a model of continuous headings seen through the sensor."""
+    value_map = learnt_values(model.value_fn(), sense, positions, cfg.value_grid)
+    policy = closed_loop(model.policy_fn(), sense, rljc_heading)
+    return score(cfg, params, policy, value_map, reference_map, is_exit)[0]
+
+
 def _episode_dict(stats) -> dict:
     return {
         "mean_return": _finite(stats.J),
@@ -419,6 +428,15 @@ def run(cfg: TrainConfig) -> dict:
         print(f"RLVC: {rlvc['classes']} classes x 4 = {rlvc['n_values']} values, "
               f"{_fmt(rlvc_scores)} ({timer.seconds['rlvc']:.2f} s)", flush=True)  # fmt: skip
 
+    learners = [refinement.learner_entry("rljc-paper", data.n, rljc_scores, learning_seconds,
+                                          model)]  # fmt: skip
+    if rlvc is not None:
+        learners.append(refinement.learner_entry("rlvc", discrete.n, rlvc_scores, rlvc["seconds"],
+                                                 rlvc_model))  # fmt: skip
+    learners_extra, rounds = _improved(cfg, params, sense, data, folder, timer, positions,
+                                       reference_map, is_exit)  # fmt: skip
+    learners += learners_extra
+
     with timer("figures"):
         _figures(folder, cfg, params, tapestry, model, policy, ref, positions, is_exit, rljc_map)
 
@@ -430,6 +448,8 @@ def run(cfg: TrainConfig) -> dict:
         "seconds": {k: round(v, 3) for k, v in timer.seconds.items()},
         **rljc_scores,
         "rlvc": rlvc,
+        "learners": learners,
+        "rounds": rounds,
         "reference": _episode_dict(result.reference),
         "random": _episode_dict(result.random),
         "evaluation": {"n_starts": cfg.n_eval_starts, "horizon": cfg.horizon,
@@ -443,8 +463,43 @@ def run(cfg: TrainConfig) -> dict:
         "versions": versions(),
     }  # fmt: skip
     write_json(folder / "metrics.json", metrics)
+    for e in learners:
+        print(f"{e['name']:>20}: {e['interactions']:6d} interactions, score "
+              f"{_num(e['normalized_score'])}, success {_num(e['success_rate'])}, value corr. "
+              f"{_num(e['value_correlation'])}, agreement {_num(e['policy_agreement'])}, "
+              f"{e['leaves']} leaves, {e['seconds']:.1f} s", flush=True)  # fmt: skip
     print(f"total {timer.seconds['total']:.2f} s; wrote {folder / 'metrics.json'}", flush=True)
     return metrics
+
+
+def _num(x) -> str:
+    return "n/a" if x is None else f"{x:.3f}"
+
+
+def _improved(cfg, params, sense, data, folder, timer, positions, reference_map, is_exit):
+    """The forest (and its refinement rounds) and FQI+Extra-Trees: ``(learners, rounds)``."""
+    learners, rounds = [], None
+
+    def scorer(m):
+        return score_model(cfg, params, sense, m, positions, reference_map, is_exit)
+
+    if cfg.forest:
+        with timer("forest"):
+            entries, forest, rounds = refinement.forest_stage(
+                cfg, params, sense, data, folder, scorer,
+                sensed=lambda *moves: sensed_transitions(sense, *moves),
+                policy_of=lambda m: closed_loop(m.policy_fn(), sense, rljc_heading),
+            )  # fmt: skip
+            forest.save(folder / "forest_model.npz")
+        learners += entries
+    if cfg.extra_trees:
+        with timer("extra_trees"):
+            t0 = time.perf_counter()
+            model = refinement.fit_extra_trees(cfg, data)
+            seconds = time.perf_counter() - t0
+            learners.append(refinement.learner_entry("fqi-extra-trees", data.n, scorer(model),
+                                                     seconds, model))  # fmt: skip
+    return learners, rounds
 
 
 def _fmt(scores: dict) -> str:

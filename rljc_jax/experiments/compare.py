@@ -1,0 +1,304 @@
+"""``rljc compare``: every learner of the maze on the same interactions and the same
+evaluation (issue 10): the paper-faithful RLJC, the RLJC forest, the forest with closed-loop
+refinement, FQI+Extra-Trees (with the ``baselines`` extra), RLVC, and the random and
+reference policies that fix the normalized score's 0 and 1.
+
+For each interaction budget ``n``, percept kind (``visual``: the sensor's words, ``position``:
+the true ``(x, y)`` as two real components) and data seed, the learners fitted on random data
+see the same ``n`` random interactions (those of ``rljc train`` and ``rljc data-scaling``);
+RLVC sees the same number with the 4 discrete headings. The refined forest spends the same
+budget ``n`` in total: ``n // (rounds + 1)`` random interactions, then ``rounds`` rounds of
+closed-loop collection (``rljc_jax.experiments.refine``) that bring it to ``n``.
+
+Every run is scored like ``rljc train`` and appended to ``results.json`` (``{"settings":
+..., "runs": [...]}``) as it finishes; ``--resume`` skips the runs already there. Two plots:
+``score.png`` (score against interactions) and ``size.png`` (score against the model's
+leaves), one line per learner, one panel per percept kind.
+
+Usage::
+
+    rljc compare --sizes 10000 40000 --percepts position visual --seeds 0 1 2 --out out/compare
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+import rljc_jax as rj
+from rljc_jax.cache import enable_compilation_cache
+from rljc_jax.envs import collect_discrete, collect_policy, get_maze
+from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS, fine_reference
+from rljc_jax.experiments import refine as refinement
+from rljc_jax.experiments import train as T
+from rljc_jax.experiments.config import TrainConfig
+from rljc_jax.experiments.data_scaling import PERCEPTS, _load, datasets
+from rljc_jax.io import check_writable, write_json
+
+__all__ = ["LEARNERS", "run", "plot", "main", "table"]
+
+PROG = "rljc compare"
+LEARNERS = ("rljc-paper", "rljc-forest", "rljc-forest-refined", "fqi-extra-trees", "rlvc",
+            "random", "reference")  # fmt: skip
+
+
+class _Task:
+    """The maze, the sensor and the reference maps shared by every run."""
+
+    def __init__(self, base: TrainConfig):
+        self.base = base
+        self.params = get_maze(base.maze)
+        _, _, self.sense = T.build_sensor(base)
+        self.positions, self.is_exit = T.value_grid(base, self.params)
+        ref = fine_reference(self.params, grid=base.reference_grid, gamma=base.gamma)
+        self.reference_map = np.asarray(ref.value_at(self.positions)).reshape(self.is_exit.shape)
+
+    def policy(self, model, percepts: str, to_heading=T.rljc_heading):
+        policy_fn = model.policy_fn()
+        if percepts == "visual":
+            return T.closed_loop(policy_fn, self.sense, to_heading)
+        return jax.jit(lambda pos: to_heading(policy_fn(None, pos)))
+
+    def values(self, model, percepts: str) -> np.ndarray:
+        g = self.base.value_grid
+        if percepts == "visual":
+            return T.learnt_values(model.value_fn(), self.sense, self.positions, g)
+        v = jax.jit(model.value_fn())(None, jax.numpy.asarray(self.positions))
+        return np.asarray(v).reshape(g, g)
+
+    def score(self, cfg, model, percepts: str, to_heading=T.rljc_heading):
+        scores, result = T.score(cfg, self.params, self.policy(model, percepts, to_heading),
+                                 self.values(model, percepts), self.reference_map,
+                                 self.is_exit)  # fmt: skip
+        return scores, result
+
+    def transitions(self, percepts: str, pos, action, reward, next_pos, done) -> rj.Transitions:
+        if percepts == "visual":
+            return T.sensed_transitions(self.sense, pos, action, reward, next_pos, done)
+        return rj.Transitions(
+            obs=rj.Percepts(real=np.asarray(pos)), action=np.asarray(action),
+            reward=np.asarray(reward, np.float32), next_obs=rj.Percepts(real=np.asarray(next_pos)),
+            done=np.asarray(done, bool),
+        )  # fmt: skip
+
+
+def _num(x) -> str:
+    return "n/a" if x is None else f"{x:.3f}"
+
+
+def _row(learner, percepts, n, seed, scores, seconds, model=None) -> dict:
+    row = {"learner": learner, "percepts": percepts, "n": int(n), "seed": int(seed)}
+    row.update({k: scores.get(k) for k in ("normalized_score", "success_rate", "mean_return",
+                                           "value_correlation", "policy_agreement")})  # fmt: skip
+    row["seconds"] = round(float(seconds), 2)
+    row["leaves"] = None if model is None else int(model.n_leaves)
+    row["bytes"] = None if model is None else int(model.nbytes)
+    return row
+
+
+def _refined(task: _Task, cfg: TrainConfig, percepts: str, n: int, rounds: int):
+    """The forest on ``n // (rounds + 1)`` random interactions, refined to ``n`` in total."""
+    n0 = max(1, n // (rounds + 1))
+    t0 = time.perf_counter()
+    data = datasets(cfg, task.params, task.sense, n0, cfg.seed)[percepts]
+    forest = refinement.fit_forest(cfg, data, label=f"{percepts} refined forest")
+    for r in range(1, rounds + 1):
+        size = (n - data.n) // (rounds + 1 - r)  # the rounds end at n exactly
+        t = collect_policy(refinement.round_key(cfg.seed, r), task.params,
+                           task.policy(forest, percepts), size, cfg.round_epsilon)  # fmt: skip
+        data = refinement.concat_transitions(data, task.transitions(percepts, *t))
+        forest = refinement.fit_forest(cfg, data, label=f"{percepts} round {r}")
+    return forest, time.perf_counter() - t0
+
+
+def run_learner(task: _Task, cfg: TrainConfig, learner: str, percepts: str, data, n: int,
+                rounds: int) -> dict:  # fmt: skip
+    """Fit and score one learner on one database; a ``results.json`` row."""
+    seed = cfg.seed
+    if learner in ("random", "reference"):
+        _, result = task.score(cfg, _Constant(), "position")
+        stats = result.random if learner == "random" else result.reference
+        scores = {"normalized_score": 0.0 if learner == "random" else 1.0,
+                  "success_rate": stats.success_rate, "mean_return": stats.J}  # fmt: skip
+        return _row(learner, percepts, n, seed, scores, 0.0)
+    t0 = time.perf_counter()
+    to_heading = T.rljc_heading
+    if learner == "rljc-paper":
+        model = rj.fit(data, cfg.rljc_config(), action_low=[0.0], action_high=[360.0])
+    elif learner == "rljc-forest":
+        model = refinement.fit_forest(cfg, data, label=f"{percepts} forest")
+    elif learner == "rljc-forest-refined":
+        model, seconds = _refined(task, cfg, percepts, n, rounds)
+        t0 = time.perf_counter() - seconds
+    elif learner == "fqi-extra-trees":
+        model = refinement.fit_extra_trees(cfg, data)
+    elif learner == "rlvc":
+        moves = collect_discrete(T.data_keys(seed)[1], task.params, n, GRID_HEADINGS)
+        model = rj.fit_rlvc(task.transitions(percepts, *moves), len(GRID_HEADINGS),
+                            cfg.rljc_config())  # fmt: skip
+        to_heading = T.rlvc_heading
+    else:
+        raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
+    seconds = time.perf_counter() - t0
+    scores, _ = task.score(cfg, model, percepts, to_heading)
+    return _row(learner, percepts, n, seed, scores, seconds, model)
+
+
+class _Constant:
+    """A policy of heading 0 (only the evaluation's random and reference baselines are read)."""
+
+    def policy_fn(self):
+        return lambda bits, real: jax.numpy.zeros((real.shape[0], 1), jax.numpy.float32)
+
+    def value_fn(self):
+        return lambda bits, real: jax.numpy.zeros((real.shape[0],), jax.numpy.float32)
+
+
+def _settings(base: TrainConfig, rounds: int) -> dict:
+    d = {k: v for k, v in base.flat().items() if k not in ("n_interactions", "seed", "out",
+                                                          "resume", "compile_cache")}  # fmt: skip
+    return {**d, "refine_rounds": rounds}
+
+
+def run(sizes, percepts=PERCEPTS, seeds=(0,), learners=LEARNERS, out="out/compare",
+        resume: bool = False, base: TrainConfig | None = None,
+        rounds: int = 3) -> list[dict]:  # fmt: skip
+    """Every (seed, size, percepts, learner) run, appended to ``out/results.json``."""
+    for p in percepts:
+        if p not in PERCEPTS:
+            raise ValueError(f"unknown percepts {p!r}; known {PERCEPTS}")
+    for learner in learners:
+        if learner not in LEARNERS:
+            raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"sizes must be positive interaction counts, got {sizes}")
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds}")
+    base = TrainConfig() if base is None else base
+    folder = check_writable(out)
+    path = folder / "results.json"
+    settings = _settings(base, rounds)
+    rows = _load(path, settings) if resume else []
+    done = {(r["learner"], r["percepts"], r["n"], r["seed"]) for r in rows}
+    task = _Task(base)
+    for seed in seeds:
+        for n in sizes:
+            cfg = base.replace(n_interactions=n, seed=seed)
+            todo = [(p, x) for p in percepts for x in learners if (x, p, n, seed) not in done]
+            if not todo:
+                continue
+            data = datasets(cfg, task.params, task.sense, n, seed)
+            for p, learner in todo:
+                row = run_learner(task, cfg, learner, p, data[p], n, rounds)
+                rows.append(row)
+                write_json(path, {"settings": settings, "runs": rows})  # atomic, after each run
+                print(f"{learner:>20} {p:8s} n {n:6d} seed {seed}: score "
+                      f"{_num(row['normalized_score'])} success {_num(row['success_rate'])} "
+                      f"corr {_num(row['value_correlation'])} leaves {row['leaves']} "
+                      f"({row['seconds']:.1f} s)", flush=True)  # fmt: skip
+    plot(rows, folder)
+    (folder / "table.md").write_text(table(rows))
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    """A Markdown table: mean (and per-seed) score, success, value correlation, leaves."""
+    keys = sorted({(r["percepts"], r["n"], r["learner"]) for r in rows},
+                  key=lambda k: (k[0], k[1], LEARNERS.index(k[2])))  # fmt: skip
+    lines = ["| percepts | n | learner | score (mean; per seed) | success | value corr. | "
+             "agreement | leaves | seconds |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for p, n, learner in keys:
+        rs = sorted((r for r in rows if (r["percepts"], r["n"], r["learner"]) == (p, n, learner)),
+                    key=lambda r: r["seed"])  # fmt: skip
+
+        def mean(k, rs=rs):
+            v = [r[k] for r in rs if r.get(k) is not None]
+            return "" if not v else f"{np.mean(v):.3f}"
+
+        per_seed = " / ".join(_num(r["normalized_score"]) for r in rs)
+        leaves = mean("leaves")
+        lines.append(f"| {p} | {n} | {learner} | {mean('normalized_score')} ({per_seed}) | "
+                     f"{mean('success_rate')} | {mean('value_correlation')} | "
+                     f"{mean('policy_agreement')} | {leaves.split('.')[0]} | "
+                     f"{mean('seconds')} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def plot(rows: list[dict], folder: Path):
+    """``score.png`` (score against interactions) and ``size.png`` (against leaves)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    kinds = [p for p in PERCEPTS if any(r["percepts"] == p for r in rows)]
+    for name, xkey, xlabel in (("score.png", "n", "interactions"),
+                               ("size.png", "leaves", "leaves of the model")):  # fmt: skip
+        fig, axes = plt.subplots(1, max(1, len(kinds)), figsize=(5.2 * max(1, len(kinds)), 3.8),
+                                 squeeze=False)  # fmt: skip
+        for ax, p in zip(axes[0], kinds, strict=False):
+            for learner in LEARNERS:
+                rs = [r for r in rows if r["percepts"] == p and r["learner"] == learner]
+                rs = [r for r in rs if None not in (r.get(xkey), r["normalized_score"])]
+                if not rs:
+                    continue
+                groups = sorted({r["n"] for r in rs})
+                x = [np.mean([r[xkey] for r in rs if r["n"] == n]) for n in groups]
+                y = [np.mean([r["normalized_score"] for r in rs if r["n"] == n]) for n in groups]
+                ax.plot(x, y, "o-", label=learner)
+            ax.set_xscale("log")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("normalized score")
+            ax.set_title(f"{p} percepts")
+            ax.set_ylim(-0.05, 1.05)
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(folder / name, dpi=100)
+        plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[10000, 40000])
+    p.add_argument("--percepts", nargs="+", default=list(PERCEPTS), choices=PERCEPTS)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--learners", nargs="+", default=list(LEARNERS), choices=LEARNERS)
+    p.add_argument("--rounds", type=int, default=3, help="refinement rounds of the refined forest")
+    p.add_argument("--round-epsilon", type=float, default=0.2)
+    p.add_argument("--forest-trees", type=int, default=10)
+    p.add_argument("--forest-iterations", type=int, default=40)
+    p.add_argument("--forest-regrow-every", type=int, default=4)
+    p.add_argument("--extra-trees-trees", type=int, default=50)
+    p.add_argument("--extra-trees-iterations", type=int, default=50)
+    p.add_argument("--n-eval-starts", type=int, default=1000)
+    p.add_argument("--horizon", type=int, default=100)
+    p.add_argument("--reference-grid", type=int, default=100)
+    p.add_argument("--value-grid", type=int, default=50)
+    p.add_argument("--resume", action="store_true", help="skip the runs already in results.json")
+    p.add_argument("--out", default="out/compare", help="output folder")
+    args = p.parse_args(argv)
+    try:
+        base = TrainConfig(
+            forest_trees=args.forest_trees, forest_iterations=args.forest_iterations,
+            forest_regrow_every=args.forest_regrow_every, round_epsilon=args.round_epsilon,
+            extra_trees_trees=args.extra_trees_trees,
+            extra_trees_iterations=args.extra_trees_iterations, n_eval_starts=args.n_eval_starts,
+            horizon=args.horizon, reference_grid=args.reference_grid, value_grid=args.value_grid,
+        )  # fmt: skip
+        enable_compilation_cache()
+        run(args.sizes, args.percepts, args.seeds, args.learners, args.out, args.resume, base,
+            args.rounds)  # fmt: skip
+    except (ValueError, ImportError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}/results.json, table.md, score.png and size.png", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -160,43 +160,41 @@ def test_model_loads(full_run):
 
 
 def test_interrupt_then_resume_equals_uninterrupted(full_run, tmp_path):
+    """Ctrl-C during the paper's fit, then during the refinement rounds: each --resume goes on
+    from the last checkpoint, and the end result equals the uninterrupted run."""
     full, _ = full_run
     out = tmp_path / "resumed"
-    stopped = _train(out, *PAPER_ONLY, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER": "1"})
+    stopped = _train(out, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER": "1"})
     assert stopped.returncode == 130, stopped.stderr
     assert "interrupted" in stopped.stderr and "--resume" in stopped.stderr
     state = json.loads((out / "state.json").read_text())
     assert state["iteration"] == 1 and not state["complete"]
     assert not (out / "metrics.json").exists()
 
-    resumed = _train(out, *PAPER_ONLY, "--resume")
-    assert resumed.returncode == 0, resumed.stderr
-    assert "resuming from" in resumed.stdout
-    assert "iter    1 |" not in resumed.stdout  # iterations 0 and 1 are not redone
-    a = json.loads((full / "metrics.json").read_text())
-    b = json.loads((out / "metrics.json").read_text())
-    assert b["resumed"] is True
-    assert _comparable(a, paper_only=True) == _comparable(b, paper_only=True)
-    assert [e["name"] for e in b["learners"]] == ["rljc-paper", "rlvc"] and b["rounds"] is None
+    second = _train(out, "--resume", env_extra={"RLJC_TRAIN_INTERRUPT_AFTER_ROUND": "1"})
+    assert second.returncode == 130, second.stderr
+    assert "resuming from" in second.stdout
+    assert "iter    1 |" not in second.stdout  # iterations 0 and 1 are not redone
+    rounds = json.loads((out / "rounds.json").read_text())
+    assert [r["round"] for r in rounds["rounds"]] == [1]
 
-
-def test_refinement_interrupted_after_a_round_resumes_to_the_same_result(full_run, tmp_path):
-    full, _ = full_run
-    out = tmp_path / "rounds"
-    cheap = ["--no-rlvc", "--no-extra-trees", "--max-iterations", "1"]  # the forest's inputs stay
-    stopped = _train(out, *cheap, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER_ROUND": "1"})
-    assert stopped.returncode == 130, stopped.stderr
-    state = json.loads((out / "rounds.json").read_text())
-    assert [r["round"] for r in state["rounds"]] == [1]
-    resumed = _train(out, *cheap, "--resume")
+    resumed = _train(out, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming the forest after round 1 (1900 interactions)" in resumed.stdout
     assert "round 1:" not in resumed.stdout and "round 2: 2300 interactions" in resumed.stdout
-    a = _comparable(json.loads((full / "metrics.json").read_text()))
-    b = _comparable(json.loads((out / "metrics.json").read_text()))
-    assert a["rounds"] == b["rounds"]
-    forest = [e for e in a["learners"] if e["name"].startswith("rljc-forest")]
-    assert forest == [e for e in b["learners"] if e["name"].startswith("rljc-forest")]
+    a = json.loads((full / "metrics.json").read_text())
+    b = json.loads((out / "metrics.json").read_text())
+    assert b["resumed"] is True
+    assert _comparable(a) == _comparable(b)
+
+
+def test_paper_only_run(tmp_path):
+    """Without the forest and the baselines, ``learners`` holds the paper's RLJC and RLVC."""
+    proc = _train(tmp_path / "paper", *PAPER_ONLY, "--max-iterations", "1", "--no-rlvc")
+    assert proc.returncode == 0, proc.stderr
+    m = json.loads((tmp_path / "paper" / "metrics.json").read_text())
+    assert [e["name"] for e in m["learners"]] == ["rljc-paper"] and m["rounds"] is None
+    assert m["rlvc"] is None
 
 
 def test_resume_refuses_other_settings(full_run):

@@ -61,6 +61,48 @@ def _leaf_means(y, leaf, zeros):
     return jax.vmap(one, in_axes=(0, 0, None))(y, leaf, zeros)
 
 
+@partial(jax.jit, static_argnames=("depth",))
+def _leaf_values(trees, y, leaf, zeros, kappa, c, *, depth: int):
+    """Per-tree ``float32[T, Lc]`` leaf values from the targets ``y`` of each leaf's samples:
+    the mean, shrunk towards the parent's mean by ``n / (n + kappa)`` (``kappa = 0``: the
+    mean), minus ``c`` standard errors ``sd / sqrt(n)`` (``c = 0``: none). ``depth`` bounds
+    the tree's depth (the bottom-up sums over the nodes take that many sweeps)."""
+
+    def one(tree, y, leaf):
+        count = zeros.at[leaf].add(1.0)
+        total = zeros.at[leaf].add(y)
+        square = zeros.at[leaf].add(y * y)
+        mean = total / jnp.maximum(count, 1.0)
+        var = jnp.maximum(square / jnp.maximum(count, 1.0) - mean * mean, 0.0)
+        # node sums, bottom-up: a leaf node holds its leaf's, an inner node its children's
+        is_leaf = tree.kind == 0
+        lid = jnp.maximum(tree.leaf_id, 0)
+        base_n = jnp.where(is_leaf, count[lid], 0.0)
+        base_s = jnp.where(is_leaf, total[lid], 0.0)
+        t, f = jnp.maximum(tree.true_child, 0), jnp.maximum(tree.false_child, 0)
+
+        def sweep(_, ns):
+            n, s = ns
+            return (jnp.where(is_leaf, base_n, n[t] + n[f]),
+                    jnp.where(is_leaf, base_s, s[t] + s[f]))  # fmt: skip
+
+        node_n, node_s = jax.lax.fori_loop(0, depth, sweep, (base_n, base_s))
+        nodes = jnp.arange(tree.kind.shape[0], dtype=jnp.int32)
+        inner = ~is_leaf
+        parent = (
+            jnp.zeros_like(nodes).at[jnp.where(inner, t, nodes.shape[0])].set(nodes, mode="drop")
+        )
+        parent = parent.at[jnp.where(inner, f, nodes.shape[0])].set(nodes, mode="drop")
+        p = parent[tree.node_of_leaf]
+        parent_mean = node_s[p] / jnp.maximum(node_n[p], 1.0)
+        weight = count / jnp.maximum(count + kappa, 1e-30)
+        value = jnp.where(kappa > 0, parent_mean + weight * (mean - parent_mean), mean)
+        value = value - c * jnp.sqrt(var / jnp.maximum(count, 1.0))
+        return jnp.where(count > 0, value, 0.0)
+
+    return jax.vmap(one)(trees, y, leaf)
+
+
 def _residuals(y, leaf, lc: int):
     count = jax.ops.segment_sum(jnp.ones_like(y), leaf, lc)
     mean = jax.ops.segment_sum(y, leaf, lc) / jnp.maximum(count, 1.0)
@@ -253,6 +295,8 @@ def fit_forest(
     action_low=None,
     action_high=None,
     regrow_every: int = 4,
+    shrinkage: float = 0.0,
+    pessimism: float = 0.0,
     sharding=None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
@@ -271,6 +315,10 @@ def fit_forest(
         the leaf values follow the targets (the structure and its compatible sets at the next
         percepts are kept, which makes those iterations cheap).
       action_low, action_high: the action box (default: the data's range).
+      shrinkage: ``kappa``: a leaf's value is its parent's mean plus ``n / (n + kappa)`` of the
+        difference (0: the leaf's mean).
+      pessimism: ``c``: every leaf value is lowered by ``c`` standard errors of its targets
+        (``sd / sqrt(n)``), in the FQI targets and in the policy (0: none).
       sharding: a ``jax.sharding.Sharding`` of the tree axis, e.g.
         ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
         per-tree array (its sample, structure, leaf assignment, targets) is placed with it, so
@@ -295,6 +343,10 @@ def fit_forest(
             raise ValueError(f"fit_forest: n_trees ({n_trees}) must be a multiple of the "
                              f"sharding's {devices} devices")  # fmt: skip
         place = partial(jax.device_put, device=sharding)
+    for name, v in (("shrinkage", shrinkage), ("pessimism", pessimism)):
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"fit_forest: {name} must be a finite number >= 0, got {v!r}")
+    kappa, c = jnp.float32(shrinkage), jnp.float32(pessimism)
     prep, host = _prep.prepare(data, discrete=False)
     low, high = _prep.check_action_bounds(host.action, action_low, action_high)
     key = jax.random.key(config.seed)
@@ -312,7 +364,10 @@ def fit_forest(
         if regrown:
             trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y_b)
             rows, width = _next_rows(trees, prep, rounds + 1, width)
-        values = _leaf_means(y_b, leaf, zeros)
+        if shrinkage or pessimism:
+            values = _leaf_values(trees, y_b, leaf, zeros, kappa, c, depth=rounds + 1)
+        else:
+            values = _leaf_means(y_b, leaf, zeros)
         v_next = max_over_rows(trees, values, rows, low_d, high_d)[0]
         change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
         v_prev = v_next

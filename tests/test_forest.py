@@ -262,6 +262,46 @@ def test_kept_structure_between_regrowths_is_fqi_on_that_structure():
     assert [h.rounds > 0 for h in forest.history] == [True, False, False]
 
 
+def _subtree_leaves(tree, node):
+    """The leaf ids under ``node`` (a loop: the oracle)."""
+    if tree.kind[node] == 0:
+        return [int(tree.leaf_id[node])]
+    return _subtree_leaves(tree, tree.true_child[node]) + _subtree_leaves(
+        tree, tree.false_child[node]
+    )
+
+
+@pytest.mark.parametrize("kappa, c", [(3.0, 0.0), (0.0, 1.5), (2.0, 0.5)])
+def test_shrinkage_and_pessimism_against_a_loop_over_leaves(kappa, c):
+    data = _data()
+    noisy = data.reward + np.random.default_rng(5).normal(0, 0.5, data.n).astype(np.float32)
+    terminal = rj.Transitions(data.obs, data.action, noisy, data.next_obs,
+                              np.ones(data.n, bool))  # fmt: skip
+    kw = dict(iterations=1, bootstrap=False, action_low=[0.0], action_high=[1.0])
+    conf = CONF.replace(min_leaf_size=2, alpha=0.5)  # deep: siblings that are subtrees
+    plain = rj.fit_forest(terminal, conf, 1, **kw)
+    forest = rj.fit_forest(terminal, conf, 1, shrinkage=kappa, pessimism=c, **kw)
+    tree = forest.tree(0)
+    assert tree.n_leaves > 8
+    leaf = np.asarray(assign_leaves(tree.as_arrays(), None, jnp.asarray(data.obs.real),
+                                    jnp.asarray(data.action)))  # fmt: skip
+    y = np.asarray(noisy, np.float64)
+    parent = {}
+    for node in range(tree.n_nodes):
+        if tree.kind[node] != 0:
+            parent[int(tree.true_child[node])] = parent[int(tree.false_child[node])] = node
+    expect = []
+    for i in range(tree.n_leaves):
+        node = int(tree.node_of_leaf[i])
+        mine = y[leaf == i]
+        up = y[np.isin(leaf, _subtree_leaves(tree, parent.get(node, 0)))]
+        n = mine.size
+        v = up.mean() + n / (n + kappa) * (mine.mean() - up.mean()) if kappa else mine.mean()
+        expect.append(v - c * mine.std() / np.sqrt(n))
+    np.testing.assert_allclose(forest.values[0, : tree.n_leaves], expect, rtol=1e-4, atol=1e-4)
+    np.testing.assert_array_equal(forest.arrays["threshold"], plain.arrays["threshold"])
+
+
 def test_deterministic_under_the_seed_and_the_seed_matters(tmp_path):
     data = _data()
     a = rj.fit_forest(data, CONF, 3, iterations=2)
@@ -301,6 +341,8 @@ def test_forest_policy_acts_inside_the_box_and_attains_its_value():
         ({"n_trees": 0}, "n_trees"),
         ({"iterations": 0}, "iterations"),
         ({"regrow_every": 0}, "regrow_every"),
+        ({"shrinkage": -1.0}, "shrinkage"),
+        ({"pessimism": float("nan")}, "pessimism"),
     ],
 )
 def test_bad_arguments_are_one_line_errors(kwargs, message):

@@ -5,7 +5,9 @@
   beside a position oracle;
 - ``scaling-actions``: RLJC against the dimensionality of the action;
 - ``compare``: every learner of the maze (paper RLJC, forest, refined forest, FQI+Extra-Trees,
-  RLVC) on the same data and evaluation.
+  RLVC) on the same data and evaluation;
+- ``scaling-cube``: RLJC against neural fitted Q, a batch actor-critic and FQI + Extra-Trees
+  as the action's dimensionality grows, on the hypercube task.
 
 Each command's options: ``rljc COMMAND --help``.
 """
@@ -22,6 +24,7 @@ COMMANDS = {
     "data-scaling": "rljc_jax.experiments.data_scaling",
     "scaling-actions": "rljc_jax.experiments.scaling_action_dims",
     "compare": "rljc_jax.experiments.compare",
+    "scaling-cube": "rljc_jax.experiments.scaling_cube",
 }
 
 

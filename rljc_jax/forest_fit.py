@@ -1,17 +1,19 @@
-"""``fit_forest``: Fitted Q Iteration with a forest of joint trees re-grown on every iteration.
+"""``fit_forest``: Fitted Q Iteration with a forest of joint trees re-grown as the targets change.
 
 Each FQI iteration ``k`` (``docs/design.md`` §10):
 
 1. targets ``y = r + gamma (1 - done) max_a' mean_b Q_b(s', a')`` from the forest of iteration
    ``k - 1`` (``y = r`` at ``k = 0``), the max exact in one action dimension
    (:func:`rljc_jax.forest.forest_max`);
-2. every tree is grown again from the root on its own sample of ``(s, a, y)`` (a bootstrap,
+2. every ``regrow_every``-th iteration (the others keep the structure), every tree is grown
+   again from the root on its own sample of ``(s, a, y)`` (a bootstrap,
    drawn once from ``RLJCConfig.seed``) by RLJC's split search: the residuals ``y - mean`` of
    each joint class, the best perceptual or action test per aliased class, the t-test gate
    (section 3.4). The rounds of one growth split every aliased class of every tree at once,
    all trees in one ``vmap``-ped jitted call (:func:`rljc_jax.tree.split_leaves` grows the
    stacked flat arrays on the device);
-3. each leaf's value is the mean target of its samples.
+3. each leaf's value is the mean target of its samples (optionally shrunk towards its
+   parent's, or lowered by a few standard errors).
 
 Why re-grow: the structure then follows the current targets, as Extra-Trees and bagged
 regression trees do in FQI, while every cut is still RLJC's significant best cut. Growing one
@@ -95,8 +97,8 @@ def _leaf_values(trees, y, leaf, zeros, kappa, c, *, depth: int):
         parent = parent.at[jnp.where(inner, f, nodes.shape[0])].set(nodes, mode="drop")
         p = parent[tree.node_of_leaf]
         parent_mean = node_s[p] / jnp.maximum(node_n[p], 1.0)
-        weight = count / jnp.maximum(count + kappa, 1e-30)
-        value = jnp.where(kappa > 0, parent_mean + weight * (mean - parent_mean), mean)
+        # kappa = 0: the weight is 1 and the value the leaf's mean (empty leaves are masked)
+        value = parent_mean + count / jnp.maximum(count + kappa, 1.0) * (mean - parent_mean)
         value = value - c * jnp.sqrt(var / jnp.maximum(count, 1.0))
         return jnp.where(count > 0, value, 0.0)
 
@@ -302,14 +304,14 @@ def fit_forest(
     callback: Callable[[ForestStats], None] | None = None,
 ):
     """Learn a forest of joint classifiers and its Q function by Fitted Q Iteration with
-    trees re-grown on every iteration (module docstring).
+    trees re-grown as the targets change (module docstring).
 
     Args:
       data: the database, as for :func:`rljc_jax.fit`.
       config: the trees' gate and the discount (default :data:`FOREST_CONFIG`); ``seed``
         draws the bootstraps, ``max_iterations`` caps the split rounds of one growth.
       n_trees: trees of the forest.
-      iterations: FQI iterations (each re-grows every tree).
+      iterations: FQI iterations.
       bootstrap: each tree learns from a bootstrap of the database (else from all of it).
       regrow_every: the trees are re-grown on iterations ``0, r, 2r, ...``; in between only
         the leaf values follow the targets (the structure and its compatible sets at the next

@@ -104,14 +104,15 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_sharded_fit_equals_single_device_fit():
+def _run_on_two_devices(script: str) -> dict:
+    """Run ``script`` with 2 forced host devices; the JSON after its ``RESULT`` line."""
     env = dict(os.environ)
     flags = env.get("XLA_FLAGS", "")
     env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count=2".strip()
     env["JAX_PLATFORMS"] = "cpu"
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     proc = subprocess.run(
-        [sys.executable, "-c", SCRIPT],
+        [sys.executable, "-c", script],
         env=env,
         cwd=ROOT,
         capture_output=True,
@@ -120,7 +121,11 @@ def test_sharded_fit_equals_single_device_fit():
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")][-1]
-    results = json.loads(line[len("RESULT ") :])
+    return json.loads(line[len("RESULT ") :])
+
+
+def test_sharded_fit_equals_single_device_fit():
+    results = _run_on_two_devices(SCRIPT)
     for case, out in results.items():
         assert out["placed"], f"{case}: the prepared database is not sharded over 2 devices"
         assert out["entries_split"], f"{case}: the word entry lists are not split over 2 devices"
@@ -197,16 +202,7 @@ FOREST_SCRIPT = textwrap.dedent(
 
 
 def test_forest_sharded_over_trees_equals_the_one_device_forest():
-    env = dict(os.environ)
-    flags = env.get("XLA_FLAGS", "")
-    env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count=2".strip()
-    env["JAX_PLATFORMS"] = "cpu"
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
-    proc = subprocess.run([sys.executable, "-c", FOREST_SCRIPT], env=env, cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")][-1]
-    out = json.loads(line[len("RESULT ") :])
+    out = _run_on_two_devices(FOREST_SCRIPT)
     assert out["placed"] and all(out["placed"]), "the growth did not run with the trees split"
     single, multi = out["leaves"]
     assert single == multi and min(single) > 2

@@ -195,7 +195,7 @@ def _prepare(data, action_low, action_high, gamma, hidden, **counts):
     a_unit = _to_unit(jnp.asarray(host.action), jnp.asarray(low), jnp.asarray(high))
     r = jnp.asarray(host.reward, jnp.float32)
     cont = jnp.float32(gamma) * (1.0 - jnp.asarray(host.done, jnp.float32))
-    return host, low, high, s, s2, a_unit, r, cont
+    return low, high, s, s2, a_unit, r, cont
 
 
 def fit_neural_fq(
@@ -205,7 +205,7 @@ def fit_neural_fq(
     verbose: bool = False,
 ) -> NeuralQ:  # fmt: skip
     """Neural fitted Q iteration (module docstring). Returns a :class:`NeuralQ`."""
-    host, low, high, s, s2, a_unit, r, cont = _prepare(
+    low, high, s, s2, a_unit, r, cont = _prepare(
         data, action_low, action_high, gamma, hidden, iterations=iterations, epochs=epochs,
         batch=batch, n_samples=n_samples, policy_samples=policy_samples,
     )  # fmt: skip
@@ -258,7 +258,7 @@ def fit_actor_critic(
 ) -> NeuralQ:  # fmt: skip
     """NFQCA / offline DDPG from the batch (module docstring). Returns a :class:`NeuralQ`
     whose policy is the actor."""
-    host, low, high, s, s2, a_unit, r, cont = _prepare(
+    low, high, s, s2, a_unit, r, cont = _prepare(
         data, action_low, action_high, gamma, hidden, iterations=iterations, epochs=epochs,
         batch=batch, actor_steps=actor_steps,
     )  # fmt: skip

@@ -27,17 +27,17 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 import rljc_jax as rj
 from rljc_jax.cache import enable_compilation_cache
 from rljc_jax.envs import collect_discrete, collect_policy, get_maze
+from rljc_jax.envs.maze.evaluate import ReferenceSettings, baselines
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS, fine_reference
 from rljc_jax.experiments import refine as refinement
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
-from rljc_jax.experiments.data_scaling import PERCEPTS, _load, datasets
+from rljc_jax.experiments.data_scaling import PERCEPTS, _load, closed_loop_of, datasets
 from rljc_jax.io import check_writable, write_json
 
 __all__ = ["LEARNERS", "run", "plot", "main", "table"]
@@ -58,33 +58,16 @@ class _Task:
         ref = fine_reference(self.params, grid=base.reference_grid, gamma=base.gamma)
         self.reference_map = np.asarray(ref.value_at(self.positions)).reshape(self.is_exit.shape)
 
-    def policy(self, model, percepts: str, to_heading=T.rljc_heading):
-        policy_fn = model.policy_fn()
-        if percepts == "visual":
-            return T.closed_loop(policy_fn, self.sense, to_heading)
-        return jax.jit(lambda pos: to_heading(policy_fn(None, pos)))
+    def score(self, cfg, model, percepts: str, to_heading=T.rljc_heading) -> dict:
+        policy, values = closed_loop_of(model, percepts, self.sense, to_heading)
+        return T.score(cfg, self.params, policy, values(self.positions, self.base.value_grid),
+                       self.reference_map, self.is_exit)[0]  # fmt: skip
 
-    def values(self, model, percepts: str) -> np.ndarray:
-        g = self.base.value_grid
+    def transitions(self, percepts: str, *moves) -> rj.Transitions:
+        """``moves`` (pos, action, reward, next_pos, done) seen through ``percepts``."""
         if percepts == "visual":
-            return T.learnt_values(model.value_fn(), self.sense, self.positions, g)
-        v = jax.jit(model.value_fn())(None, jax.numpy.asarray(self.positions))
-        return np.asarray(v).reshape(g, g)
-
-    def score(self, cfg, model, percepts: str, to_heading=T.rljc_heading):
-        scores, result = T.score(cfg, self.params, self.policy(model, percepts, to_heading),
-                                 self.values(model, percepts), self.reference_map,
-                                 self.is_exit)  # fmt: skip
-        return scores, result
-
-    def transitions(self, percepts: str, pos, action, reward, next_pos, done) -> rj.Transitions:
-        if percepts == "visual":
-            return T.sensed_transitions(self.sense, pos, action, reward, next_pos, done)
-        return rj.Transitions(
-            obs=rj.Percepts(real=np.asarray(pos)), action=np.asarray(action),
-            reward=np.asarray(reward, np.float32), next_obs=rj.Percepts(real=np.asarray(next_pos)),
-            done=np.asarray(done, bool),
-        )  # fmt: skip
+            return T.sensed_transitions(self.sense, *moves)
+        return T.real_transitions(*moves)
 
 
 def _num(x) -> str:
@@ -104,25 +87,26 @@ def _row(learner, percepts, n, seed, scores, seconds, model=None) -> dict:
 def _refined(task: _Task, cfg: TrainConfig, percepts: str, n: int, rounds: int):
     """The forest on ``n // (rounds + 1)`` random interactions, refined to ``n`` in total."""
     n0 = max(1, n // (rounds + 1))
-    t0 = time.perf_counter()
     data = datasets(cfg, task.params, task.sense, n0, cfg.seed)[percepts]
     forest = refinement.fit_forest(cfg, data, label=f"{percepts} refined forest")
     for r in range(1, rounds + 1):
         size = (n - data.n) // (rounds + 1 - r)  # the rounds end at n exactly
-        t = collect_policy(refinement.round_key(cfg.seed, r), task.params,
-                           task.policy(forest, percepts), size, cfg.round_epsilon)  # fmt: skip
+        policy, _ = closed_loop_of(forest, percepts, task.sense)
+        t = collect_policy(refinement.round_key(cfg.seed, r), task.params, policy, size,
+                           cfg.round_epsilon)  # fmt: skip
         data = refinement.concat_transitions(data, task.transitions(percepts, *t))
         forest = refinement.fit_forest(cfg, data, label=f"{percepts} round {r}")
-    return forest, time.perf_counter() - t0
+    return forest
 
 
 def run_learner(task: _Task, cfg: TrainConfig, learner: str, percepts: str, data, n: int,
                 rounds: int) -> dict:  # fmt: skip
     """Fit and score one learner on one database; a ``results.json`` row."""
     seed = cfg.seed
-    if learner in ("random", "reference"):
-        _, result = task.score(cfg, _Constant(), "position")
-        stats = result.random if learner == "random" else result.reference
+    if learner in ("random", "reference"):  # the evaluation's own baselines (cached)
+        rnd, ref = baselines(task.params, cfg.n_eval_starts, cfg.horizon, seed, cfg.gamma,
+                             ReferenceSettings(grid=cfg.reference_grid))  # fmt: skip
+        stats = rnd if learner == "random" else ref
         scores = {"normalized_score": 0.0 if learner == "random" else 1.0,
                   "success_rate": stats.success_rate, "mean_return": stats.J}  # fmt: skip
         return _row(learner, percepts, n, seed, scores, 0.0)
@@ -133,8 +117,7 @@ def run_learner(task: _Task, cfg: TrainConfig, learner: str, percepts: str, data
     elif learner == "rljc-forest":
         model = refinement.fit_forest(cfg, data, label=f"{percepts} forest")
     elif learner == "rljc-forest-refined":
-        model, seconds = _refined(task, cfg, percepts, n, rounds)
-        t0 = time.perf_counter() - seconds
+        model = _refined(task, cfg, percepts, n, rounds)
     elif learner == "fqi-extra-trees":
         model = refinement.fit_extra_trees(cfg, data)
     elif learner == "rlvc":
@@ -145,18 +128,8 @@ def run_learner(task: _Task, cfg: TrainConfig, learner: str, percepts: str, data
     else:
         raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
     seconds = time.perf_counter() - t0
-    scores, _ = task.score(cfg, model, percepts, to_heading)
+    scores = task.score(cfg, model, percepts, to_heading)
     return _row(learner, percepts, n, seed, scores, seconds, model)
-
-
-class _Constant:
-    """A policy of heading 0 (only the evaluation's random and reference baselines are read)."""
-
-    def policy_fn(self):
-        return lambda bits, real: jax.numpy.zeros((real.shape[0], 1), jax.numpy.float32)
-
-    def value_fn(self):
-        return lambda bits, real: jax.numpy.zeros((real.shape[0],), jax.numpy.float32)
 
 
 def _settings(base: TrainConfig, rounds: int) -> dict:

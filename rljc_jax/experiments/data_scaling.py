@@ -39,7 +39,7 @@ from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.io import write_json
 
-__all__ = ["PERCEPTS", "Result", "datasets", "run_one", "run", "plot", "main"]
+__all__ = ["PERCEPTS", "Result", "datasets", "closed_loop_of", "run_one", "run", "plot", "main"]
 
 PROG = "rljc data-scaling"
 PERCEPTS = ("visual", "position")
@@ -63,24 +63,19 @@ class Result:
 def datasets(cfg: TrainConfig, params, sense, n: int, seed: int) -> dict[str, rj.Transitions]:
     """The same ``n`` random interactions seen through the sensor and as positions."""
     rt = collect_random(T.data_keys(seed)[0], params, n)  # the RLJC data of ``rljc train``
-    visual = T.sensed_transitions(sense, rt.pos, rt.action, rt.reward, rt.next_pos, rt.done)
-    position = rj.Transitions(
-        obs=rj.Percepts(real=np.asarray(rt.pos)),
-        action=visual.action,
-        reward=visual.reward,
-        next_obs=rj.Percepts(real=np.asarray(rt.next_pos)),
-        done=visual.done,
-    )
-    return {"visual": visual, "position": position}
+    visual = T.sensed_transitions(sense, *rt)
+    return {"visual": visual, "position": T.real_transitions(*rt)}
 
 
-def _closed_loop(model, percepts: str, sense):
+def closed_loop_of(model, percepts: str, sense, to_heading=T.rljc_heading):
+    """``(policy, values)``: the jitted ``positions -> headings`` of ``model`` seen through
+    ``percepts``, and ``values(positions, g) -> float32[g, g]`` its V at those positions."""
     policy_fn, value_fn = model.policy_fn(), model.value_fn()
     if percepts == "visual":
-        return T.closed_loop(policy_fn, sense, T.rljc_heading), (
+        return T.closed_loop(policy_fn, sense, to_heading), (
             lambda pos, g: T.learnt_values(value_fn, sense, pos, g)
         )
-    policy = jax.jit(lambda pos: policy_fn(None, pos)[:, 0])
+    policy = jax.jit(lambda pos: to_heading(policy_fn(None, pos)))
     values = jax.jit(value_fn)
     return policy, (lambda pos, g: np.asarray(values(None, pos)).reshape(g, g))
 
@@ -90,7 +85,7 @@ def run_one(cfg: TrainConfig, data: rj.Transitions, percepts: str, sense, params
     t = time.perf_counter()
     model = rj.fit(data, cfg.rljc_config(), action_low=[0.0], action_high=[360.0])
     seconds = time.perf_counter() - t
-    policy, values = _closed_loop(model, percepts, sense)
+    policy, values = closed_loop_of(model, percepts, sense)
     positions, is_exit = T.value_grid(cfg, params)
     ref = fine_reference(params, grid=cfg.reference_grid, gamma=cfg.gamma)
     reference_map = np.asarray(ref.value_at(positions)).reshape(is_exit.shape)

@@ -41,6 +41,7 @@ FOREST_CHECKPOINT = "forest_checkpoint.npz"
 ROUNDS_DATA = "rounds_data.npz"
 ROUNDS_STATE = "rounds.json"
 INTERRUPT_ENV = "RLJC_TRAIN_INTERRUPT_AFTER_ROUND"
+MOVES = ("pos", "action", "reward", "next_pos", "done")  # the added interactions, as saved
 _ROUND_STREAM = 0x726F756E  # "roun": keeps round keys apart from collection and evaluation
 
 
@@ -115,9 +116,6 @@ def _load_rounds(folder: Path):
         if moves["reward"].shape[0] != state["rounds"][-1]["interactions"] - state["initial"]:
             raise ValueError(f"--resume: {added} does not match {state_path}")
     return forest, moves, state
-
-
-MOVES = ("pos", "action", "reward", "next_pos", "done")
 
 
 def _checkpoint(folder: Path, cfg, forest, moves, state) -> None:

@@ -33,6 +33,7 @@ import numpy as np
 
 import rljc_jax as rj
 from rljc_jax.envs import hypercube as hc
+from rljc_jax.experiments.train import real_transitions
 from rljc_jax.io import check_writable, write_json
 from rljc_jax.tree import ACTION
 
@@ -42,17 +43,9 @@ PROG = "rljc scaling-cube"
 LEARNERS = ("rljc", "rljc-forest", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
 
 
-def _transitions(t) -> rj.Transitions:
-    return rj.Transitions(
-        obs=rj.Percepts(real=np.asarray(t.pos)), action=np.asarray(t.action),
-        reward=np.asarray(t.reward, np.float32), next_obs=rj.Percepts(real=np.asarray(t.next_pos)),
-        done=np.asarray(t.done, bool),
-    )  # fmt: skip
-
-
 def cube_data(params: hc.CubeParams, n: int, seed: int) -> rj.Transitions:
     """The ``n`` random interactions of a run."""
-    return _transitions(hc.collect_random(jax.random.PRNGKey(seed), params, n))
+    return real_transitions(*hc.collect_random(jax.random.PRNGKey(seed), params, n))
 
 
 def _corners(d: int) -> np.ndarray:
@@ -62,22 +55,24 @@ def _corners(d: int) -> np.ndarray:
 
 
 def _rlvc_data(params, n: int, seed: int):
-    t = hc.collect_random(jax.random.PRNGKey(seed), params, n)
+    """``n`` interactions from the same starts as :func:`cube_data` with uniform corner actions
+    (``int32`` ids into the returned ``corners``)."""
+    k_pos = jax.random.split(jax.random.PRNGKey(seed), 3)[0]  # collect_random's starts
+    pos = hc.sample_outside(k_pos, params, n)
     corners = _corners(params.d)
-    idx = np.asarray(jax.random.randint(jax.random.PRNGKey(seed + 7919), (n,), 0, 2**params.d))
-    moves = hc.step_batch(jax.random.split(jax.random.PRNGKey(seed + 104729), n), t.pos,
-                          jnp.asarray(corners[idx]), params)  # fmt: skip
-    return rj.Transitions(
-        obs=rj.Percepts(real=np.asarray(t.pos)), action=idx.astype(np.int32),
-        reward=np.asarray(moves[1], np.float32), next_obs=rj.Percepts(real=np.asarray(moves[0])),
-        done=np.asarray(moves[2], bool),
-    ), corners  # fmt: skip
+    idx = jax.random.randint(jax.random.PRNGKey(seed + 7919), (n,), 0, 2**params.d)
+    nxt, reward, done = hc.step_batch(jax.random.split(jax.random.PRNGKey(seed + 104729), n),
+                                      pos, jnp.asarray(corners)[idx], params)  # fmt: skip
+    return real_transitions(pos, idx, reward, nxt, done), corners
 
 
 def _action_tests(model, d: int) -> list[int] | None:
-    trees = [model.tree(b) for b in range(model.n_trees)] if hasattr(model, "n_trees") else [
-        model.tree] if hasattr(model, "tree") else []  # fmt: skip
-    if not trees:
+    """Action tests per component of a joint tree or forest (None for other models)."""
+    if isinstance(model, rj.RLJCForest):
+        trees = [model.tree(b) for b in range(model.n_trees)]
+    elif isinstance(model, rj.RLJCModel):
+        trees = [model.tree]
+    else:
         return None
     out = [0] * d
     for t in trees:

@@ -76,6 +76,7 @@ __all__ = [
     "run",
     "TrainConfig",
     "sensed_transitions",
+    "real_transitions",
     "closed_loop",
     "rljc_heading",
     "rlvc_heading",
@@ -163,6 +164,16 @@ def sensed_transitions(sense, pos, action, reward, next_pos, done) -> rj.Transit
         next_obs=rj.Percepts(bits=np.asarray(sense(next_pos).bits)),
         done=np.asarray(done, bool),
     )
+
+
+def real_transitions(pos, action, reward, next_pos, done) -> rj.Transitions:
+    """The interactions with the state itself as real percept components (host arrays): the
+    position oracle of the maze, the point of the hypercube."""
+    return rj.Transitions(
+        obs=rj.Percepts(real=np.asarray(pos)), action=np.asarray(action),
+        reward=np.asarray(reward, np.float32), next_obs=rj.Percepts(real=np.asarray(next_pos)),
+        done=np.asarray(done, bool),
+    )  # fmt: skip
 
 
 def data_keys(seed: int):

@@ -3,11 +3,10 @@
 - ``train``: the paper's visual navigation experiment (section 4), RLJC beside RLVC;
 - ``data-scaling``: closed-loop quality against the number of interactions, visual percepts
   beside a position oracle;
-- ``scaling-actions``: RLJC against the dimensionality of the action;
+- ``scaling-actions``: RLJC against neural fitted Q, a batch actor-critic and FQI + Extra-Trees
+  as the action's dimensionality grows (``--family cube``, ``maze`` or ``chain``);
 - ``compare``: every learner of the maze (paper RLJC, forest, refined forest, FQI+Extra-Trees,
-  RLVC) on the same data and evaluation;
-- ``scaling-cube``: RLJC against neural fitted Q, a batch actor-critic and FQI + Extra-Trees
-  as the action's dimensionality grows, on the hypercube task.
+  RLVC) on the same data and evaluation.
 
 Each command's options: ``rljc COMMAND --help``.
 """
@@ -22,9 +21,8 @@ __all__ = ["main", "COMMANDS"]
 COMMANDS = {
     "train": "rljc_jax.experiments.train",
     "data-scaling": "rljc_jax.experiments.data_scaling",
-    "scaling-actions": "rljc_jax.experiments.scaling_action_dims",
+    "scaling-actions": "rljc_jax.experiments.scaling_actions",
     "compare": "rljc_jax.experiments.compare",
-    "scaling-cube": "rljc_jax.experiments.scaling_cube",
 }
 
 

@@ -16,10 +16,19 @@ The max over the action (Eq. 15 for a forest) is a max over a finite candidate s
   compatible leaf. A sweep over the sorted lower bounds, accumulating each tree's change of
   value, gives the mean on every cell, hence the max and the cell that attains it (the greedy
   action is the cell's centre);
-- several components: the centres of every compatible leaf's action box, in every tree
-  (``T * M`` candidates), each scored by the whole forest. Exact for one tree; for a forest it
-  is a lower bound of the max (``tests/test_forest.py`` measures how close it comes on small
-  cases against a dense grid).
+- several components: the centres of the action boxes of each tree's ``k`` best compatible
+  leaves (by the tree's own value; ``k = CANDIDATES_PER_TREE``, so ``T * k`` candidates), each
+  scored by the whole forest; then coordinate ascent from the best (``LINE_SWEEPS`` sweeps):
+  along each component in turn, the exact max on the line through the current action (the
+  same sweep as for one component, over the boxes that hold the action in every other
+  component). Exact for one tree; for a forest it is a lower bound of the max
+  (``tests/test_forest.py`` measures how close it comes on small cases against a dense grid).
+  The ascent matters where a box leaves components untested: its centre is the middle of
+  those components, and a forest of trees that each test a few of ``d = 8`` components would
+  otherwise act with mean ``|a_i|`` of 0.2 where the task needs 1.
+  Scoring every compatible box's centre instead (``T * M`` candidates) costs ``M / k`` times
+  more, and ``M`` grows with the action tests: at ``d = 8`` on the hypercube that was 27 s of
+  each FQI iteration (``docs/design.md`` §10).
 """
 
 from __future__ import annotations
@@ -42,12 +51,20 @@ from .tree import (
 )
 
 __all__ = [
+    "CANDIDATES_PER_TREE",
+    "LINE_SWEEPS",
     "forest_q",
     "forest_compatible",
     "forest_max",
     "max_over_rows",
     "compatible_width",
 ]
+
+
+CANDIDATES_PER_TREE = 8
+"""Candidate boxes per tree of the several-component max (the tree's best compatible leaves)."""
+LINE_SWEEPS = 2
+"""Sweeps of coordinate ascent over the components after the candidates (several components)."""
 
 
 # ------------------------------------------------------------------------------- Q(s, a)
@@ -145,21 +162,62 @@ def _max_1d(low, high_full, values):
     return value, 0.5 * (start + end)
 
 
-def _max_boxes(low, high, values, full_high):
-    """Candidate max for several components: the centres of every compatible box, scored by
-    every tree. ``low, high float32[T, n, M, a]``, ``values float32[T, n, M]``."""
+def _inside(low, high, top, c):
+    """``bool[T, n, M, a]``: per component, ``c [n, a]`` lies in the box (half-open, the full
+    box's upper face closed: ``top``)."""
+    x = c[None, :, None, :]
+    return (low <= x) & ((x < high) | (top & (x <= high)))
+
+
+def _line_search(low, high, values, valid, top, full_high, c, sweeps: int):
+    """Coordinate ascent of the forest's Q from ``c [n, a]``: for each component in turn, the
+    exact max along the line through ``c`` (the boxes that hold ``c`` in every other
+    component partition that line, one tree at a time; :func:`_max_1d`), ``sweeps`` times
+    over the components. Never lowers Q. Returns ``(value [n], c [n, a])``."""
+    a = low.shape[-1]
+
+    def body(k, state):
+        c, ins = state
+        i = k % a
+        other = (jnp.arange(a) != i).reshape(1, 1, 1, a)
+        hold = jnp.all(ins | ~other, axis=-1) & valid  # holds c in every other component
+        low_i = jnp.where(hold, jnp.take(low, i, axis=-1), jnp.inf)
+        _, x = _max_1d(low_i, jnp.take(full_high, i), jnp.where(hold, values, 0.0))
+        c = c.at[:, i].set(x)
+        ins_i = _inside(
+            jnp.take(low, i, axis=-1)[..., None],
+            jnp.take(high, i, axis=-1)[..., None],
+            jnp.take(top, i, axis=-1)[..., None],
+            x[:, None],
+        )[..., 0]
+        return c, jnp.where(other, ins, ins_i[..., None])
+
+    c, ins = jax.lax.fori_loop(0, sweeps * a, body, (c, _inside(low, high, top, c)))
+    hold = jnp.all(ins, axis=-1) & valid
+    return jnp.mean(jnp.sum(jnp.where(hold, values, 0.0), axis=2), axis=0), c
+
+
+def _max_boxes(low, high, values, full_high, per_tree: int, sweeps: int):
+    """Candidate max for several components: the centres of each tree's ``per_tree`` best
+    compatible boxes, scored by every tree, then ``sweeps`` of coordinate ascent from the
+    best (:func:`_line_search`). ``low, high float32[T, n, M, a]``, ``values
+    float32[T, n, M]``."""
     t, n, m, a = low.shape
     valid = jnp.all(jnp.isfinite(low), axis=-1)  # [T, n, M]
-    centre = 0.5 * (low + jnp.where(jnp.isfinite(high), high, low))
-    cand = jnp.moveaxis(centre, 0, 1).reshape(n, t * m, a)  # [n, K, a]
-    cand_ok = jnp.moveaxis(valid, 0, 1).reshape(n, t * m)
+    c_low, c_high, c_ok = low, high, valid
+    if per_tree < m:
+        best = jax.lax.top_k(jnp.where(valid, values, -jnp.inf), per_tree)[1]  # [T, n, k]
+        c_low = jnp.take_along_axis(low, best[..., None], axis=2)
+        c_high = jnp.take_along_axis(high, best[..., None], axis=2)
+        c_ok = jnp.take_along_axis(valid, best, axis=2)
+    k = c_ok.shape[2]
+    centre = 0.5 * (c_low + jnp.where(jnp.isfinite(c_high), c_high, c_low))
+    cand = jnp.moveaxis(centre, 0, 1).reshape(n, t * k, a)  # [n, K, a]
+    cand_ok = jnp.moveaxis(c_ok, 0, 1).reshape(n, t * k)
     top = high >= full_high.reshape(1, 1, 1, a)  # the upper face of the full box is closed
 
     def score(c):  # c [n, a] -> Q [n]: per tree, the compatible box that holds c
-        inside = (low <= c[None, :, None, :]) & (
-            (c[None, :, None, :] < high) | (top & (c[None, :, None, :] <= high))
-        )
-        hold = jnp.all(inside, axis=-1) & valid  # [T, n, M]
+        hold = jnp.all(_inside(low, high, top, c), axis=-1) & valid  # [T, n, M]
         return jnp.mean(jnp.sum(jnp.where(hold, values, 0.0), axis=2), axis=0)
 
     q = jax.lax.map(score, jnp.moveaxis(cand, 1, 0))  # [K, n]
@@ -167,26 +225,33 @@ def _max_boxes(low, high, values, full_high):
     best = jnp.argmax(q, axis=0)
     value = jnp.take_along_axis(q, best[None, :], axis=0)[0]
     action = jnp.take_along_axis(cand, best[:, None, None], axis=1)[:, 0]
+    if sweeps:
+        value, action = _line_search(low, high, values, valid, top, full_high, action, sweeps)
     return value, action
 
 
-@partial(jax.jit, static_argnames=("stack_cap", "width"))
+@partial(jax.jit, static_argnames=("stack_cap", "width", "per_tree", "sweeps"))
 def forest_max(trees: TreeArrays, values, bits, real, full_low, full_high, *, stack_cap: int,
-               width: int):  # fmt: skip
+               width: int, per_tree: int = CANDIDATES_PER_TREE,
+               sweeps: int = LINE_SWEEPS):  # fmt: skip
     """``(value float32[n], action float32[n, a], overflow bool)``: the forest's max over the
     action of each percept and the action that attains it (see the module docstring);
     ``overflow`` says that some compatible set outgrew ``width`` (the result is then wrong:
     widen and call again)."""
     rows, counts = forest_compatible(trees, bits, real, stack_cap=stack_cap, width=width)
-    value, action = max_over_rows(trees, values, rows, full_low, full_high)
+    value, action = max_over_rows(trees, values, rows, full_low, full_high, per_tree=per_tree,
+                                  sweeps=sweeps)  # fmt: skip
     return value, action, jnp.max(counts) > width
 
 
-@jax.jit
-def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high):
+@partial(jax.jit, static_argnames=("per_tree", "sweeps"))
+def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high, *,
+                  per_tree: int = CANDIDATES_PER_TREE, sweeps: int = LINE_SWEEPS):  # fmt: skip
     """The max of :func:`forest_max` from given compatible rows ``int32[T, n, M]`` (as
     :func:`forest_compatible` returns them): with the structure fixed, only ``values``
-    changes between calls, and the walk of the trees is not repeated."""
+    changes between calls, and the walk of the trees is not repeated. ``per_tree`` and
+    ``sweeps``: candidate boxes per tree and sweeps of coordinate ascent when the action has
+    several components (see the module docstring)."""
     low, high = _gather(trees.action_low, rows), _gather(trees.action_high, rows)
     # padding, and the empty boxes a hand-made tree may hold (a test outside its box)
     valid = (rows < values.shape[1]) & jnp.all(low < high, axis=-1)
@@ -198,7 +263,7 @@ def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high):
         value, act = _max_1d(low[..., 0], full_high[0], v)
         action = act[:, None]
     else:
-        value, action = _max_boxes(low, high, v, full_high)
+        value, action = _max_boxes(low, high, v, full_high, per_tree, sweeps)
     action = jnp.clip(action, full_low[None, :], full_high[None, :])
     return value, action
 

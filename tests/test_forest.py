@@ -142,10 +142,16 @@ def test_one_tree_max_equals_the_single_tree_model(seed):
     np.testing.assert_allclose(np.asarray(v), model.value(obs), rtol=1e-6)
 
 
-def test_several_components_candidate_max_against_a_dense_grid():
-    """The box-centre candidates (a = 2) never exceed the true max and come close to it: on
-    30 random forests of 3 trees (values of standard deviation 1), the mean shortfall against
-    a 100 x 100 grid is 0.06, the median 0.002."""
+@pytest.mark.parametrize(("per_tree", "sweeps", "mean_gap", "median_gap"),
+                         [(1024, 0, 0.1, 0.01), (4, 0, 0.1, 0.01), (1, 0, 0.12, 0.01),
+                          (4, 2, 0.02, 1e-6), (1, 2, 0.02, 1e-6)])  # fmt: skip
+def test_several_components_candidate_max_against_a_dense_grid(per_tree, sweeps, mean_gap,
+                                                               median_gap):  # fmt: skip
+    """The candidate max (a = 2) never exceeds the true max and comes close to it: on 30
+    random forests of 3 trees (values of standard deviation 1, compatible sets of up to 16
+    boxes), the mean shortfall against a 100 x 100 grid is, from box centres alone, 0.061 with
+    every box a candidate, 0.061 with each tree's best 4, 0.083 with its best 1 (median
+    0.002); after two sweeps of coordinate ascent 0.012 and 0.007 (median 0)."""
     gaps = []
     for seed in range(30):
         rng = np.random.default_rng(seed)
@@ -153,7 +159,8 @@ def test_several_components_candidate_max_against_a_dense_grid():
         cap, width = _statics(trees)
         obs = random_percepts(rng, 16)
         v, act, _ = forest_max(stacked, jnp.asarray(values), obs.bits, obs.real, jnp.zeros(2),
-                               jnp.ones(2), stack_cap=cap, width=width)  # fmt: skip
+                               jnp.ones(2), stack_cap=cap, width=width, per_tree=per_tree,
+                               sweeps=sweeps)  # fmt: skip
         g = (np.arange(100) + 0.5) / 100
         grid = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2).astype(np.float32)
         m = len(grid)
@@ -165,7 +172,7 @@ def test_several_components_candidate_max_against_a_dense_grid():
                                    rtol=1e-5, atol=1e-6)  # fmt: skip
         assert np.all(np.asarray(v) <= dense + 1e-5)
         gaps.append(np.mean(dense - np.asarray(v)) / (values.std() + 1e-9))
-    assert np.mean(gaps) < 0.1 and np.median(gaps) < 0.01
+    assert np.mean(gaps) < mean_gap and np.median(gaps) < median_gap
 
 
 @SETTINGS

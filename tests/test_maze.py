@@ -432,3 +432,91 @@ def test_collect_policy_follows_the_policy_and_the_dynamics():
     r = collect_policy(key, params, _east, n, 1.0, length)
     heading = np.asarray(r.action[:, 0])
     assert np.all((heading >= 0) & (heading < 360)) and heading.std() > 80
+
+
+# ---------------------------------------------------------------------------------------------
+# Family 2 of issue 11: (heading, length, ignored ...) actions.
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    x=unit,
+    y=unit,
+    heading=st.floats(-720.0, 720.0, width=32),
+    length=st.floats(-0.5, 1.5, width=32),
+    ignored=st.floats(-5.0, 5.0, width=32),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_vector_action_step_matches_oracle(x, y, heading, length, ignored, seed):
+    params = paper_maze()
+    key = jax.random.PRNGKey(seed)
+    pos = np.array([x, y], np.float32)
+    action = jnp.array([heading, length, ignored], jnp.float32)
+    got = step_jit(key, jnp.asarray(pos), action, params)
+    noise = np.asarray(jax.random.normal(key, (2,), jnp.float32))
+    want = ref.step(pos, heading, noise, params.walls, params.exits, 0.05, 0.01, length)
+    np.testing.assert_allclose(np.asarray(got[0]), want[0], atol=1e-6)
+    assert float(got[1]) == want[1] and bool(got[2]) == want[2]
+
+
+def test_vector_action_length_scales_the_move_and_the_rest_is_ignored():
+    params = make_maze(np.zeros((0, 4)), [[0.9, 0.9, 1.0, 1.0]], step=0.1, noise=0.0)
+    pos, key = jnp.array([0.3, 0.3], jnp.float32), jax.random.PRNGKey(0)
+    for length, want in ((1.0, 0.4), (0.5, 0.35), (0.0, 0.3), (2.0, 0.4), (-1.0, 0.3)):
+        for rest in ([], [0.0], [0.9, -3.0]):
+            nxt, _, _ = step_jit(key, pos, jnp.array([0.0, length, *rest], jnp.float32), params)
+            np.testing.assert_allclose(np.asarray(nxt), [want, 0.3], atol=1e-6)
+    for bad in (np.nan, np.inf, -np.inf):
+        nxt, r, d = step_jit(key, pos, jnp.array([0.0, bad], jnp.float32), params)
+        np.testing.assert_array_equal(np.asarray(nxt), np.asarray(pos))
+        assert float(r) == 0.0 and not bool(d)
+
+
+def test_collect_random_actions_extends_collect_random():
+    params = paper_maze()
+    key = jax.random.PRNGKey(4)
+    base = maze.collect_random(key, params, 500)
+    one = maze.collect_random_actions(key, params, 500, 1)
+    for a, b in zip(base, one, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    four = maze.collect_random_actions(key, params, 4000, 4)
+    act = np.asarray(four.action)
+    assert act.shape == (4000, 4)
+    assert 0.0 <= act[:, 0].min() and act[:, 0].max() < 360.0
+    assert 0.0 <= act[:, 1:].min() and act[:, 1:].max() < 1.0
+    np.testing.assert_allclose(act[:, 1:].mean(axis=0), 0.5, atol=0.03)
+    # the stored next positions are the dynamics applied to the stored actions
+    keys = jax.random.split(jax.random.split(key, 3)[2], 4000)
+    nxt, r, d = step_batch_jit(keys, four.pos, four.action, params)
+    np.testing.assert_allclose(np.asarray(nxt), np.asarray(four.next_pos), atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(d), np.asarray(four.done))
+    low, high = maze.action_bounds(4)
+    assert low == [0.0] * 4 and high == [360.0, 1.0, 1.0, 1.0]
+    with pytest.raises(ValueError, match="n_actions"):
+        maze.action_bounds(0)
+
+
+def test_rollout_takes_vector_actions():
+    params = paper_maze()
+    starts = sample_free_positions(jax.random.PRNGKey(1), params, 64)
+
+    def heading_only(p):
+        return jnp.full(p.shape[:1], 30.0)
+
+    def full_length(p):
+        return jnp.stack([jnp.full(p.shape[:1], 30.0), jnp.ones(p.shape[:1]),
+                          jnp.zeros(p.shape[:1])], axis=1)  # fmt: skip
+
+    def half_length(p):
+        return full_length(p).at[:, 1].set(0.5)
+
+    key = jax.random.PRNGKey(2)
+    a = rollout(key, params, heading_only, starts, 8, trajectory=True)
+    b = rollout(key, params, full_length, starts, 8, trajectory=True)
+    c = rollout(key, params, half_length, starts, 8, trajectory=True)
+    np.testing.assert_array_equal(np.asarray(a.trajectory), np.asarray(b.trajectory))
+    first_b = np.linalg.norm(np.diff(np.asarray(b.trajectory[:2]), axis=0)[0], axis=1)
+    first_c = np.linalg.norm(np.diff(np.asarray(c.trajectory[:2]), axis=0)[0], axis=1)
+    both = (first_b > 0) & (first_c > 0)
+    assert both.sum() > 40
+    np.testing.assert_allclose(np.median(first_c[both] / first_b[both]), 0.5, atol=0.1)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import rljc_jax as rj
-from rljc_jax.baselines import fit_actor_critic, fit_neural_fq
+from rljc_jax.baselines import fit_actor_critic, fit_neural_fq, samples_needed
 
 
 def _chain(n=2000, seed=0):
@@ -43,6 +43,16 @@ def test_neural_fq_known_answer():
     assert model.n_parameters == (2 * 32 + 32) + (32 * 32 + 32) + (32 + 1)
     again = fit_neural_fq(_chain(), n_samples=32, policy_samples=64, **KW)
     np.testing.assert_array_equal(again.value(OBS), model.value(OBS))  # under the seed
+
+
+def test_samples_needed_of_the_sampled_max():
+    model = fit_neural_fq(_chain(), n_samples=32, policy_samples=64, **KW)
+    needed, means = samples_needed(model, OBS.real, counts=(1, 2, 8, 64, 512))
+    values = list(means.values())
+    assert list(means) == [1, 2, 8, 64, 512] and values == sorted(values)  # nested draws
+    assert needed in means and values[-1] - means[needed] <= 0.01 * abs(values[-1])
+    assert all(values[-1] - means[k] > 0.01 * abs(values[-1]) for k in means if k < needed)
+    np.testing.assert_allclose(values[-1], np.mean(model.value(OBS)), atol=0.02)
 
 
 def test_actor_critic_known_answer():

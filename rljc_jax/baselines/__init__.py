@@ -3,7 +3,7 @@ extra: ``pip install -e ".[baselines]"``), and neural fitted Q iteration and a b
 actor-critic in JAX and optax (core dependencies)."""
 
 from .extra_trees import ExtraTreesFQI, candidate_actions, fit_extra_trees
-from .neural import NeuralQ, fit_actor_critic, fit_neural_fq
+from .neural import NeuralQ, fit_actor_critic, fit_neural_fq, samples_needed
 
 __all__ = [
     "ExtraTreesFQI",
@@ -12,4 +12,5 @@ __all__ = [
     "NeuralQ",
     "fit_neural_fq",
     "fit_actor_critic",
+    "samples_needed",
 ]

@@ -31,7 +31,7 @@ import optax
 from .. import _prep
 from ..types import Percepts, Transitions, validate_percepts, validate_transitions
 
-__all__ = ["NeuralQ", "fit_neural_fq", "fit_actor_critic", "init_mlp", "mlp"]
+__all__ = ["NeuralQ", "fit_neural_fq", "fit_actor_critic", "samples_needed", "init_mlp", "mlp"]
 
 
 def init_mlp(key, sizes) -> list:
@@ -286,3 +286,26 @@ def fit_actor_critic(
                   f"{history[-1]['seconds']:.2f} s", flush=True)  # fmt: skip
     return NeuralQ(critic, np.zeros((1, a_dim), np.float32), low, high, int(s.shape[1]),
                    actor=actor, history=history)  # fmt: skip
+
+
+def samples_needed(model: NeuralQ, states, counts=(4, 16, 64, 256, 1024, 4096), tol=0.01,
+                   seed: int = 0) -> tuple[int, dict]:  # fmt: skip
+    """How many uniform action samples the sampled max of ``model`` needs: the mean over
+    ``states float32[m, s]`` of ``max_k Q(s, a_k)`` for each count ``k`` of uniform samples in
+    the action box (nested: the first ``k`` of one draw, so the means never decrease), and the
+    smallest count within ``tol`` (relative) of the best mean found.
+    Returns ``(needed, {k: mean max})``."""
+    s = jnp.asarray(states, jnp.float32)
+    counts = sorted(int(k) for k in counts)
+    draw = jax.random.uniform(jax.random.PRNGKey(seed), (counts[-1], model.action_dim),
+                              jnp.float32, -1.0, 1.0)  # fmt: skip
+
+    def mean_max(cand):  # one state at a time: [K] Q values, not [m * K]
+        return jnp.mean(
+            jax.lax.map(lambda row: _max_sampled(model.params, row[None], cand)[0][0], s)
+        )
+
+    means = {k: float(mean_max(draw[:k])) for k in counts}
+    best = max(means.values())
+    needed = min(k for k, v in means.items() if best - v <= tol * abs(best))
+    return needed, means

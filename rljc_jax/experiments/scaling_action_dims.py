@@ -34,7 +34,7 @@ from rljc_jax.tree import ACTION
 
 __all__ = ["make_chain_task", "optimal_action_mask", "run_one", "run", "plot", "main"]
 
-PROG = "rljc scaling-actions"
+PROG = "rljc scaling-actions --family chain"
 
 GEAR = 0.3  # a right step succeeds only when a_1 < GEAR (a >= 2)
 

@@ -1,6 +1,7 @@
-"""``rljc scaling-cube``: how RLJC scales with the dimensionality of the action on a task where
-every component matters (issue 11, family 1: ``rljc_jax.envs.hypercube``), against neural
-fitted Q, a batch actor-critic and FQI + Extra-Trees on the same data.
+"""Issue 11's family 1 for ``rljc scaling-actions --family cube``: how RLJC scales with the
+dimensionality of the action on a task where every component matters
+(``rljc_jax.envs.hypercube``), against neural fitted Q, a batch actor-critic and
+FQI + Extra-Trees on the same data.
 
 For each dimension ``d`` and data seed, ``n`` random interactions (uniform starts outside the
 goal, uniform actions in ``[-1, 1]^d``) are collected once; every learner fits them and is
@@ -9,23 +10,15 @@ reference). RLVC gets its own ``n`` interactions whose actions are drawn from th
 corners ``{-1, 1}^d`` (its Q table has ``2^d`` columns). Recorded per run: normalized score,
 success, the model's size (joint classes, or parameters for the networks), action tests per
 component (the joint trees), fit seconds, the cost of one greedy action (microseconds, the
-compiled policy on 1,000 percepts), and bytes.
-
-Runs are appended to ``results.json`` as they finish (``--resume`` skips the finished ones);
-``scaling.png`` plots score, size and seconds against ``d``, one line per learner.
-
-Usage::
-
-    rljc scaling-cube --dims 1 2 4 8 --n 10000 --seeds 0 1 2 --out out/scaling_cube
+compiled policy on 1,000 percepts), and bytes; for NFQ also ``samples_needed``, the number of
+uniform action samples its max needs to come within 1 % of the best mean max found over
+1,000 states (``baselines.samples_needed``, 4 to 4,096 samples).
+``rljc_jax.experiments.scaling_actions`` runs the grid.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -34,12 +27,10 @@ import numpy as np
 import rljc_jax as rj
 from rljc_jax.envs import hypercube as hc
 from rljc_jax.experiments.train import real_transitions
-from rljc_jax.io import check_writable, write_json
 from rljc_jax.tree import ACTION
 
-__all__ = ["LEARNERS", "cube_data", "run_learner", "run", "plot", "main"]
+__all__ = ["LEARNERS", "DEFAULTS", "cube_data", "run_learner", "action_tests", "greedy_cost_us"]
 
-PROG = "rljc scaling-cube"
 LEARNERS = ("rljc", "rljc-forest", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
 
 
@@ -66,7 +57,7 @@ def _rlvc_data(params, n: int, seed: int):
     return real_transitions(pos, idx, reward, nxt, done), corners
 
 
-def _action_tests(model, d: int) -> list[int] | None:
+def action_tests(model, d: int) -> list[int] | None:
     """Action tests per component of a joint tree or forest (None for other models)."""
     if isinstance(model, rj.RLJCForest):
         trees = [model.tree(b) for b in range(model.n_trees)]
@@ -82,8 +73,10 @@ def _action_tests(model, d: int) -> list[int] | None:
     return out
 
 
-def _greedy_cost_us(policy, d: int) -> float:
-    x = jax.random.uniform(jax.random.PRNGKey(0), (1000, d))
+def greedy_cost_us(policy, d: int, low: float = 0.0, high: float = 1.0) -> float:
+    """Microseconds per greedy action of the compiled ``policy`` on 1,000 uniform percepts of
+    ``d`` components in ``[low, high]`` (the second of two calls: no compilation)."""
+    x = jax.random.uniform(jax.random.PRNGKey(0), (1000, d), minval=low, maxval=high)
     jax.block_until_ready(policy(x))
     t = time.perf_counter()
     jax.block_until_ready(policy(x))
@@ -142,104 +135,24 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
     policy = jax.jit(policy)
     ev = hc.evaluate(policy, params, n_starts=settings["n_eval_starts"],
                      horizon=settings["horizon"], seed=seed)  # fmt: skip
-    per = _action_tests(model, d)
-    return {
+    per = action_tests(model, d)
+    extra = {}
+    if learner == "nfq":  # issue 11: how many sampled actions the max needs at this d
+        from rljc_jax.baselines import samples_needed
+
+        states = hc.sample_outside(jax.random.PRNGKey(seed + 31), params, 1000)
+        needed, means = samples_needed(model, states, seed=seed)
+        extra = {"samples_needed": needed, "sampled_max": {str(k): v for k, v in means.items()}}
+    return {**extra,
         "learner": learner, "d": d, "n": n, "seed": seed,
         "normalized_score": ev.score, "success_rate": ev.success_rate,
         "size": int(model.n_leaves), "bytes": int(model.nbytes),
         "action_tests_per_component": per,
         "fit_seconds": round(seconds, 2),
-        "greedy_us": round(_greedy_cost_us(policy, d), 2),
+        "greedy_us": round(greedy_cost_us(policy, d), 2),
     }  # fmt: skip
 
 
 DEFAULTS = {"step": 0.1, "noise": 0.01, "forest_trees": 10, "forest_iterations": 30,
             "neural_iterations": 30, "nfq_samples": 64, "et_trees": 50, "et_iterations": 30,
             "n_eval_starts": 1000, "horizon": 50}  # fmt: skip
-
-
-def run(dims, n: int, seeds=(0,), learners=LEARNERS, out="out/scaling_cube",
-        resume: bool = False, settings: dict | None = None) -> list[dict]:  # fmt: skip
-    """Every (seed, d, learner) run, appended to ``out/results.json``."""
-    settings = {**DEFAULTS, **(settings or {}), "n": int(n)}
-    for learner in learners:
-        if learner not in LEARNERS:
-            raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
-    if not dims or min(dims) < 1:
-        raise ValueError(f"dims must be >= 1, got {dims}")
-    folder = check_writable(out)
-    path = folder / "results.json"
-    rows = []
-    if resume and path.exists():
-        saved = json.loads(path.read_text())
-        if saved.get("settings") != settings:
-            raise ValueError(f"--resume: {path} was made with other settings")
-        rows = saved["runs"]
-    done = {(r["learner"], r["d"], r["seed"]) for r in rows}
-    for seed in seeds:
-        for d in dims:
-            for learner in learners:
-                if (learner, d, seed) in done:
-                    continue
-                row = run_learner(learner, int(d), int(n), int(seed), settings)
-                rows.append(row)
-                write_json(path, {"settings": settings, "runs": rows})
-                print(f"{learner:>16} d {d} seed {seed}: score {row['normalized_score']:.3f} "
-                      f"success {row['success_rate']:.3f} size {row['size']} "
-                      f"fit {row['fit_seconds']:.1f} s greedy {row['greedy_us']:.1f} us",
-                      flush=True)  # fmt: skip
-    plot(rows, folder / "scaling.png")
-    return rows
-
-
-def plot(rows: list[dict], path: Path):
-    """Score, size and fit seconds against ``d``, one line per learner (means over seeds)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.6))
-    for learner in LEARNERS:
-        rs = [r for r in rows if r["learner"] == learner]
-        if not rs:
-            continue
-        ds = sorted({r["d"] for r in rs})
-        for ax, key in zip(axes, ("normalized_score", "size", "fit_seconds"), strict=True):
-            ax.plot(ds, [np.mean([r[key] for r in rs if r["d"] == d]) for d in ds], "o-",
-                    label=learner)  # fmt: skip
-    for ax, title in zip(axes, ("normalized score", "model size (leaves / parameters)",
-                                "fit seconds"), strict=True):  # fmt: skip
-        ax.set_xlabel("action components d")
-        ax.set_title(title)
-    axes[1].set_yscale("log")
-    axes[2].set_yscale("log")
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    p.add_argument("--dims", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
-    p.add_argument("--n", type=int, default=10000, help="random interactions per task")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--learners", nargs="+", default=list(LEARNERS), choices=LEARNERS)
-    for k, v in DEFAULTS.items():
-        p.add_argument("--" + k.replace("_", "-"), type=type(v), default=v)
-    p.add_argument("--resume", action="store_true", help="skip the runs already in results.json")
-    p.add_argument("--out", default="out/scaling_cube", help="output folder")
-    args = p.parse_args(argv)
-    settings = {k: getattr(args, k) for k in DEFAULTS}
-    try:
-        run(args.dims, args.n, args.seeds, args.learners, args.out, args.resume, settings)
-    except (ValueError, ImportError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    print(f"wrote {args.out}/results.json and {args.out}/scaling.png", flush=True)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

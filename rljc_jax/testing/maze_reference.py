@@ -59,13 +59,16 @@ def resolve_move(pos, target, walls, exits):
     return target, 0.0, False
 
 
-def step(pos, heading, noise_xy, walls, exits, step_len, noise_sd):
-    """One move with a given standard-normal draw ``noise_xy`` (float32[2])."""
+def step(pos, heading, noise_xy, walls, exits, step_len, noise_sd, length=1.0):
+    """One move with a given standard-normal draw ``noise_xy`` (float32[2]); ``length`` is the
+    action's second component (family 2 of issue 11), clipped to ``[0, 1]``."""
     pos = np.asarray(pos, F32)
     heading = F32(heading)
-    if not math.isfinite(heading):
+    length = F32(length)
+    if not (math.isfinite(heading) and math.isfinite(length)):
         return pos.copy(), 0.0, False
     rad = np.deg2rad(heading)
     direction = np.array([np.cos(rad), np.sin(rad)], F32)
-    target = pos + F32(step_len) * direction + F32(noise_sd) * np.asarray(noise_xy, F32)
+    scale = F32(step_len) * F32(min(max(length, F32(0.0)), F32(1.0)))
+    target = pos + scale * direction + F32(noise_sd) * np.asarray(noise_xy, F32)
     return resolve_move(pos, target, walls, exits)

@@ -9,6 +9,12 @@ Geometry and conventions (shared by the JAX code here and the NumPy oracle in
   is accepted (it is used through ``cos``/``sin``, so it acts modulo 360); NaN or +-inf headings
   are treated as a *forbidden move*: position unchanged, reward 0, not done.
 - One move: ``target = pos + step * (cos a, sin a) + noise * N(0, I_2)``.
+- Issue 11's family 2 (the maze with more to control) gives the action more components:
+  ``float32[k]`` with ``k >= 2`` is ``(heading, length, ignored ...)``: the move is
+  ``target = pos + step * clip(length, 0, 1) * (cos a, sin a) + noise * N(0, I_2)`` and the
+  components after the second change nothing. A one-component action is the paper's heading, so
+  every function here takes either form (``collect_random_actions`` draws the longer ones); a
+  NaN or infinite length is a forbidden move like a NaN heading.
 - The move is **forbidden** (position unchanged, reward 0, not done) when
     * the target lies outside the closed square (a target exactly on the border is allowed), or
     * the closed segment ``[pos, target]`` intersects any wall, where a wall is the *closed* segment
@@ -62,6 +68,8 @@ __all__ = [
     "RandomTransitions",
     "collect_policy",
     "collect_random",
+    "collect_random_actions",
+    "action_bounds",
     "RolloutResult",
     "rollout",
     "random_policy",
@@ -349,19 +357,33 @@ def step(key, state, action, params: MazeParams):
     Args:
       key: PRNG key for the noise (``noise_xy = params.noise * jax.random.normal(key, (2,))``).
       state: float32[2] position.
-      action: heading in degrees, float32[] or float32[1].
+      action: heading in degrees, float32[] or float32[1]; or ``float32[k]``, ``k >= 2``:
+        ``(heading, length in [0, 1] (clipped), ignored ...)`` (family 2 of issue 11).
       params: the maze.
     Returns:
       ``(next_state float32[2], reward float32[], done bool[])``.
     """
-    heading = jnp.reshape(jnp.asarray(action, jnp.float32), ())
+    action = jnp.reshape(jnp.asarray(action, jnp.float32), (-1,))
+    heading = action[0]
+    if action.shape[0] >= 2:  # a non-finite length is a forbidden move (NaN target)
+        length = jnp.where(jnp.isfinite(action[1]), jnp.clip(action[1], 0.0, 1.0), jnp.nan)
+    else:
+        length = jnp.float32(1.0)
     noise_xy = params.noise * jax.random.normal(key, (2,), jnp.float32)
-    target = state + params.step * _heading_vector(heading) + noise_xy
+    target = state + params.step * length * _heading_vector(heading) + noise_xy
     return resolve_move(state, target, params)
 
 
 step_batch = jax.vmap(step, in_axes=(0, 0, 0, None))
-"""``step`` over a batch: keys [m], states float32[m, 2], actions float32[m] (or [m, 1])."""
+"""``step`` over a batch: keys [m], states float32[m, 2], actions float32[m] or [m, k]."""
+
+
+def action_bounds(n_actions: int) -> tuple[list[float], list[float]]:
+    """``(low, high)`` of an action of ``n_actions`` components: the heading in ``[0, 360]``,
+    the others (length, then the ignored ones) in ``[0, 1]``."""
+    if isinstance(n_actions, bool) or not isinstance(n_actions, (int, np.integer)) or n_actions < 1:
+        raise ValueError(f"n_actions must be an int >= 1, got {n_actions!r}")
+    return [0.0] * n_actions, [360.0] + [1.0] * (int(n_actions) - 1)
 
 
 def sample_free_positions(key, params: MazeParams, n: int):
@@ -395,7 +417,7 @@ class RandomTransitions(NamedTuple):
     """Transitions of the fully randomized exploration policy (paper section 4)."""
 
     pos: jax.Array  # float32[n, 2]
-    action: jax.Array  # float32[n, 1] heading in degrees, uniform in [0, 360)
+    action: jax.Array  # float32[n, k] heading in degrees in [0, 360) (then k - 1 in [0, 1])
     reward: jax.Array  # float32[n]
     next_pos: jax.Array  # float32[n, 2]
     done: jax.Array  # bool[n]
@@ -409,6 +431,23 @@ def collect_random(key, params: MazeParams, n: int) -> RandomTransitions:
     heading = jax.random.uniform(k_act, (n,), jnp.float32, 0.0, 360.0)
     next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, heading, params)
     return RandomTransitions(pos, heading[:, None], reward, next_pos, done)
+
+
+@functools.partial(jax.jit, static_argnames=("n", "n_actions"))
+def collect_random_actions(key, params: MazeParams, n: int, n_actions: int) -> RandomTransitions:
+    """``collect_random`` with ``n_actions`` action components (one jit): the same starts,
+    headings and noise as ``collect_random(key, params, n)``, and the other components
+    uniform in ``[0, 1]`` (the length, then the ignored ones). ``n_actions = 1`` is
+    ``collect_random``; ``action`` is ``float32[n, n_actions]``."""
+    if n_actions == 1:
+        return collect_random(key, params, n)
+    k_pos, k_act, k_step = jax.random.split(key, 3)
+    pos = sample_free_positions(k_pos, params, n)
+    heading = jax.random.uniform(k_act, (n,), jnp.float32, 0.0, 360.0)
+    rest = jax.random.uniform(jax.random.fold_in(k_act, 1), (n, n_actions - 1), jnp.float32)
+    action = jnp.concatenate([heading[:, None], rest], axis=1)
+    next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, action, params)
+    return RandomTransitions(pos, action, reward, next_pos, done)
 
 
 @functools.partial(jax.jit, static_argnames=("n", "headings"))
@@ -501,7 +540,8 @@ def rollout(
       key: PRNG key (noise, and the policy's key if ``policy_takes_key``).
       params: the maze.
       policy: jittable ``positions float32[m, 2] -> headings float32[m]`` (degrees), or
-        ``(positions, key) -> headings`` when ``policy_takes_key``. It is a static argument:
+        ``(positions, key) -> headings`` when ``policy_takes_key``; or actions
+        ``float32[m, k]`` of ``k`` components (see ``step``). It is a static argument:
         pass the same function object every call, or the rollout recompiles.
       starts: float32[m, 2] start positions.
       horizon: number of moves (static).
@@ -515,9 +555,9 @@ def rollout(
     def body(carry, t):
         key, pos, done, ret, steps, discount = carry
         key, k_pol, k_step = jax.random.split(key, 3)
-        heading = policy(pos, k_pol) if policy_takes_key else policy(pos)
-        heading = jnp.reshape(heading, (m,)).astype(jnp.float32)
-        next_pos, reward, exited = step_batch(jax.random.split(k_step, m), pos, heading, params)
+        action = policy(pos, k_pol) if policy_takes_key else policy(pos)
+        action = jnp.reshape(action, (m, -1)).astype(jnp.float32)
+        next_pos, reward, exited = step_batch(jax.random.split(k_step, m), pos, action, params)
         active = ~done
         pos = jnp.where(active[:, None], next_pos, pos)
         ret = ret + jnp.where(active, discount * reward, 0.0)

@@ -1,0 +1,214 @@
+"""``rljc scaling-actions``: how RLJC scales with the dimensionality of the action (the paper's
+open question, issue 11), against the learners a user would pick instead, on the same data.
+
+Families (``--family``):
+
+- ``cube`` (family 1, ``scaling_cube``): a point in ``[0, 1]^d`` steered to a centred goal cube;
+  every action component matters. Learners: RLJC (one tree), the RLJC forest, RLVC on the
+  ``2^d`` corners, neural fitted Q (sampled max), NFQCA (actor-critic), FQI + Extra-Trees.
+- ``maze`` (family 2, ``scaling_maze``): the paper's maze, the action ``(heading, length,
+  ignored ...)``, visual percepts (or ``--percepts position``). Learners: RLJC, the forest (and
+  the neural and Extra-Trees baselines on positions).
+- ``chain``: the six-state chain of bit percepts, the smallest case
+  (``scaling_action_dims``; its own options, ``rljc scaling-actions --family chain --help``).
+
+For every seed, ``d`` and learner, one row is appended to ``OUT/results.json`` as it finishes
+(``--resume`` skips the finished ones): normalized score, success, size (joint classes, or the
+networks' parameters), action tests per component (joint trees), fit seconds, the cost of one
+greedy action, bytes, and ``peak_rss_mb`` (the process's peak resident memory after the run: an
+upper bound of the run's own). ``results.json`` also gets ``exponents``: per learner, the slope
+of ``log(mean size)`` and ``log(fit seconds)`` (the fastest seed's: the first fit of each ``d``
+compiles) against ``log d`` (least squares over the dimensions run). ``scaling.png`` plots
+score, size, action tests and seconds against ``d``, one line per learner.
+
+Usage::
+
+    rljc scaling-actions --family cube --dims 1 2 3 4 6 8 --n 10000 --seeds 0 1 2
+    rljc scaling-actions --family maze --dims 1 2 3 4 --n 10000 --learners rljc
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rljc_jax.experiments import scaling_cube, scaling_maze
+from rljc_jax.io import check_writable, write_json
+
+__all__ = ["FAMILIES", "run", "exponents", "plot", "main"]
+
+PROG = "rljc scaling-actions"
+FAMILIES = {"cube": scaling_cube, "maze": scaling_maze}
+"""The grid families (``chain`` is ``scaling_action_dims``, dispatched by :func:`main`)."""
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def run(family: str, dims, n: int, seeds=(0,), learners=None, out=None, resume: bool = False,
+        settings: dict | None = None) -> list[dict]:  # fmt: skip
+    """Every (seed, d, learner) run of ``family``, appended to ``out/results.json``."""
+    if family not in FAMILIES:
+        raise ValueError(f"unknown family {family!r}; one of {sorted(FAMILIES)} (or chain)")
+    module = FAMILIES[family]
+    learners = list(module.LEARNERS if learners is None else learners)
+    for learner in learners:
+        if learner not in module.LEARNERS:
+            raise ValueError(f"unknown learner {learner!r} for {family}; known {module.LEARNERS}")
+    if not dims or min(dims) < 1:
+        raise ValueError(f"dims must be >= 1, got {list(dims)}")
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    settings = {**module.DEFAULTS, **(settings or {}), "family": family, "n": int(n)}
+    folder = check_writable(out or f"out/scaling_actions/{family}")
+    path = folder / "results.json"
+    rows = []
+    if resume and path.exists():
+        try:
+            saved = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--resume: {path} is not valid JSON ({e})") from None
+        if saved.get("settings") != settings:
+            raise ValueError(f"--resume: {path} was made with other settings")
+        rows = saved["runs"]
+    done = {(r["learner"], r["d"], r["seed"]) for r in rows}
+    for seed in seeds:
+        for d in dims:
+            for learner in learners:
+                if (learner, d, seed) in done:
+                    continue
+                row = module.run_learner(learner, int(d), int(n), int(seed), settings)
+                row["peak_rss_mb"] = round(_peak_rss_mb(), 1)
+                rows.append(row)
+                write_json(path, {"settings": settings, "runs": rows,
+                                  "exponents": exponents(rows)})  # fmt: skip
+                print(f"{learner:>16} d {d} seed {seed}: score {row['normalized_score']:.3f} "
+                      f"success {row['success_rate']:.3f} size {row['size']} "
+                      f"fit {row['fit_seconds']:.1f} s greedy {row['greedy_us']:.1f} us",
+                      flush=True)  # fmt: skip
+    for learner, e in exponents(rows).items():
+        print(f"{learner:>16} growth exponents in d: size {e['size']:.2f} "
+              f"fit seconds {e['fit_seconds']:.2f}", flush=True)  # fmt: skip
+    plot(rows, folder / "scaling.png")
+    return rows
+
+
+def _means(rows: list[dict], learner: str, key: str, stat=np.mean):
+    rs = [r for r in rows if r["learner"] == learner and r.get(key) is not None]
+    ds = sorted({r["d"] for r in rs})
+    return ds, [float(stat([r[key] for r in rs if r["d"] == d])) for d in ds]
+
+
+def exponents(rows: list[dict]) -> dict:
+    """Per learner with two or more dimensions: the least-squares slope of ``log(mean size)``
+    and of ``log(fit seconds)`` against ``log d`` (1 = linear growth in ``d``). The seconds
+    are the fastest seed's: the first fit of each ``d`` in a process pays the compilation."""
+    out = {}
+    for learner in dict.fromkeys(r["learner"] for r in rows):
+        slopes = {}
+        for key, stat in (("size", np.mean), ("fit_seconds", np.min)):
+            ds, ys = _means(rows, learner, key, stat)
+            ok = [(d, y) for d, y in zip(ds, ys, strict=True) if y > 0]
+            if len(ok) < 2:
+                break
+            x, y = np.log([d for d, _ in ok]), np.log([y for _, y in ok])
+            slopes[key] = round(float(np.polyfit(x, y, 1)[0]), 3)
+        if len(slopes) == 2:
+            out[learner] = slopes
+    return out
+
+
+def _total_action_tests(rows):
+    for r in rows:
+        per = r.get("action_tests_per_component")
+        if per is not None:
+            r = {**r, "action_tests": sum(per), "ignored_tests": sum(per[2:])}
+        yield r
+
+
+def plot(rows: list[dict], path: Path):
+    """Score, size, action tests and fit seconds against ``d``, one line per learner (means
+    over seeds); dashed: the action tests on the maze's ignored components."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    rows = list(_total_action_tests(rows))
+    fig, axes = plt.subplots(1, 4, figsize=(18, 3.8))
+    panels = ("normalized_score", "size", "action_tests", "fit_seconds")
+    for k, learner in enumerate(dict.fromkeys(r["learner"] for r in rows)):
+        color = f"C{k}"  # one colour per learner in every panel
+        for ax, key in zip(axes, panels, strict=True):
+            ds, ys = _means(rows, learner, key)
+            if ds and not (key == "action_tests" and not any(ys)):
+                ax.plot(ds, ys, "o-", color=color, label=learner)
+        mine = [r for r in rows if r["learner"] == learner]
+        if any(r.get("ignored_fraction") is not None for r in mine):
+            ds, ys = _means(mine, learner, "ignored_tests")
+            axes[2].plot(ds, ys, "s--", color=color, label=f"{learner}: ignored")
+    titles = ("normalized score", "model size (joint classes / parameters)",
+              "action tests (joint trees)", "fit seconds")  # fmt: skip
+    for ax, title in zip(axes, titles, strict=True):
+        ax.set_xlabel("action components d")
+        ax.set_title(title)
+    axes[1].set_yscale("log")
+    axes[2].set_yscale("symlog", linthresh=10)  # zero tests happen
+    axes[3].set_yscale("log")
+    for ax in (axes[0], axes[2]):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _parser(family: str) -> argparse.ArgumentParser:
+    module = FAMILIES[family]
+    p = argparse.ArgumentParser(prog=f"{PROG} --family {family}",
+                                description=__doc__.splitlines()[0])  # fmt: skip
+    p.add_argument("--family", choices=[*FAMILIES, "chain"], default="cube")
+    p.add_argument("--dims", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
+    p.add_argument("--n", type=int, default=10000, help="random interactions per task")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--learners", nargs="+", default=list(module.LEARNERS),
+                   choices=module.LEARNERS)  # fmt: skip
+    for k, v in module.DEFAULTS.items():
+        p.add_argument("--" + k.replace("_", "-"), type=type(v), default=v)
+    p.add_argument("--resume", action="store_true", help="skip the runs already in results.json")
+    p.add_argument("--out", default=None, help="output folder (out/scaling_actions/FAMILY)")
+    return p
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--family", choices=[*FAMILIES, "chain"], default="cube")
+    known, rest = pre.parse_known_args(argv)
+    if known.family == "chain":
+        from rljc_jax.experiments import scaling_action_dims
+
+        scaling_action_dims.main(rest)
+        return 0
+    p = _parser(known.family)
+    args = p.parse_args(argv)
+    settings = {k: getattr(args, k) for k in FAMILIES[args.family].DEFAULTS}
+    try:
+        run(args.family, args.dims, args.n, args.seeds, args.learners, args.out, args.resume,
+            settings)  # fmt: skip
+    except (ValueError, ImportError, OSError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    out = args.out or f"out/scaling_actions/{args.family}"
+    print(f"wrote {out}/results.json and {out}/scaling.png", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""Issue 11's family 2 for ``rljc scaling-actions --family maze``: the paper's maze with more to
+control.
+
+The action has ``a`` components: ``a = 1`` is the paper's heading; ``a = 2`` adds the step
+length (``(heading, length)``, the move ``step * length`` with ``length`` in ``[0, 1]``); for
+``a > 2`` the last ``a - 2`` components change nothing (``envs.maze.dynamics``). ``n`` random
+interactions (``collect_random_actions``: the same starts, headings and noise as ``rljc
+train``'s data at ``a = 1``) are seen through the paper's visual sensor (or the true position,
+``percepts = "position"``, where the neural and Extra-Trees baselines also run), fitted, and
+scored in closed loop by the maze's ``evaluate`` (1,000 fixed starts, horizon 100): the scale is
+the paper maze's, 0 for uniform headings at full length and 1 for the fine reference at full
+length, so the scores of every ``a`` compare. The row's ``ignored_fraction`` is the fraction of
+the trees' action tests that land on the ignored components (issue 11's target: under 5 %).
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+
+import jax
+
+import rljc_jax as rj
+from rljc_jax.envs.maze import action_bounds, collect_random_actions, get_maze
+from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate
+from rljc_jax.experiments import train as T
+from rljc_jax.experiments.config import TrainConfig
+from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us
+
+__all__ = ["LEARNERS", "DEFAULTS", "maze_data", "run_learner"]
+
+LEARNERS = ("rljc", "rljc-forest", "nfq", "nfqca", "fqi-extra-trees")
+"""The neural and Extra-Trees learners take real percepts: ``percepts = "position"`` only."""
+
+DEFAULTS = {"percepts": "visual", "forest_trees": 10, "forest_iterations": 40,
+            "neural_iterations": 30, "nfq_samples": 64, "et_trees": 50, "et_iterations": 50,
+            "n_eval_starts": 1000, "horizon": 100}  # fmt: skip
+
+_BASE = TrainConfig()  # the paper's engine settings, sensor and evaluation
+
+
+@functools.cache
+def _sensor():
+    return T.build_sensor(_BASE)[2]
+
+
+def maze_data(a: int, n: int, seed: int, percepts: str) -> rj.Transitions:
+    """The ``n`` random interactions of a run, seen through ``percepts``."""
+    rt = collect_random_actions(T.data_keys(seed)[0], get_maze(_BASE.maze), n, a)
+    if percepts == "visual":
+        return T.sensed_transitions(_sensor(), *rt)
+    return T.real_transitions(*rt)
+
+
+def _fit(learner: str, data: rj.Transitions, a: int, seed: int, settings: dict):
+    low, high = action_bounds(a)
+    if learner == "rljc":
+        return rj.fit(data, _BASE.rljc_config().replace(seed=seed), action_low=low,
+                      action_high=high)  # fmt: skip
+    if learner == "rljc-forest":
+        return rj.fit_forest(data, rj.FOREST_CONFIG.replace(seed=seed, gamma=_BASE.gamma),
+                             settings["forest_trees"], iterations=settings["forest_iterations"],
+                             action_low=low, action_high=high)  # fmt: skip
+    if settings["percepts"] != "position":
+        raise ValueError(f"{learner} takes real percepts: use percepts 'position'")
+    if learner == "nfq":
+        from rljc_jax.baselines import fit_neural_fq
+
+        return fit_neural_fq(data, gamma=_BASE.gamma, iterations=settings["neural_iterations"],
+                             n_samples=settings["nfq_samples"], action_low=low,
+                             action_high=high, seed=seed)  # fmt: skip
+    if learner == "nfqca":
+        from rljc_jax.baselines import fit_actor_critic
+
+        return fit_actor_critic(data, gamma=_BASE.gamma, iterations=settings["neural_iterations"],
+                                action_low=low, action_high=high, seed=seed)  # fmt: skip
+    if learner == "fqi-extra-trees":
+        from rljc_jax.baselines import fit_extra_trees
+
+        return fit_extra_trees(data, gamma=_BASE.gamma, iterations=settings["et_iterations"],
+                               n_trees=settings["et_trees"], fqi_actions=36 * min(a, 2),
+                               policy_actions=72 * min(a, 2), action_low=low, action_high=high,
+                               seed=seed)  # fmt: skip
+    raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
+
+
+def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict:
+    """Fit and score one learner on the maze with ``a`` action components; a results row."""
+    if settings["percepts"] not in ("visual", "position"):
+        raise ValueError(f"percepts must be 'visual' or 'position', got {settings['percepts']!r}")
+    data = maze_data(a, n, seed, settings["percepts"])
+    t0 = time.perf_counter()
+    model = _fit(learner, data, a, seed, settings)
+    seconds = time.perf_counter() - t0
+    pf = model.policy_fn()
+    if settings["percepts"] == "visual":
+        sense = _sensor()
+        policy = jax.jit(lambda pos: pf(sense(pos).bits, None))
+    else:
+        policy = jax.jit(lambda pos: pf(None, pos))
+    ev = evaluate(policy, get_maze(_BASE.maze), n_starts=settings["n_eval_starts"],
+                  horizon=settings["horizon"], seed=seed, gamma=_BASE.gamma,
+                  reference=ReferenceSettings(grid=_BASE.reference_grid))  # fmt: skip
+    per = action_tests(model, a)
+    total = sum(per) if per is not None else 0
+    return {
+        "learner": learner, "d": a, "n": n, "seed": seed,
+        "normalized_score": ev.score, "success_rate": ev.success_rate,
+        "size": int(model.n_leaves), "bytes": int(model.nbytes),
+        "action_tests_per_component": per,
+        "ignored_fraction": (float(sum(per[2:]) / total) if per is not None and total else None),
+        "fit_seconds": round(seconds, 2),
+        "greedy_us": round(greedy_cost_us(policy, 2, low=0.0, high=1.0), 2),
+    }  # fmt: skip

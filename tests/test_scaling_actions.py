@@ -1,0 +1,80 @@
+"""``rljc scaling-actions`` end to end on a tiny budget: every learner of the hypercube and of
+the maze with more to control, the rows, the exponents, the plot, resume and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rljc_jax.cli import main as cli
+from rljc_jax.experiments import scaling_actions, scaling_cube, scaling_maze
+
+pytestmark = pytest.mark.slow  # an experiment
+
+TINY = {"forest_trees": 2, "forest_iterations": 2, "neural_iterations": 2, "et_trees": 3,
+        "et_iterations": 2, "n_eval_starts": 50, "horizon": 20}  # fmt: skip
+
+
+def test_cube_every_learner_runs_and_resume_skips_finished_runs(tmp_path, capsys):
+    out = tmp_path / "cube"
+    rows = scaling_actions.run("cube", [2], 400, seeds=[0], out=out, settings=TINY)
+    assert [(r["learner"], r["d"]) for r in rows] == [(x, 2) for x in scaling_cube.LEARNERS]
+    for r in rows:
+        assert 0.0 <= r["success_rate"] <= 1.0 and r["size"] >= 1 and r["fit_seconds"] >= 0
+        assert r["peak_rss_mb"] > 0
+        if r["learner"] in ("rljc", "rljc-forest"):
+            assert len(r["action_tests_per_component"]) == r["d"]
+    rlvc = [r for r in rows if r["learner"] == "rlvc" and r["d"] == 2][0]
+    assert rlvc["bytes"] > 0
+    assert (out / "scaling.png").read_bytes()[:4] == b"\x89PNG"
+    saved = json.loads((out / "results.json").read_text())
+    assert len(saved["runs"]) == len(rows) and saved["settings"]["family"] == "cube"
+    capsys.readouterr()
+    again = scaling_actions.run("cube", [2], 400, seeds=[0], out=out, settings=TINY, resume=True)
+    assert again == rows and "score" not in capsys.readouterr().out  # nothing refitted
+    with pytest.raises(ValueError, match="other settings"):
+        scaling_actions.run("cube", [2], 400, seeds=[0], out=out,
+                            settings={**TINY, "horizon": 21}, resume=True)  # fmt: skip
+
+
+def test_maze_family_counts_action_tests_on_the_ignored_components(tmp_path):
+    out = tmp_path / "maze"
+    rows = scaling_actions.run("maze", [3], 600, seeds=[0], learners=["rljc", "rljc-forest"],
+                               out=out, settings={**TINY, "percepts": "position"})  # fmt: skip
+    for r in rows:
+        per = r["action_tests_per_component"]
+        assert len(per) == 3 and r["d"] == 3
+        assert r["ignored_fraction"] == (per[2] / sum(per) if sum(per) else None)
+        assert np.isfinite(r["normalized_score"])
+    with pytest.raises(ValueError, match="real percepts"):
+        scaling_maze.run_learner("nfq", 2, 200, 0, {**scaling_maze.DEFAULTS, **TINY})
+
+
+def test_maze_data_extends_the_paper_data():
+    one = scaling_maze.maze_data(1, 300, 0, "position")
+    three = scaling_maze.maze_data(3, 300, 0, "position")
+    assert one.action.shape == (300, 1) and three.action.shape == (300, 3)
+    np.testing.assert_array_equal(one.obs.real, three.obs.real)  # the same starts
+    np.testing.assert_array_equal(one.action[:, 0], three.action[:, 0])  # and headings
+
+
+def test_exponents_are_log_log_slopes():
+    rows = [{"learner": "x", "d": d, "size": 10 * d**2, "fit_seconds": 3.0 * d, "seed": s}
+            for d in (1, 2, 4, 8) for s in (0, 1)]  # fmt: skip
+    e = scaling_actions.exponents(rows)["x"]
+    assert e == {"size": pytest.approx(2.0), "fit_seconds": pytest.approx(1.0)}
+    assert scaling_actions.exponents([rows[0]]) == {}
+
+
+def test_cli_errors_and_chain_dispatch(tmp_path, capsys):
+    assert cli(["scaling-actions", "--family", "cube", "--dims", "0", "--out",
+                str(tmp_path / "c")]) == 2  # fmt: skip
+    assert "dims must be >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli(["scaling-actions", "--family", "cube", "--learners", "nope"])
+    assert cli(["scaling-actions", "--family", "chain", "--dims", "1", "2", "--n", "600",
+                "--no-warm", "--out", str(tmp_path / "chain")]) == 0  # fmt: skip
+    saved = json.loads((tmp_path / "chain" / "results.json").read_text())
+    assert [r["n_dims"] for r in saved] == [1, 2]

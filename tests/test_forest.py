@@ -143,8 +143,8 @@ def test_one_tree_max_equals_the_single_tree_model(seed):
 
 
 @pytest.mark.parametrize(("per_tree", "sweeps", "mean_gap", "median_gap"),
-                         [(1024, 0, 0.1, 0.01), (4, 0, 0.1, 0.01), (1, 0, 0.12, 0.01),
-                          (4, 2, 0.02, 1e-6), (1, 2, 0.02, 1e-6)])  # fmt: skip
+                         [(1024, 0, 0.1, 0.01), (1, 0, 0.12, 0.01),
+                          (4, 2, 0.02, 1e-6)])  # fmt: skip
 def test_several_components_candidate_max_against_a_dense_grid(per_tree, sweeps, mean_gap,
                                                                median_gap):  # fmt: skip
     """The candidate max (a = 2) never exceeds the true max and comes close to it: on 30

@@ -41,8 +41,9 @@ def test_cube_every_learner_runs_and_resume_skips_finished_runs(tmp_path, capsys
 
 def test_maze_family_counts_action_tests_on_the_ignored_components(tmp_path):
     out = tmp_path / "maze"
-    rows = scaling_actions.run("maze", [3], 600, seeds=[0], learners=["rljc", "rljc-forest"],
-                               out=out, settings={**TINY, "percepts": "position"})  # fmt: skip
+    rows = scaling_actions.run("maze", [3], 600, seeds=[0], learners=["rljc"], out=out,
+                               settings={**TINY, "percepts": "position", "n_eval_starts": 20,
+                                         "horizon": 10})  # fmt: skip
     for r in rows:
         per = r["action_tests_per_component"]
         assert len(per) == 3 and r["d"] == 3

@@ -93,9 +93,8 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
     model = _fit(learner, data, a, seed, settings)
     seconds = time.perf_counter() - t0
     pf = model.policy_fn()
-    if settings["percepts"] == "visual":
-        sense = _sensor()
-        policy = jax.jit(lambda pos: pf(sense(pos).bits, None))
+    if settings["percepts"] == "visual":  # the sensor, then the policy, in one jit
+        policy = T.closed_loop(pf, _sensor(), lambda action: action)
     else:
         policy = jax.jit(lambda pos: pf(None, pos))
     ev = evaluate(policy, get_maze(_BASE.maze), n_starts=settings["n_eval_starts"],

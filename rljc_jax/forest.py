@@ -28,7 +28,9 @@ The max over the action (Eq. 15 for a forest) is a max over a finite candidate s
   otherwise act with mean ``|a_i|`` of 0.2 where the task needs 1.
   Scoring every compatible box's centre instead (``T * M`` candidates) costs ``M / k`` times
   more, and ``M`` grows with the action tests: at ``d = 8`` on the hypercube that was 27 s of
-  each FQI iteration (``docs/design.md`` §10).
+  each FQI iteration (``docs/design.md`` §10). Each sweep sorts only the boxes on its line:
+  at most :func:`line_width` per tree, compacted by one ``top_k`` (``T * line`` bounds
+  instead of ``T * M``).
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ __all__ = [
     "forest_max",
     "max_over_rows",
     "compatible_width",
+    "line_width",
 ]
 
 
@@ -169,12 +172,16 @@ def _inside(low, high, top, c):
     return (low <= x) & ((x < high) | (top & (x <= high)))
 
 
-def _line_search(low, high, values, valid, top, full_high, c, sweeps: int):
+def _line_search(low, high, values, valid, top, full_high, c, sweeps: int, line: int):
     """Coordinate ascent of the forest's Q from ``c [n, a]``: for each component in turn, the
     exact max along the line through ``c`` (the boxes that hold ``c`` in every other
     component partition that line, one tree at a time; :func:`_max_1d`), ``sweeps`` times
-    over the components. Never lowers Q. Returns ``(value [n], c [n, a])``."""
-    a = low.shape[-1]
+    over the components. Never lowers Q. ``line``: at most that many of a tree's boxes hold
+    any line (:func:`line_width`); each tree's are compacted to that many, in ascending order,
+    before the sweep's sort (``T * line`` entries instead of ``T * M``). Returns ``(value [n],
+    c [n, a])``."""
+    a, m = low.shape[-1], low.shape[2]
+    line = max(1, min(int(line), m))
 
     def body(k, state):
         c, ins = state
@@ -182,7 +189,11 @@ def _line_search(low, high, values, valid, top, full_high, c, sweeps: int):
         other = (jnp.arange(a) != i).reshape(1, 1, 1, a)
         hold = jnp.all(ins | ~other, axis=-1) & valid  # holds c in every other component
         low_i = jnp.where(hold, jnp.take(low, i, axis=-1), jnp.inf)
-        _, x = _max_1d(low_i, jnp.take(full_high, i), jnp.where(hold, values, 0.0))
+        v_i = jnp.where(hold, values, 0.0)
+        if line < m:  # the rows are in the tree's order: ascending along the line
+            neg, pick = jax.lax.top_k(-low_i, line)  # the holding boxes first, in order
+            low_i, v_i = -neg, jnp.take_along_axis(v_i, pick, axis=2)
+        _, x = _max_1d(low_i, jnp.take(full_high, i), v_i)
         c = c.at[:, i].set(x)
         ins_i = _inside(
             jnp.take(low, i, axis=-1)[..., None],
@@ -197,7 +208,7 @@ def _line_search(low, high, values, valid, top, full_high, c, sweeps: int):
     return jnp.mean(jnp.sum(jnp.where(hold, values, 0.0), axis=2), axis=0), c
 
 
-def _max_boxes(low, high, values, full_high, per_tree: int, sweeps: int):
+def _max_boxes(low, high, values, full_high, per_tree: int, sweeps: int, line: int):
     """Candidate max for several components: the centres of each tree's ``per_tree`` best
     compatible boxes, scored by every tree, then ``sweeps`` of coordinate ascent from the
     best (:func:`_line_search`). ``low, high float32[T, n, M, a]``, ``values
@@ -226,32 +237,35 @@ def _max_boxes(low, high, values, full_high, per_tree: int, sweeps: int):
     value = jnp.take_along_axis(q, best[None, :], axis=0)[0]
     action = jnp.take_along_axis(cand, best[:, None, None], axis=1)[:, 0]
     if sweeps:
-        value, action = _line_search(low, high, values, valid, top, full_high, action, sweeps)
+        value, action = _line_search(low, high, values, valid, top, full_high, action, sweeps, line)
     return value, action
 
 
-@partial(jax.jit, static_argnames=("stack_cap", "width", "per_tree", "sweeps"))
+@partial(jax.jit, static_argnames=("stack_cap", "width", "per_tree", "sweeps", "line"))
 def forest_max(trees: TreeArrays, values, bits, real, full_low, full_high, *, stack_cap: int,
-               width: int, per_tree: int = CANDIDATES_PER_TREE,
-               sweeps: int = LINE_SWEEPS):  # fmt: skip
+               width: int, per_tree: int = CANDIDATES_PER_TREE, sweeps: int = LINE_SWEEPS,
+               line: int | None = None):  # fmt: skip
     """``(value float32[n], action float32[n, a], overflow bool)``: the forest's max over the
     action of each percept and the action that attains it (see the module docstring);
     ``overflow`` says that some compatible set outgrew ``width`` (the result is then wrong:
     widen and call again)."""
     rows, counts = forest_compatible(trees, bits, real, stack_cap=stack_cap, width=width)
     value, action = max_over_rows(trees, values, rows, full_low, full_high, per_tree=per_tree,
-                                  sweeps=sweeps)  # fmt: skip
+                                  sweeps=sweeps, line=line)  # fmt: skip
     return value, action, jnp.max(counts) > width
 
 
-@partial(jax.jit, static_argnames=("per_tree", "sweeps"))
+@partial(jax.jit, static_argnames=("per_tree", "sweeps", "line"))
 def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high, *,
-                  per_tree: int = CANDIDATES_PER_TREE, sweeps: int = LINE_SWEEPS):  # fmt: skip
+                  per_tree: int = CANDIDATES_PER_TREE, sweeps: int = LINE_SWEEPS,
+                  line: int | None = None):  # fmt: skip
     """The max of :func:`forest_max` from given compatible rows ``int32[T, n, M]`` (as
     :func:`forest_compatible` returns them): with the structure fixed, only ``values``
     changes between calls, and the walk of the trees is not repeated. ``per_tree`` and
     ``sweeps``: candidate boxes per tree and sweeps of coordinate ascent when the action has
-    several components (see the module docstring)."""
+    several components (see the module docstring). ``line``: a bound of any tree's boxes on
+    one line (:func:`line_width`; ``None``: the row width), which makes the ascent's sweeps
+    cost ``T * line`` instead of ``T * M`` per percept."""
     low, high = _gather(trees.action_low, rows), _gather(trees.action_high, rows)
     # padding, and the empty boxes a hand-made tree may hold (a test outside its box)
     valid = (rows < values.shape[1]) & jnp.all(low < high, axis=-1)
@@ -263,7 +277,8 @@ def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high, *,
         value, act = _max_1d(low[..., 0], full_high[0], v)
         action = act[:, None]
     else:
-        value, action = _max_boxes(low, high, v, full_high, per_tree, sweeps)
+        line = rows.shape[2] if line is None else line
+        value, action = _max_boxes(low, high, v, full_high, per_tree, sweeps, line)
     action = jnp.clip(action, full_low[None, :], full_high[None, :])
     return value, action
 
@@ -281,3 +296,31 @@ def compatible_width(kind: np.ndarray, true_child: np.ndarray, false_child: np.n
         t, f = true_child[i], false_child[i]
         w[i] = w[t] + w[f] if k == ACTION else max(w[t], w[f])
     return int(w[0])
+
+
+@partial(jax.jit, static_argnames=("action_dim", "depth"))
+def _line_widths(trees: TreeArrays, *, action_dim: int, depth: int):
+    def one(tree):
+        is_leaf = (tree.kind == LEAF)[:, None]
+        own = (tree.kind == ACTION)[:, None] & (
+            tree.index[:, None] == jnp.arange(action_dim, dtype=jnp.int32)[None, :]
+        )
+        t, f = jnp.maximum(tree.true_child, 0), jnp.maximum(tree.false_child, 0)
+
+        def sweep(_, w):  # bottom-up: after ``depth`` sweeps every node holds its bound
+            return jnp.where(is_leaf, 1, jnp.where(own, w[t] + w[f], jnp.maximum(w[t], w[f])))
+
+        w = jax.lax.fori_loop(0, depth, sweep, jnp.ones(is_leaf.shape[:1] + (action_dim,),
+                                                        jnp.int32))  # fmt: skip
+        return jnp.max(w[0])
+
+    return jnp.max(jax.vmap(one)(trees))
+
+
+def line_width(trees: TreeArrays, action_dim: int, depth: int) -> int:
+    """The most leaves of any one tree that an axis-parallel line of the action box can cross,
+    for any percept (host int; ``depth`` bounds the trees' depth): the compatible-width bound
+    where only tests on the line's own component keep both children. Rounded up to a power of
+    two, so that a growing forest compiles its sweeps a few times only."""
+    w = int(_line_widths(trees, action_dim=int(action_dim), depth=max(1, int(depth))))
+    return 1 << max(0, (w - 1).bit_length())

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
-from .forest import forest_compatible, max_over_rows
+from .forest import forest_compatible, line_width, max_over_rows
 from .forest_model import ForestStats, RLJCForest
 from .learner import initial_capacity
 from .splits import (
@@ -42,8 +42,19 @@ from .splits import (
     count_aliased,
     refine_orders,
     segment_orders,
+    t_test_pvalue,
 )
-from .tree import PAD_KEY, JointTree, TreeArrays, refine_leaves, split_leaves, stack_capacity
+from .tree import (
+    ACTION,
+    BIT,
+    PAD_KEY,
+    REAL,
+    JointTree,
+    TreeArrays,
+    refine_leaves,
+    split_leaves,
+    stack_capacity,
+)
 from .types import RLJCConfig, Transitions
 
 __all__ = ["FOREST_CONFIG", "fit_forest", "progress_line"]
@@ -125,42 +136,92 @@ def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, *, num_segments: int,
     return jax.vmap(one)(y, leaf, entries[0], entries[1], acc)
 
 
+def _choosing(leaf, half, lc: int):
+    """The segments of the split choice: each sample's leaf, or (honest growth) the spare
+    segment ``lc`` for the samples of the held-out half, which then take no part in it."""
+    return leaf if half is None else jnp.where(half, leaf, lc)
+
+
+def _confirm(choice, residual, leaf, held, bits, real, action, alpha, action_alpha, lc: int):
+    """Honest growth: is each leaf's chosen split confirmed by the held-out samples
+    (``held bool[n]``)? The two-sample t-test on their residuals, split by the chosen test,
+    at ``alpha`` (``action_alpha`` for action tests, if set; one test per leaf: no
+    Bonferroni), with the mean difference of the same sign as on the choosing half."""
+    kind, index, thr = choice.kind[:lc][leaf], choice.index[:lc][leaf], choice.threshold[:lc][leaf]
+    go = jnp.zeros(leaf.shape, bool)
+    if bits is not None and bits.shape[1]:
+        go = jnp.where(kind == BIT, jnp.any(bits == index[:, None], axis=1), go)
+    if real is not None and real.shape[1]:
+        x = jnp.take_along_axis(real, jnp.clip(index, 0, real.shape[1] - 1)[:, None], axis=1)
+        go = jnp.where(kind == REAL, x[:, 0] < thr, go)
+    if action is not None and action.shape[1]:
+        x = jnp.take_along_axis(action, jnp.clip(index, 0, action.shape[1] - 1)[:, None], axis=1)
+        go = jnp.where(kind == ACTION, x[:, 0] < thr, go)
+
+    def side(mask):
+        w = mask.astype(jnp.float32)
+        n = jax.ops.segment_sum(w, leaf, lc)
+        s = jax.ops.segment_sum(w * residual, leaf, lc)
+        ss = jax.ops.segment_sum(w * residual * residual, leaf, lc)
+        return n, s, jnp.maximum(ss - s * s / jnp.maximum(n, 1.0), 0.0)
+
+    n_t, s_t, w_t = side(held & go)
+    n_f, s_f, w_f = side(held & ~go)
+    diff = s_t / jnp.maximum(n_t, 1.0) - s_f / jnp.maximum(n_f, 1.0)
+    p = t_test_pvalue(n_t, n_f, diff, w_t + w_f)
+    level = alpha
+    if action_alpha is not None:
+        level = jnp.where(choice.kind[:lc] == ACTION, action_alpha, alpha)
+    same = jnp.sign(diff) == jnp.sign(choice.mean_diff[:lc])
+    return (n_t > 0) & (n_f > 0) & same & (p < level)
+
+
 @partial(
     jax.jit,
     static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni"),
 )
 def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, tau, alpha,
-           min_leaf, max_leaves, *, vocab_size: int, percept_splits: bool, action_splits: bool,
-           bonferroni: bool):  # fmt: skip
+           min_leaf, max_leaves, action_alpha, half, *, vocab_size: int, percept_splits: bool,
+           action_splits: bool, bonferroni: bool):  # fmt: skip
     """One split round of every tree: residuals, split search (t-test inside), the room cap,
     growth of the flat arrays and the refinement of every sample's leaf and of the kept
     threshold orders. Returns the new state, the splits made per tree and the aliased count
-    of the next round (which sizes its BIT passes)."""
+    of the next round (which sizes its BIT passes). ``half``: ``None``, or (honest growth)
+    each tree's choosing half ``bool[T, n]``: the split is chosen on it and confirmed on the
+    others (:func:`_confirm`); the orders are then sorted afresh each round (``None``)."""
     lc = trees.node_of_leaf.shape[1]
+    ns = lc if half is None else lc + 1
 
-    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit):
+    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit, half):
         residual = _residuals(y, leaf, lc)
         choice = choose_splits(
-            residual, leaf, bits, real, action, num_segments=lc, vocab_size=vocab_size,
-            tau=tau, alpha=alpha, min_leaf_size=min_leaf, percept_splits=percept_splits,
-            action_splits=action_splits, bonferroni=bonferroni, bit=bit, orders=orders,
+            residual, _choosing(leaf, half, lc), bits, real, action, num_segments=ns,
+            vocab_size=vocab_size, tau=tau, alpha=alpha, min_leaf_size=min_leaf,
+            percept_splits=percept_splits, action_splits=action_splits, bonferroni=bonferroni,
+            bit=bit, orders=orders, action_alpha=action_alpha,
         )  # fmt: skip
         ids = jnp.arange(lc, dtype=jnp.int32)
-        cand = choice.accept & (ids < nl)
+        cand = choice.accept[:lc] & (ids < nl)
+        if half is not None:
+            cand = cand & _confirm(choice, residual, leaf, ~half, bits, real, action, alpha,
+                                   action_alpha, lc)  # fmt: skip
         # the room cap: the best scores first, ties to the lower id (learner.select_best)
-        key = jnp.where(cand, -choice.score, jnp.inf)
+        key = jnp.where(cand, -choice.score[:lc], jnp.inf)
         rank = jnp.zeros((lc,), jnp.int32).at[jnp.argsort(key, stable=True)].set(ids)
         split = cand & (rank < max_leaves - nl)
         tree, nn, nl, split_node, new_leaf = split_leaves(
-            tree, nn, nl, split, choice.kind, choice.index, choice.threshold
+            tree, nn, nl, split, choice.kind[:lc], choice.index[:lc], choice.threshold[:lc]
         )
         new = refine_leaves(tree, split_node, new_leaf, leaf, bits, real, action)
         if orders is not None:
             orders = refine_orders(orders, leaf, new, num_segments=lc)
-        n_aliased = count_aliased(_residuals(y, new, lc), new, lc, tau, min_leaf)
+        n_aliased = count_aliased(
+            _residuals(y, new, lc), _choosing(new, half, lc), ns, tau, min_leaf
+        )
         return tree, nn, nl, new, orders, jnp.sum(split), n_aliased
 
-    return jax.vmap(one)(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit)
+    return jax.vmap(one)(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit,
+                         half)  # fmt: skip
 
 
 def _roots(low, high, n_trees: int, capacity: int) -> TreeArrays:
@@ -186,18 +247,21 @@ def _take(x, idx):
 class _Grower:
     """The per-tree data of a forest fit and the growth of all trees from the root."""
 
-    def __init__(self, prep, config: RLJCConfig, idx, low, high, place=lambda x: x):
+    def __init__(self, prep, config: RLJCConfig, idx, low, high, place=lambda x: x, half=None):
         self.prep, self.config, self.place = prep, config, place
         self.bits, self.real = place(_take(prep.bits, idx)), place(_take(prep.real, idx))
         self.action = place(_take(prep.action, idx))
         self.n_trees, self.n = idx.shape
+        self.half = None if half is None else place(half)  # honest growth: the choosing half
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
         self.entries = place(_tree_entries(prep.bits, idx)) if self.has_words else None
         columns = _columns(self.real, self.action, config)
         self.orders0 = None
-        if columns:  # the root's orders: every sample in segment 0, sorted by value
+        if (
+            columns and half is None
+        ):  # the root's orders: every sample in segment 0, sorted by value
             root_segment = jnp.zeros((self.n_trees, self.n), jnp.int32)
             self.orders0 = jax.vmap(segment_orders)(jnp.stack(columns, axis=2), root_segment)
             self.orders0 = place(self.orders0)
@@ -207,6 +271,9 @@ class _Grower:
             (f32(config.tau), f32(config.alpha), f32(config.min_leaf_size))
         )
         self.max_leaves = jnp.int32(min(config.max_leaves, self.lc))
+        self.action_alpha = (
+            None if config.action_alpha is None else jnp.float32(config.action_alpha)
+        )
 
     def grow(self, y):
         """Trees grown from the root on targets ``y float32[T, n]``: ``(trees, n_nodes,
@@ -218,18 +285,21 @@ class _Grower:
         leaf = self.place(jnp.zeros((t, self.n), jnp.int32))
         orders = self.orders0
         n_aliased, rounds = 1, 0
+        ns = self.lc if self.half is None else self.lc + 1
         while True:
             bit = None
             if self.has_words:
-                chunk = chunk_for(n_aliased, self.prep.vocab_size, self.lc)
+                chunk = chunk_for(n_aliased, self.prep.vocab_size, ns)
+                segments = _choosing(leaf, self.half, self.lc)
                 for start in range(0, max(n_aliased, 1), chunk):
                     bit = _bit_pass(
-                        y, leaf, self.entries, self.tau, self.min_leaf, np.int32(start), bit,
-                        num_segments=self.lc, vocab_size=self.prep.vocab_size, chunk=chunk,
+                        y, segments, self.entries, self.tau, self.min_leaf, np.int32(start),
+                        bit, num_segments=ns, vocab_size=self.prep.vocab_size, chunk=chunk,
                     )  # fmt: skip
             trees, n_nodes, n_leaves, leaf, orders, made, aliased = _round(
                 trees, n_nodes, n_leaves, leaf, orders, y, self.bits, self.real, self.action,
-                bit, self.tau, self.alpha, self.min_leaf, self.max_leaves,
+                bit, self.tau, self.alpha, self.min_leaf, self.max_leaves, self.action_alpha,
+                self.half,
                 vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,
                 action_splits=c.action_splits, bonferroni=c.bonferroni,
             )  # fmt: skip
@@ -270,15 +340,18 @@ def _columns(real, action, config):
 
 def _next_rows(trees, prep, depth: int, width: int):
     """Every tree's compatible leaves at every next percept (``forest_compatible``), widening
-    the rows until none overflows. Returns ``(rows int32[T, n, M], width)``."""
+    the rows until none overflows. Returns ``(rows int32[T, n, M], width)``. The counts are
+    exact even when a row overflows, so a second walk at the next power of two above the
+    largest always fits."""
     cap = stack_capacity(depth)
     while True:
         rows, counts = forest_compatible(
             trees, prep.next_bits, prep.next_real, stack_cap=cap, width=width
         )
-        if int(jnp.max(counts)) <= width:
+        most = int(jnp.max(counts))
+        if most <= width:
             return rows, width
-        width *= 2
+        width = max(2 * width, 1 << (most - 1).bit_length())
 
 
 @jax.jit
@@ -299,6 +372,7 @@ def fit_forest(
     regrow_every: int = 4,
     shrinkage: float = 0.0,
     pessimism: float = 0.0,
+    honest: bool = False,
     sharding=None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
@@ -321,6 +395,12 @@ def fit_forest(
         difference (0: the leaf's mean).
       pessimism: ``c``: every leaf value is lowered by ``c`` standard errors of its targets
         (``sd / sqrt(n)``), in the FQI targets and in the policy (0: none).
+      honest: honest growth: each tree's interactions are halved at random (per interaction
+        of the database, so a bootstrap's copies stay together); a class's split is chosen on
+        one half and kept only if the other half confirms it: the t-test on its residuals,
+        split by the chosen test, at ``alpha`` (``action_alpha`` for action tests, if set),
+        with the same sign. The best of many candidates then earns no significance by its
+        selection (``docs/design.md`` §10).
       sharding: a ``jax.sharding.Sharding`` of the tree axis, e.g.
         ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
         per-tree array (its sample, structure, leaf assignment, targets) is placed with it, so
@@ -353,7 +433,11 @@ def fit_forest(
     low, high = _prep.check_action_bounds(host.action, action_low, action_high)
     key = jax.random.key(config.seed)
     idx = place(_samples(key, int(n_trees), prep.n, bootstrap))
-    grower = _Grower(prep, config, idx, low, high, place)
+    half = None
+    if honest:
+        chooser = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.5, (int(n_trees), prep.n))
+        half = jnp.take_along_axis(chooser, idx, axis=1)
+    grower = _Grower(prep, config, idx, low, high, place, half)
     gamma = jnp.float32(config.gamma)
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
@@ -366,11 +450,12 @@ def fit_forest(
         if regrown:
             trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y_b)
             rows, width = _next_rows(trees, prep, rounds + 1, width)
+            line = line_width(trees, low.shape[0], rounds + 1) if low.shape[0] > 1 else None
         if shrinkage or pessimism:
             values = _leaf_values(trees, y_b, leaf, zeros, kappa, c, depth=rounds + 1)
         else:
             values = _leaf_means(y_b, leaf, zeros)
-        v_next = max_over_rows(trees, values, rows, low_d, high_d)[0]
+        v_next = max_over_rows(trees, values, rows, low_d, high_d, line=line)[0]
         change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
         v_prev = v_next
         resvar = float(jnp.mean(jnp.var(y_b - jnp.take_along_axis(values, leaf, axis=1), axis=1)))

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
-from .forest import compatible_width, forest_max, forest_q
+from .forest import compatible_width, forest_max, forest_q, line_width
 from .models import _checksum, _load_npz, _save_npz, register_format
 from .tree import ACTION, BIT, REAL, JointTree, TreeArrays, stack_capacity
 from .types import RLJCConfig
@@ -121,6 +121,7 @@ class RLJCForest:
                                  self.arrays["false_child"][b], int(self.n_nodes[b]))
                 for b in range(self.n_trees)
             )  # fmt: skip
+            a = int(np.asarray(self.action_low).shape[0])
             self._cache = (
                 trees,
                 jnp.asarray(self.values),
@@ -128,6 +129,7 @@ class RLJCForest:
                 max(1, width),
                 jnp.asarray(self.action_low),
                 jnp.asarray(self.action_high),
+                line_width(trees, a, depth + 1) if a > 1 else None,
             )
         return self._cache
 
@@ -155,19 +157,23 @@ class RLJCForest:
 
     def value_fn(self):
         """A pure, jittable ``(bits, real) -> float32[n]``."""
-        trees, values, cap, width, low, high = self._static()
+        trees, values, cap, width, low, high, line = self._static()
 
         def value(bits, real):
-            return forest_max(trees, values, bits, real, low, high, stack_cap=cap, width=width)[0]
+            return forest_max(
+                trees, values, bits, real, low, high, stack_cap=cap, width=width, line=line
+            )[0]
 
         return value
 
     def policy_fn(self):
         """A pure, jittable ``(bits, real) -> float32[n, a]`` greedy policy."""
-        trees, values, cap, width, low, high = self._static()
+        trees, values, cap, width, low, high, line = self._static()
 
         def policy(bits, real):
-            return forest_max(trees, values, bits, real, low, high, stack_cap=cap, width=width)[1]
+            return forest_max(
+                trees, values, bits, real, low, high, stack_cap=cap, width=width, line=line
+            )[1]
 
         return policy
 

@@ -117,6 +117,7 @@ class Scalars:
     tau: jax.Array
     alpha: jax.Array
     min_leaf_size: jax.Array
+    action_alpha: jax.Array | None  # None: one gate for percept and action tests
 
     @classmethod
     def of(cls, config: RLJCConfig, reward_scale: float) -> Scalars:
@@ -124,6 +125,7 @@ class Scalars:
         return cls(*jax.device_put((
             f32(config.gamma), f32(config.fqi_tol * reward_scale), np.int32(config.fqi_max_iter),
             f32(config.tau), f32(config.alpha), f32(config.min_leaf_size),
+            None if config.action_alpha is None else f32(config.action_alpha),
         )))  # fmt: skip
 
 
@@ -288,6 +290,7 @@ def search_segments(
         bonferroni=config.bonferroni,
         bit=bit,
         orders=orders,
+        action_alpha=scalars.action_alpha,
     )
 
 

@@ -379,6 +379,7 @@ def choose_splits(
     entries=None,
     bit=None,
     orders=None,
+    action_alpha=None,
 ) -> SplitChoice:
     """The split search of one outer iteration, residuals to chosen splits (Eq. 19, s. 3.4).
 
@@ -399,6 +400,8 @@ def choose_splits(
       orders: optional ``int32[c, n]``, per threshold column (:func:`threshold_columns`) the
         samples sorted by (segment, value) (:func:`segment_orders`, kept up to date by
         :func:`refine_orders`); default: sorted here.
+      action_alpha: optional level of the stricter gate of action tests (``RLJCConfig``):
+        an accepted action test also needs ``p < action_alpha / m``.
     """
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, sse, variance, aliased = _aliasing(
@@ -464,12 +467,16 @@ def choose_splits(
     )
     within = jnp.maximum(sse - score, 0.0)
     p, accept = accept_splits(has, n_true, n_false, mean_diff, within, n_cand, alpha, bonferroni)
+    kind = jnp.where(has, take(kinds), LEAF)
+    if action_alpha is not None:
+        strict = p < action_alpha / jnp.maximum(n_cand, 1).astype(jnp.float32)
+        accept = accept & ((kind != ACTION) | strict)
     return SplitChoice(
         count=count,
         variance=variance,
         aliased=aliased,
         accept=accept,
-        kind=jnp.where(has, take(kinds), LEAF),
+        kind=kind,
         index=take(indices),
         threshold=take(thresholds),
         score=jnp.where(has, score, 0.0),

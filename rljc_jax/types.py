@@ -107,6 +107,12 @@ class RLJCConfig:
     """Allow tests on perceptual features (BIT and REAL)."""
     action_splits: bool = True
     """Allow tests on action components (RLJC only)."""
+    action_alpha: float | None = None
+    """A stricter gate for action tests: when set, a leaf's best split, if it tests an action
+    component, is accepted only if its p-value is also below ``action_alpha / m`` (``m`` the
+    leaf's candidate splits: Bonferroni, whatever ``bonferroni`` says); percept tests keep
+    ``alpha``'s gate. None: one gate for both. It keeps loose gates (a forest's) from testing
+    components that change nothing (issue 11, ``docs/design.md`` §10)."""
 
     def __post_init__(self):
         def bad(name, why):
@@ -124,6 +130,13 @@ class RLJCConfig:
             bad("tau", "must be >= 0")
         if not 0.0 < self.alpha < 1.0:
             bad("alpha", "must lie in (0, 1)")
+        if self.action_alpha is not None:
+            v = self.action_alpha
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                raise TypeError("RLJCConfig.action_alpha must be a real number or None, got "
+                                f"{type(v).__name__}")  # fmt: skip
+            if not 0.0 < float(v) < 1.0:
+                bad("action_alpha", "must lie in (0, 1) or be None")
         if self.fqi_tol <= 0:
             bad("fqi_tol", "must be > 0")
         for name in ("min_leaf_size", "max_iterations", "max_leaves", "fqi_max_iter", "seed"):

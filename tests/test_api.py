@@ -43,6 +43,9 @@ def test_public_api_is_explicit():
         ("gamma", "0.9", TypeError),
         ("min_leaf_size", 2.5, TypeError),
         ("bonferroni", 1, TypeError),
+        ("action_alpha", 0.0, ValueError),
+        ("action_alpha", 1.0, ValueError),
+        ("action_alpha", "0.01", TypeError),
     ],
 )
 def test_config_is_validated(field, value, exc):

@@ -12,7 +12,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import rljc_jax as rj
-from rljc_jax.forest import compatible_width, forest_compatible, forest_max, forest_q
+from rljc_jax.forest import (
+    compatible_width,
+    forest_compatible,
+    forest_max,
+    forest_q,
+    line_width,
+)
 from rljc_jax.learner import Decision, grow
 from rljc_jax.testing import reference
 from rljc_jax.tree import (
@@ -173,6 +179,41 @@ def test_several_components_candidate_max_against_a_dense_grid(per_tree, sweeps,
         assert np.all(np.asarray(v) <= dense + 1e-5)
         gaps.append(np.mean(dense - np.asarray(v)) / (values.std() + 1e-9))
     assert np.mean(gaps) < mean_gap and np.median(gaps) < median_gap
+
+
+@SETTINGS
+@given(seeds)
+def test_line_width_bounds_the_boxes_on_any_line_and_the_compacted_ascent_is_unchanged(seed):
+    """Along any axis-parallel line of the action box, no tree has more compatible boxes than
+    ``line_width`` (brute count over random percepts, points and components); compacting each
+    tree's boxes to that many before the ascent's sort changes neither the max nor the
+    action."""
+    rng = np.random.default_rng(seed)
+    a = 3
+    trees, values, stacked = _forest(rng, 3, a, max_splits=14)
+    cap, width = stack_capacity(16), 32
+    line = line_width(stacked, a, 16)
+    obs = random_percepts(rng, 24)
+    rows, counts = forest_compatible(stacked, obs.bits, obs.real, stack_cap=cap, width=width)
+    assert int(jnp.max(counts)) <= width
+    rows = np.asarray(rows)
+    most = 0
+    for b, t in enumerate(trees):
+        for s_ in range(obs.n):
+            leaves = rows[b, s_][rows[b, s_] < t.leaf_capacity]
+            lo, hi = t.action_low[leaves], t.action_high[leaves]
+            for c in rng.uniform(0, 1, (8, a)):
+                for i in range(a):
+                    other = np.arange(a) != i
+                    on = np.all((lo[:, other] <= c[other]) & (c[other] < hi[:, other]), axis=1)
+                    most = max(most, int(on.sum()))
+    assert most <= line
+    full = forest_max(stacked, jnp.asarray(values), obs.bits, obs.real, jnp.zeros(a),
+                      jnp.ones(a), stack_cap=cap, width=width)  # fmt: skip
+    compact = forest_max(stacked, jnp.asarray(values), obs.bits, obs.real, jnp.zeros(a),
+                         jnp.ones(a), stack_cap=cap, width=width, line=line)  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(full[0]), np.asarray(compact[0]))
+    np.testing.assert_array_equal(np.asarray(full[1]), np.asarray(compact[1]))
 
 
 @SETTINGS
@@ -357,3 +398,43 @@ def test_bad_arguments_are_one_line_errors(kwargs, message):
         rj.fit_forest(_data(), CONF, **{"n_trees": 2, **kwargs})
     with pytest.raises(TypeError):
         rj.fit_forest(_data(), {"gamma": 0.9})
+
+
+def test_the_stricter_action_gate_reaches_the_forest_trees():
+    rng = np.random.default_rng(0)
+    n = 1000
+    x = rng.uniform(size=(n, 1)).astype(np.float32)
+    a = rng.uniform(size=(n, 1)).astype(np.float32)
+    r = ((x[:, 0] > 0.5) + 0.05 * (a[:, 0] > 0.5) + rng.normal(0, 0.1, n)).astype(np.float32)
+    obs = rj.Percepts(real=x)
+    data = rj.Transitions(obs, a, r, obs, np.ones(n, bool))
+    kw = dict(iterations=1, action_low=[0.0], action_high=[1.0])
+    loose = rj.fit_forest(data, CONF, 2, **kw)
+    strict = rj.fit_forest(data, CONF.replace(action_alpha=1e-30), 2, **kw)
+    assert np.any(loose.arrays["kind"] == ACTION)
+    assert not np.any(strict.arrays["kind"] == ACTION) and np.any(strict.arrays["kind"] == REAL)
+
+
+def test_honest_growth_keeps_the_true_splits_and_drops_the_noise():
+    """Reward = a percept step + an action step on component 0 + noise; components 1 and 2
+    change nothing. Grown to leaves of 2 at alpha 0.5, a tree splits the noise over and over
+    (mostly on the ignored components); honest growth (chosen on one half, confirmed on the
+    other) finds the four true classes and stops."""
+    rng = np.random.default_rng(0)
+    n = 4000
+    x = rng.uniform(size=(n, 1)).astype(np.float32)
+    a = rng.uniform(size=(n, 3)).astype(np.float32)
+    r = ((x[:, 0] > 0.5) + 0.3 * (a[:, 0] > 0.5) + rng.normal(0, 0.3, n)).astype(np.float32)
+    obs = rj.Percepts(real=x)
+    data = rj.Transitions(obs, a, r, obs, np.ones(n, bool))
+    kw = dict(iterations=1, bootstrap=False, action_low=[0.0] * 3, action_high=[1.0] * 3)
+    loose = rj.fit_forest(data, None, 1, **kw).tree(0)
+    honest = rj.fit_forest(data, None, 1, honest=True, **kw).tree(0)
+
+    def tests(t):
+        k, i = t.kind[: t.n_nodes], t.index[: t.n_nodes]
+        return [int(np.sum(k == REAL))] + [int(np.sum((k == ACTION) & (i == c))) for c in range(3)]
+
+    assert loose.n_leaves > 500 and sum(tests(loose)[2:]) > 200
+    assert honest.n_leaves == 4 and tests(honest) == [1, 2, 0, 0]
+    np.testing.assert_allclose(honest.threshold[0], 0.5, atol=0.02)

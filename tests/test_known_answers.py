@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rljc_jax import Percepts, RLJCConfig, Transitions, fit, fit_rlvc
-from rljc_jax.tree import ACTION
+from rljc_jax.tree import ACTION, REAL
 
 GAMMA = 0.9
 
@@ -125,6 +125,25 @@ def test_without_bonferroni_noise_does_get_split():
         [1, 1],
     )
     assert model.n_leaves > 1
+
+
+def test_a_stricter_action_gate_keeps_percept_tests_and_drops_weak_action_tests():
+    """``action_alpha`` raises the bar for action tests only: a weak action effect (t near 8)
+    passes the paper's gate and not one of level 1e-30; the strong percept effect passes
+    both."""
+    rng = np.random.default_rng(0)
+    n = 4000
+    x = rng.uniform(size=(n, 1)).astype(np.float32)
+    a = rng.uniform(size=(n, 1)).astype(np.float32)
+    r = ((x[:, 0] > 0.5) + 0.05 * (a[:, 0] > 0.5) + rng.normal(0, 0.1, n)).astype(np.float32)
+    obs = Percepts(real=x)
+    data = Transitions(obs, a, r, obs, np.ones(n, bool))
+    kinds = {}
+    for name, config in (("paper", RLJCConfig()), ("strict", RLJCConfig(action_alpha=1e-30))):
+        tree = fit(data, config, [0.0], [1.0]).tree
+        kinds[name] = tree.kind[: tree.n_nodes]
+    assert np.any(kinds["paper"] == ACTION) and np.any(kinds["paper"] == REAL)
+    assert not np.any(kinds["strict"] == ACTION) and np.any(kinds["strict"] == REAL)
 
 
 def test_rlvc_on_the_discrete_chain():

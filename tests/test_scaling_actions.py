@@ -37,6 +37,14 @@ def test_cube_every_learner_runs_and_resume_skips_finished_runs(tmp_path, capsys
     with pytest.raises(ValueError, match="other settings"):
         scaling_actions.run("cube", [2], 400, seeds=[0], out=out,
                             settings={**TINY, "horizon": 21}, resume=True)  # fmt: skip
+    # a file written before a setting existed: the setting had its default
+    saved["settings"].pop("action_alpha")
+    (out / "results.json").write_text(json.dumps(saved))
+    assert scaling_actions.run("cube", [2], 400, seeds=[0], out=out, settings=TINY,
+                               resume=True) == rows  # fmt: skip
+    with pytest.raises(ValueError, match="other settings"):
+        scaling_actions.run("cube", [2], 400, seeds=[0], out=out,
+                            settings={**TINY, "action_alpha": 0.01}, resume=True)  # fmt: skip
 
 
 def test_maze_family_counts_action_tests_on_the_ignored_components(tmp_path):
@@ -62,10 +70,14 @@ def test_maze_data_extends_the_paper_data():
 
 
 def test_exponents_are_log_log_slopes():
-    rows = [{"learner": "x", "d": d, "size": 10 * d**2, "fit_seconds": 3.0 * d, "seed": s}
-            for d in (1, 2, 4, 8) for s in (0, 1)]  # fmt: skip
+    rows = [{"learner": "x", "d": d, "size": 10 * d**2, "fit_seconds": 3.0 * d, "seed": s,
+             "greedy_us": (1.0 + s) * d**0.5} for d in (1, 2, 4, 8) for s in (0, 1)]  # fmt: skip
     e = scaling_actions.exponents(rows)["x"]
-    assert e == {"size": pytest.approx(2.0), "fit_seconds": pytest.approx(1.0)}
+    assert e == {"size": pytest.approx(2.0), "fit_seconds": pytest.approx(1.0),
+                 "greedy_us": pytest.approx(0.5)}  # fmt: skip
+    old = [{k: v for k, v in r.items() if k != "greedy_us"} for r in rows]  # older rows
+    assert scaling_actions.exponents(old)["x"] == {"size": pytest.approx(2.0),
+                                                   "fit_seconds": pytest.approx(1.0)}  # fmt: skip
     assert scaling_actions.exponents([rows[0]]) == {}
 
 

@@ -17,8 +17,9 @@ For every seed, ``d`` and learner, one row is appended to ``OUT/results.json`` a
 networks' parameters), action tests per component (joint trees), fit seconds, the cost of one
 greedy action, bytes, and ``peak_rss_mb`` (the process's peak resident memory after the run: an
 upper bound of the run's own). ``results.json`` also gets ``exponents``: per learner, the slope
-of ``log(mean size)`` and ``log(fit seconds)`` (the fastest seed's: the first fit of each ``d``
-compiles) against ``log d`` (least squares over the dimensions run). ``scaling.png`` plots
+of ``log(mean size)``, ``log(fit seconds)`` and ``log(greedy us)`` (the times the fastest
+seed's: the first fit of each ``d`` compiles) against ``log d`` (least squares over the
+dimensions run). ``scaling.png`` plots
 score, size, action tests and seconds against ``d``, one line per learner.
 
 Usage::
@@ -74,7 +75,8 @@ def run(family: str, dims, n: int, seeds=(0,), learners=None, out=None, resume: 
             saved = json.loads(path.read_text())
         except json.JSONDecodeError as e:
             raise ValueError(f"--resume: {path} is not valid JSON ({e})") from None
-        if saved.get("settings") != settings:
+        # a key an older file lacks had its default
+        if {**module.DEFAULTS, **saved.get("settings", {})} != settings:
             raise ValueError(f"--resume: {path} was made with other settings")
         rows = saved["runs"]
     done = {(r["learner"], r["d"], r["seed"]) for r in rows}
@@ -93,8 +95,9 @@ def run(family: str, dims, n: int, seeds=(0,), learners=None, out=None, resume: 
                       f"fit {row['fit_seconds']:.1f} s greedy {row['greedy_us']:.1f} us",
                       flush=True)  # fmt: skip
     for learner, e in exponents(rows).items():
+        greedy = f" greedy {e['greedy_us']:.2f}" if "greedy_us" in e else ""
         print(f"{learner:>16} growth exponents in d: size {e['size']:.2f} "
-              f"fit seconds {e['fit_seconds']:.2f}", flush=True)  # fmt: skip
+              f"fit seconds {e['fit_seconds']:.2f}{greedy}", flush=True)  # fmt: skip
     plot(rows, folder / "scaling.png")
     return rows
 
@@ -106,20 +109,21 @@ def _means(rows: list[dict], learner: str, key: str, stat=np.mean):
 
 
 def exponents(rows: list[dict]) -> dict:
-    """Per learner with two or more dimensions: the least-squares slope of ``log(mean size)``
-    and of ``log(fit seconds)`` against ``log d`` (1 = linear growth in ``d``). The seconds
-    are the fastest seed's: the first fit of each ``d`` in a process pays the compilation."""
+    """Per learner with two or more dimensions: the least-squares slope of ``log(mean size)``,
+    of ``log(fit seconds)`` and of ``log(greedy us)`` (one greedy action) against ``log d``
+    (1 = linear growth in ``d``). The times are the fastest seed's: the first fit of each
+    ``d`` in a process pays the compilation, and the machine is shared."""
     out = {}
     for learner in dict.fromkeys(r["learner"] for r in rows):
         slopes = {}
-        for key, stat in (("size", np.mean), ("fit_seconds", np.min)):
+        for key, stat in (("size", np.mean), ("fit_seconds", np.min), ("greedy_us", np.min)):
             ds, ys = _means(rows, learner, key, stat)
             ok = [(d, y) for d, y in zip(ds, ys, strict=True) if y > 0]
             if len(ok) < 2:
-                break
+                continue
             x, y = np.log([d for d, _ in ok]), np.log([y for _, y in ok])
             slopes[key] = round(float(np.polyfit(x, y, 1)[0]), 3)
-        if len(slopes) == 2:
+        if "size" in slopes and "fit_seconds" in slopes:
             out[learner] = slopes
     return out
 

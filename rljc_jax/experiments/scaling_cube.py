@@ -26,10 +26,18 @@ import numpy as np
 
 import rljc_jax as rj
 from rljc_jax.envs import hypercube as hc
+from rljc_jax.experiments.learners import fit_learner, rljc_gate
 from rljc_jax.experiments.train import real_transitions
 from rljc_jax.tree import ACTION
 
-__all__ = ["LEARNERS", "DEFAULTS", "cube_data", "run_learner", "action_tests", "greedy_cost_us"]
+__all__ = [
+    "LEARNERS",
+    "DEFAULTS",
+    "cube_data",
+    "run_learner",
+    "action_tests",
+    "greedy_cost_us",
+]
 
 LEARNERS = ("rljc", "rljc-forest", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
 
@@ -87,7 +95,7 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
     """Fit and score one learner on one task; a ``results.json`` row."""
     params = hc.make_cube(d, step=settings["step"], noise=settings["noise"])
     low, high = [-1.0] * d, [1.0] * d
-    config = rj.RLJCConfig(gamma=hc.GAMMA, seed=seed)
+    config = rj.RLJCConfig(gamma=hc.GAMMA, seed=seed, **rljc_gate(settings))
     t0 = time.perf_counter()
     if learner == "rlvc":
         data, corners = _rlvc_data(params, n, seed)
@@ -98,34 +106,8 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
             return table[pf(None, x)]
     else:
         data = cube_data(params, n, seed)
-        if learner == "rljc":
-            model = rj.fit(data, config, action_low=low, action_high=high)
-        elif learner == "rljc-forest":
-            model = rj.fit_forest(data, rj.FOREST_CONFIG.replace(seed=seed, gamma=hc.GAMMA),
-                                  settings["forest_trees"],
-                                  iterations=settings["forest_iterations"], action_low=low,
-                                  action_high=high)  # fmt: skip
-        elif learner == "nfq":
-            from rljc_jax.baselines import fit_neural_fq
-
-            model = fit_neural_fq(data, gamma=hc.GAMMA, iterations=settings["neural_iterations"],
-                                  n_samples=settings["nfq_samples"], action_low=low,
-                                  action_high=high, seed=seed)  # fmt: skip
-        elif learner == "nfqca":
-            from rljc_jax.baselines import fit_actor_critic
-
-            model = fit_actor_critic(data, gamma=hc.GAMMA,
-                                     iterations=settings["neural_iterations"], action_low=low,
-                                     action_high=high, seed=seed)  # fmt: skip
-        elif learner == "fqi-extra-trees":
-            from rljc_jax.baselines import fit_extra_trees
-
-            model = fit_extra_trees(data, gamma=hc.GAMMA, iterations=settings["et_iterations"],
-                                    n_trees=settings["et_trees"], fqi_actions=64,
-                                    policy_actions=256, action_low=low, action_high=high,
-                                    seed=seed)  # fmt: skip
-        else:
-            raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
+        model = fit_learner(learner, data, settings, config=config, low=low, high=high,
+                            seed=seed, et_actions=(64, 256))  # fmt: skip
         pf = model.policy_fn()
 
         def policy(x):
@@ -155,4 +137,5 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
 
 DEFAULTS = {"step": 0.1, "noise": 0.01, "forest_trees": 10, "forest_iterations": 30,
             "neural_iterations": 30, "nfq_samples": 64, "et_trees": 50, "et_iterations": 30,
-            "n_eval_starts": 1000, "horizon": 50}  # fmt: skip
+            "n_eval_starts": 1000, "horizon": 50, "action_alpha": 0.0}  # fmt: skip
+"""``action_alpha``: ``RLJCConfig.action_alpha`` of the RLJC learners (0: none, one gate)."""

@@ -25,6 +25,7 @@ from rljc_jax.envs.maze import action_bounds, collect_random_actions, get_maze
 from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
+from rljc_jax.experiments.learners import fit_learner
 from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us
 
 __all__ = ["LEARNERS", "DEFAULTS", "maze_data", "run_learner"]
@@ -34,7 +35,7 @@ LEARNERS = ("rljc", "rljc-forest", "nfq", "nfqca", "fqi-extra-trees")
 
 DEFAULTS = {"percepts": "visual", "forest_trees": 10, "forest_iterations": 40,
             "neural_iterations": 30, "nfq_samples": 64, "et_trees": 50, "et_iterations": 50,
-            "n_eval_starts": 1000, "horizon": 100}  # fmt: skip
+            "n_eval_starts": 1000, "horizon": 100, "action_alpha": 0.0}  # fmt: skip
 
 _BASE = TrainConfig()  # the paper's engine settings, sensor and evaluation
 
@@ -53,35 +54,11 @@ def maze_data(a: int, n: int, seed: int, percepts: str) -> rj.Transitions:
 
 
 def _fit(learner: str, data: rj.Transitions, a: int, seed: int, settings: dict):
-    low, high = action_bounds(a)
-    if learner == "rljc":
-        return rj.fit(data, _BASE.rljc_config().replace(seed=seed), action_low=low,
-                      action_high=high)  # fmt: skip
-    if learner == "rljc-forest":
-        return rj.fit_forest(data, rj.FOREST_CONFIG.replace(seed=seed, gamma=_BASE.gamma),
-                             settings["forest_trees"], iterations=settings["forest_iterations"],
-                             action_low=low, action_high=high)  # fmt: skip
-    if settings["percepts"] != "position":
+    if learner not in ("rljc", "rljc-forest") and settings["percepts"] != "position":
         raise ValueError(f"{learner} takes real percepts: use percepts 'position'")
-    if learner == "nfq":
-        from rljc_jax.baselines import fit_neural_fq
-
-        return fit_neural_fq(data, gamma=_BASE.gamma, iterations=settings["neural_iterations"],
-                             n_samples=settings["nfq_samples"], action_low=low,
-                             action_high=high, seed=seed)  # fmt: skip
-    if learner == "nfqca":
-        from rljc_jax.baselines import fit_actor_critic
-
-        return fit_actor_critic(data, gamma=_BASE.gamma, iterations=settings["neural_iterations"],
-                                action_low=low, action_high=high, seed=seed)  # fmt: skip
-    if learner == "fqi-extra-trees":
-        from rljc_jax.baselines import fit_extra_trees
-
-        return fit_extra_trees(data, gamma=_BASE.gamma, iterations=settings["et_iterations"],
-                               n_trees=settings["et_trees"], fqi_actions=36 * min(a, 2),
-                               policy_actions=72 * min(a, 2), action_low=low, action_high=high,
-                               seed=seed)  # fmt: skip
-    raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
+    low, high = action_bounds(a)
+    return fit_learner(learner, data, settings, config=_BASE.rljc_config(), low=low, high=high,
+                       seed=seed, et_actions=(36 * min(a, 2), 72 * min(a, 2)))  # fmt: skip
 
 
 def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict:

@@ -15,6 +15,9 @@ Each FQI iteration ``k`` (``docs/design.md`` §10):
 3. each leaf's value is the mean target of its samples (optionally shrunk towards its
    parent's, or lowered by a few standard errors).
 
+Optionally (``honest=True``) a split is chosen on one random half of a tree's interactions and
+kept only if the other half confirms it (``_confirm``).
+
 Why re-grow: the structure then follows the current targets, as Extra-Trees and bagged
 regression trees do in FQI, while every cut is still RLJC's significant best cut. Growing one
 tree once, on its own fixed point (``rljc.fit``), keeps the structure that the first, poorer
@@ -479,7 +482,7 @@ def fit_forest(
     return RLJCForest.from_device(
         trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,
         vocab_size=prep.vocab_size, real_dim=prep.real_dim, has_bits=prep.bits is not None,
-        history=history, n_samples=prep.n, bootstrap=bootstrap,
+        history=history, n_samples=prep.n, bootstrap=bootstrap, honest=bool(honest),
     )  # fmt: skip
 
 

@@ -55,6 +55,7 @@ class RLJCForest:
     n_samples: int = 0
     bootstrap: bool = True
     complete: bool = True
+    honest: bool = False  # grown honestly (``fit_forest(honest=True)``)
 
     @classmethod
     def from_device(cls, trees: TreeArrays, values, n_nodes, n_leaves, **fields) -> RLJCForest:
@@ -199,6 +200,7 @@ class RLJCForest:
             "n_samples": self.n_samples,
             "bootstrap": self.bootstrap,
             "complete": self.complete,
+            "honest": self.honest,
             "checksum": _checksum(arrays),
         }
         _save_npz(path, arrays, meta)
@@ -221,6 +223,7 @@ def _load(path) -> RLJCForest:
         n_samples=int(meta["n_samples"]),
         bootstrap=bool(meta["bootstrap"]),
         complete=bool(meta["complete"]),
+        honest=bool(meta.get("honest", False)),  # files written before the option: False
     )
 
 

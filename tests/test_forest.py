@@ -415,7 +415,7 @@ def test_the_stricter_action_gate_reaches_the_forest_trees():
     assert not np.any(strict.arrays["kind"] == ACTION) and np.any(strict.arrays["kind"] == REAL)
 
 
-def test_honest_growth_keeps_the_true_splits_and_drops_the_noise():
+def test_honest_growth_keeps_the_true_splits_and_drops_the_noise(tmp_path):
     """Reward = a percept step + an action step on component 0 + noise; components 1 and 2
     change nothing. Grown to leaves of 2 at alpha 0.5, a tree splits the noise over and over
     (mostly on the ignored components); honest growth (chosen on one half, confirmed on the
@@ -429,7 +429,8 @@ def test_honest_growth_keeps_the_true_splits_and_drops_the_noise():
     data = rj.Transitions(obs, a, r, obs, np.ones(n, bool))
     kw = dict(iterations=1, bootstrap=False, action_low=[0.0] * 3, action_high=[1.0] * 3)
     loose = rj.fit_forest(data, None, 1, **kw).tree(0)
-    honest = rj.fit_forest(data, None, 1, honest=True, **kw).tree(0)
+    model = rj.fit_forest(data, None, 1, honest=True, **kw)
+    honest = model.tree(0)
 
     def tests(t):
         k, i = t.kind[: t.n_nodes], t.index[: t.n_nodes]
@@ -437,4 +438,6 @@ def test_honest_growth_keeps_the_true_splits_and_drops_the_noise():
 
     assert loose.n_leaves > 500 and sum(tests(loose)[2:]) > 200
     assert honest.n_leaves == 4 and tests(honest) == [1, 2, 0, 0]
+    model.save(tmp_path / "honest.npz")
+    assert model.honest and rj.load(tmp_path / "honest.npz").honest
     np.testing.assert_allclose(honest.threshold[0], 0.5, atol=0.02)

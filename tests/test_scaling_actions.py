@@ -56,9 +56,30 @@ def test_maze_family_counts_action_tests_on_the_ignored_components(tmp_path):
         per = r["action_tests_per_component"]
         assert len(per) == 3 and r["d"] == 3
         assert r["ignored_fraction"] == (per[2] / sum(per) if sum(per) else None)
-        assert np.isfinite(r["normalized_score"])
+        assert np.isfinite(r["normalized_score"]) and r["ignored_sensitivity"] >= 0
     with pytest.raises(ValueError, match="real percepts"):
         scaling_maze.run_learner("nfq", 2, 200, 0, {**scaling_maze.DEFAULTS, **TINY})
+
+
+class _Q:
+    """A stand-in model whose Q is ``f(action)``."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def q(self, obs, action):
+        return self.f(np.asarray(action))
+
+
+def test_ignored_sensitivity_is_zero_for_a_q_blind_to_them_and_scales_with_them():
+    data = scaling_maze.maze_data(4, 500, 0, "position")
+    heading = _Q(lambda a: np.cos(np.radians(a[:, 0])))
+    assert scaling_maze.ignored_sensitivity(heading, data, 4, 0) == 0.0
+    both = [scaling_maze.ignored_sensitivity(_Q(lambda a, w=w: np.cos(np.radians(a[:, 0]))
+                                                  + w * a[:, 3]), data, 4, 0)
+            for w in (0.1, 0.2)]  # fmt: skip
+    assert 0 < both[0] < both[1] and both[1] == pytest.approx(2 * both[0], rel=0.05)
+    assert scaling_maze.ignored_sensitivity(heading, data, 2, 0) is None
 
 
 def test_maze_data_extends_the_paper_data():

@@ -19,6 +19,7 @@ import functools
 import time
 
 import jax
+import numpy as np
 
 import rljc_jax as rj
 from rljc_jax.envs.maze import action_bounds, collect_random_actions, get_maze
@@ -28,7 +29,7 @@ from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.experiments.learners import fit_learner
 from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us
 
-__all__ = ["LEARNERS", "DEFAULTS", "maze_data", "run_learner"]
+__all__ = ["LEARNERS", "DEFAULTS", "maze_data", "run_learner", "ignored_sensitivity"]
 
 LEARNERS = ("rljc", "rljc-forest", "nfq", "nfqca", "fqi-extra-trees")
 """The neural and Extra-Trees learners take real percepts: ``percepts = "position"`` only."""
@@ -61,6 +62,26 @@ def _fit(learner: str, data: rj.Transitions, a: int, seed: int, settings: dict):
                        seed=seed, et_actions=(36 * min(a, 2), 72 * min(a, 2)))  # fmt: skip
 
 
+def ignored_sensitivity(model, data: rj.Transitions, a: int, seed: int, m: int = 2000):
+    """How much the learned Q follows the ignored components, against the heading: the mean
+    ``|Q(s, a') - Q(s, a)|`` over ``m`` of the database's pairs when ``a'`` redraws the ignored
+    components (uniform in [0, 1]), divided by the same when ``a'`` redraws the heading (None
+    for ``a < 3``). The dynamics ignore those components, so the true ratio is 0; a test on
+    one that splits noise at the bottom of a tree moves Q little."""
+    if a < 3:
+        return None
+    low, high = action_bounds(a)
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(data.n, size=min(m, data.n), replace=False)
+    obs, action = data.obs.take(idx), np.asarray(data.action)[idx]
+    q0 = np.asarray(model.q(obs, action))
+    ignored, heading = action.copy(), action.copy()
+    ignored[:, 2:] = rng.uniform(0.0, 1.0, (len(idx), a - 2))
+    heading[:, 0] = rng.uniform(low[0], high[0], len(idx))
+    moved = np.mean(np.abs(np.asarray(model.q(obs, heading)) - q0))
+    return float(np.mean(np.abs(np.asarray(model.q(obs, ignored)) - q0)) / max(moved, 1e-12))
+
+
 def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict:
     """Fit and score one learner on the maze with ``a`` action components; a results row."""
     if settings["percepts"] not in ("visual", "position"):
@@ -85,6 +106,7 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
         "size": int(model.n_leaves), "bytes": int(model.nbytes),
         "action_tests_per_component": per,
         "ignored_fraction": (float(sum(per[2:]) / total) if per is not None and total else None),
+        "ignored_sensitivity": ignored_sensitivity(model, data, a, seed),
         "fit_seconds": round(seconds, 2),
         "greedy_us": round(greedy_cost_us(policy, 2, low=0.0, high=1.0), 2),
     }  # fmt: skip

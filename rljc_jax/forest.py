@@ -190,8 +190,8 @@ def _line_search(low, high, values, valid, top, full_high, c, sweeps: int, line:
         hold = jnp.all(ins | ~other, axis=-1) & valid  # holds c in every other component
         low_i = jnp.where(hold, jnp.take(low, i, axis=-1), jnp.inf)
         v_i = jnp.where(hold, values, 0.0)
-        if line < m:  # the rows are in the tree's order: ascending along the line
-            neg, pick = jax.lax.top_k(-low_i, line)  # the holding boxes first, in order
+        if line < m:  # the holding boxes (finite lows), ascending along the line
+            neg, pick = jax.lax.top_k(-low_i, line)
             low_i, v_i = -neg, jnp.take_along_axis(v_i, pick, axis=2)
         _, x = _max_1d(low_i, jnp.take(full_high, i), v_i)
         c = c.at[:, i].set(x)

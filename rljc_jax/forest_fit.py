@@ -262,9 +262,9 @@ class _Grower:
         self.entries = place(_tree_entries(prep.bits, idx)) if self.has_words else None
         columns = _columns(self.real, self.action, config)
         self.orders0 = None
-        if (
-            columns and half is None
-        ):  # the root's orders: every sample in segment 0, sorted by value
+        # the root's orders: every sample in segment 0, sorted by value (honest growth
+        # sorts afresh each round, its choosing segments not being the leaves)
+        if columns and half is None:
             root_segment = jnp.zeros((self.n_trees, self.n), jnp.int32)
             self.orders0 = jax.vmap(segment_orders)(jnp.stack(columns, axis=2), root_segment)
             self.orders0 = place(self.orders0)

@@ -122,7 +122,7 @@ class RLJCForest:
                                  self.arrays["false_child"][b], int(self.n_nodes[b]))
                 for b in range(self.n_trees)
             )  # fmt: skip
-            a = int(np.asarray(self.action_low).shape[0])
+            a = self.action_dim
             self._cache = (
                 trees,
                 jnp.asarray(self.values),

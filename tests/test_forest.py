@@ -400,14 +400,19 @@ def test_bad_arguments_are_one_line_errors(kwargs, message):
         rj.fit_forest(_data(), {"gamma": 0.9})
 
 
-def test_the_stricter_action_gate_reaches_the_forest_trees():
+def _steps(n: int, a: int, effect: float, noise: float) -> rj.Transitions:
+    """Terminal interactions with reward ``[x > 0.5] + effect [a_0 > 0.5] + noise``; the action
+    components after the first change nothing."""
     rng = np.random.default_rng(0)
-    n = 1000
     x = rng.uniform(size=(n, 1)).astype(np.float32)
-    a = rng.uniform(size=(n, 1)).astype(np.float32)
-    r = ((x[:, 0] > 0.5) + 0.05 * (a[:, 0] > 0.5) + rng.normal(0, 0.1, n)).astype(np.float32)
+    act = rng.uniform(size=(n, a)).astype(np.float32)
+    r = (x[:, 0] > 0.5) + effect * (act[:, 0] > 0.5) + rng.normal(0, noise, n)
     obs = rj.Percepts(real=x)
-    data = rj.Transitions(obs, a, r, obs, np.ones(n, bool))
+    return rj.Transitions(obs, act, r.astype(np.float32), obs, np.ones(n, bool))
+
+
+def test_the_stricter_action_gate_reaches_the_forest_trees():
+    data = _steps(1000, 1, effect=0.05, noise=0.1)
     kw = dict(iterations=1, action_low=[0.0], action_high=[1.0])
     loose = rj.fit_forest(data, CONF, 2, **kw)
     strict = rj.fit_forest(data, CONF.replace(action_alpha=1e-30), 2, **kw)
@@ -420,13 +425,7 @@ def test_honest_growth_keeps_the_true_splits_and_drops_the_noise(tmp_path):
     change nothing. Grown to leaves of 2 at alpha 0.5, a tree splits the noise over and over
     (mostly on the ignored components); honest growth (chosen on one half, confirmed on the
     other) finds the four true classes and stops."""
-    rng = np.random.default_rng(0)
-    n = 4000
-    x = rng.uniform(size=(n, 1)).astype(np.float32)
-    a = rng.uniform(size=(n, 3)).astype(np.float32)
-    r = ((x[:, 0] > 0.5) + 0.3 * (a[:, 0] > 0.5) + rng.normal(0, 0.3, n)).astype(np.float32)
-    obs = rj.Percepts(real=x)
-    data = rj.Transitions(obs, a, r, obs, np.ones(n, bool))
+    data = _steps(4000, 3, effect=0.3, noise=0.3)
     kw = dict(iterations=1, bootstrap=False, action_low=[0.0] * 3, action_high=[1.0] * 3)
     loose = rj.fit_forest(data, None, 1, **kw).tree(0)
     model = rj.fit_forest(data, None, 1, honest=True, **kw)

@@ -26,7 +26,7 @@ import numpy as np
 
 import rljc_jax as rj
 from rljc_jax.envs import hypercube as hc
-from rljc_jax.experiments.learners import fit_learner, rljc_gate
+from rljc_jax.experiments.learners import fit_learner
 from rljc_jax.experiments.train import real_transitions
 from rljc_jax.tree import ACTION
 
@@ -95,7 +95,7 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
     """Fit and score one learner on one task; a ``results.json`` row."""
     params = hc.make_cube(d, step=settings["step"], noise=settings["noise"])
     low, high = [-1.0] * d, [1.0] * d
-    config = rj.RLJCConfig(gamma=hc.GAMMA, seed=seed, **rljc_gate(settings))
+    config = rj.RLJCConfig(gamma=hc.GAMMA, seed=seed)  # fit_learner adds the action gate
     t0 = time.perf_counter()
     if learner == "rlvc":
         data, corners = _rlvc_data(params, n, seed)

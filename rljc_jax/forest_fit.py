@@ -184,24 +184,26 @@ def _confirm(choice, residual, leaf, held, bits, real, action, alpha, action_alp
     static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni"),
 )
 def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, tau, alpha,
-           min_leaf, max_leaves, action_alpha, half, *, vocab_size: int, percept_splits: bool,
-           action_splits: bool, bonferroni: bool):  # fmt: skip
+           min_leaf, max_leaves, action_alpha, half, cuts, *, vocab_size: int,
+           percept_splits: bool, action_splits: bool, bonferroni: bool):  # fmt: skip
     """One split round of every tree: residuals, split search (t-test inside), the room cap,
     growth of the flat arrays and the refinement of every sample's leaf and of the kept
     threshold orders. Returns the new state, the splits made per tree and the aliased count
     of the next round (which sizes its BIT passes). ``half``: ``None``, or (honest growth)
     each tree's choosing half ``bool[T, n]``: the split is chosen on it and confirmed on the
-    others (:func:`_confirm`); the orders are then sorted afresh each round (``None``)."""
+    others (:func:`_confirm`); the orders are then sorted afresh each round (``None``).
+    ``cuts``: ``None``, or (random cuts) ``float32[T, segments, columns]`` uniform in
+    ``[0, 1)``: each threshold column's one candidate per class (``choose_splits``)."""
     lc = trees.node_of_leaf.shape[1]
     ns = lc if half is None else lc + 1
 
-    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit, half):
+    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit, half, cuts):
         residual = _residuals(y, leaf, lc)
         choice = choose_splits(
             residual, _choosing(leaf, half, lc), bits, real, action, num_segments=ns,
             vocab_size=vocab_size, tau=tau, alpha=alpha, min_leaf_size=min_leaf,
             percept_splits=percept_splits, action_splits=action_splits, bonferroni=bonferroni,
-            bit=bit, orders=orders, action_alpha=action_alpha,
+            bit=bit, orders=orders, action_alpha=action_alpha, cuts=cuts,
         )  # fmt: skip
         ids = jnp.arange(lc, dtype=jnp.int32)
         cand = choice.accept[:lc] & (ids < nl)
@@ -224,7 +226,7 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
         return tree, nn, nl, new, orders, jnp.sum(split), n_aliased
 
     return jax.vmap(one)(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit,
-                         half)  # fmt: skip
+                         half, cuts)  # fmt: skip
 
 
 def _roots(low, high, n_trees: int, capacity: int) -> TreeArrays:
@@ -250,7 +252,8 @@ def _take(x, idx):
 class _Grower:
     """The per-tree data of a forest fit and the growth of all trees from the root."""
 
-    def __init__(self, prep, config: RLJCConfig, idx, low, high, place=lambda x: x, half=None):
+    def __init__(self, prep, config: RLJCConfig, idx, low, high, place=lambda x: x, half=None,
+                 random_cuts: bool = False):  # fmt: skip
         self.prep, self.config, self.place = prep, config, place
         self.bits, self.real = place(_take(prep.bits, idx)), place(_take(prep.real, idx))
         self.action = place(_take(prep.action, idx))
@@ -261,6 +264,7 @@ class _Grower:
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
         self.entries = place(_tree_entries(prep.bits, idx)) if self.has_words else None
         columns = _columns(self.real, self.action, config)
+        self.n_columns = len(columns) if random_cuts else 0  # 0: every partition a candidate
         self.orders0 = None
         # the root's orders: every sample in segment 0, sorted by value (honest growth
         # sorts afresh each round, its choosing segments not being the leaves)
@@ -278,9 +282,10 @@ class _Grower:
             None if config.action_alpha is None else jnp.float32(config.action_alpha)
         )
 
-    def grow(self, y):
+    def grow(self, y, key=None):
         """Trees grown from the root on targets ``y float32[T, n]``: ``(trees, n_nodes,
-        n_leaves, leaf int32[T, n], rounds)``."""
+        n_leaves, leaf int32[T, n], rounds)``. ``key`` draws the random cuts (if any) of
+        this growth, round by round."""
         t, c = self.n_trees, self.config
         trees = self.roots
         n_nodes = self.place(jnp.ones((t,), jnp.int32))
@@ -299,10 +304,14 @@ class _Grower:
                         y, segments, self.entries, self.tau, self.min_leaf, np.int32(start),
                         bit, num_segments=ns, vocab_size=self.prep.vocab_size, chunk=chunk,
                     )  # fmt: skip
+            cuts = None
+            if self.n_columns:
+                shape = (t, ns, self.n_columns)
+                cuts = self.place(jax.random.uniform(jax.random.fold_in(key, rounds), shape))
             trees, n_nodes, n_leaves, leaf, orders, made, aliased = _round(
                 trees, n_nodes, n_leaves, leaf, orders, y, self.bits, self.real, self.action,
                 bit, self.tau, self.alpha, self.min_leaf, self.max_leaves, self.action_alpha,
-                self.half,
+                self.half, cuts,
                 vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,
                 action_splits=c.action_splits, bonferroni=c.bonferroni,
             )  # fmt: skip
@@ -376,6 +385,7 @@ def fit_forest(
     shrinkage: float = 0.0,
     pessimism: float = 0.0,
     honest: bool = False,
+    cuts: str = "best",
     sharding=None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
@@ -404,6 +414,11 @@ def fit_forest(
         split by the chosen test, at ``alpha`` (``action_alpha`` for action tests, if set),
         with the same sign. The best of many candidates then earns no significance by its
         selection (``docs/design.md`` §10).
+      cuts: ``"best"``: every partition of a threshold column is a candidate (RLJC's split
+        search); ``"random"``: Extra-Trees' cuts (Geurts et al. 2006): each column's one
+        candidate per class is the partition at a uniform random point between the class's
+        smallest and largest value, drawn afresh in every growth; the best column still
+        faces the gate. Visual words (BIT) are scored as ever.
       sharding: a ``jax.sharding.Sharding`` of the tree axis, e.g.
         ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
         per-tree array (its sample, structure, leaf assignment, targets) is placed with it, so
@@ -428,6 +443,8 @@ def fit_forest(
             raise ValueError(f"fit_forest: n_trees ({n_trees}) must be a multiple of the "
                              f"sharding's {devices} devices")  # fmt: skip
         place = partial(jax.device_put, device=sharding)
+    if cuts not in ("best", "random"):
+        raise ValueError(f"fit_forest: cuts must be 'best' or 'random', got {cuts!r}")
     for name, v in (("shrinkage", shrinkage), ("pessimism", pessimism)):
         if not (np.isfinite(v) and v >= 0):
             raise ValueError(f"fit_forest: {name} must be a finite number >= 0, got {v!r}")
@@ -440,7 +457,7 @@ def fit_forest(
     if honest:
         chooser = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.5, (int(n_trees), prep.n))
         half = jnp.take_along_axis(chooser, idx, axis=1)
-    grower = _Grower(prep, config, idx, low, high, place, half)
+    grower = _Grower(prep, config, idx, low, high, place, half, random_cuts=cuts == "random")
     gamma = jnp.float32(config.gamma)
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
@@ -451,7 +468,9 @@ def fit_forest(
         t0 = time.perf_counter()
         regrown = k % int(regrow_every) == 0
         if regrown:
-            trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y_b)
+            trees, n_nodes, n_leaves, leaf, rounds = grower.grow(
+                y_b, jax.random.fold_in(jax.random.fold_in(key, 2), k)
+            )
             rows, width = _next_rows(trees, prep, rounds + 1, width)
             line = line_width(trees, low.shape[0], rounds + 1) if low.shape[0] > 1 else None
         if shrinkage or pessimism:
@@ -482,7 +501,7 @@ def fit_forest(
     return RLJCForest.from_device(
         trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,
         vocab_size=prep.vocab_size, real_dim=prep.real_dim, has_bits=prep.bits is not None,
-        history=history, n_samples=prep.n, bootstrap=bootstrap, honest=bool(honest),
+        history=history, n_samples=prep.n, bootstrap=bootstrap, honest=bool(honest), cuts=cuts,
     )  # fmt: skip
 
 

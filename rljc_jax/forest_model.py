@@ -56,6 +56,7 @@ class RLJCForest:
     bootstrap: bool = True
     complete: bool = True
     honest: bool = False  # grown honestly (``fit_forest(honest=True)``)
+    cuts: str = "best"  # the threshold candidates (``fit_forest(cuts=...)``)
 
     @classmethod
     def from_device(cls, trees: TreeArrays, values, n_nodes, n_leaves, **fields) -> RLJCForest:
@@ -201,6 +202,7 @@ class RLJCForest:
             "bootstrap": self.bootstrap,
             "complete": self.complete,
             "honest": self.honest,
+            "cuts": self.cuts,
             "checksum": _checksum(arrays),
         }
         _save_npz(path, arrays, meta)
@@ -224,6 +226,7 @@ def _load(path) -> RLJCForest:
         bootstrap=bool(meta["bootstrap"]),
         complete=bool(meta["complete"]),
         honest=bool(meta.get("honest", False)),  # files written before the option: False
+        cuts=str(meta.get("cuts", "best")),
     )
 
 

@@ -188,9 +188,14 @@ def refine_orders(orders, old_segment, new_segment, num_segments: int):
     return jax.vmap(one)(orders)
 
 
-def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_segments, min_leaf):
+def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_segments, min_leaf,
+                          cut=None):  # fmt: skip
     """Best ``x < t`` split per segment for one component ``x: float32[n]``, given ``order``,
-    the samples sorted by (segment, x) with each segment contiguous (:func:`segment_orders`)."""
+    the samples sorted by (segment, x) with each segment contiguous (:func:`segment_orders`).
+
+    ``cut``: optional ``float32[num_segments]`` in ``[0, 1)``: random cuts (Extra-Trees'):
+    each segment's only candidate is then the partition at ``lo + cut * (hi - lo)``, ``lo``
+    and ``hi`` its smallest and largest value of ``x``."""
     n = x.shape[0]
     s_s, x_s, c_s = segment[order], x[order], centred[order]
     starts = jnp.concatenate([jnp.ones((1,), bool), s_s[1:] != s_s[:-1]])
@@ -208,6 +213,11 @@ def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_
         & (total - n_left >= min_leaf)
         & live[s_s]
     )
+    if cut is not None:  # the one partition at each segment's random point
+        lo = jax.ops.segment_min(x_s, s_s, num_segments)
+        hi = jax.ops.segment_max(x_s, s_s, num_segments)
+        point = lo + cut * (hi - lo)
+        valid = valid & (x_s < point[s_s]) & (x_next >= point[s_s])
     score = jnp.where(valid, _between_ss(n_left, sum_left, total, seg_sum[s_s]), -jnp.inf)
     mid = 0.5 * x_s + 0.5 * x_next
     thr = jnp.where(mid > x_s, mid, x_next)  # float32 rounding: keep the scored partition
@@ -380,6 +390,7 @@ def choose_splits(
     bit=None,
     orders=None,
     action_alpha=None,
+    cuts=None,
 ) -> SplitChoice:
     """The split search of one outer iteration, residuals to chosen splits (Eq. 19, s. 3.4).
 
@@ -402,6 +413,10 @@ def choose_splits(
         :func:`refine_orders`); default: sorted here.
       action_alpha: optional level of the stricter gate of action tests (``RLJCConfig``):
         an accepted action test also needs ``p < action_alpha / m``.
+      cuts: optional ``float32[num_segments, c]`` in ``[0, 1)``, per segment and threshold
+        column: random cuts (Extra-Trees' randomization, Geurts et al. 2006): each column's
+        only candidate is the partition at the segment's ``lo + cut * (hi - lo)``; the best
+        column among those still faces the t-test gate. Default: every partition.
     """
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, sse, variance, aliased = _aliasing(
@@ -433,9 +448,9 @@ def choose_splits(
             orders = segment_orders(xs, segment)
         s, t, nt, st, nv = jax.vmap(
             _threshold_candidates,
-            in_axes=(1, 0, None, None, None, None, None, None, None),
+            in_axes=(1, 0, None, None, None, None, None, None, None, None if cuts is None else 1),
             out_axes=1,
-        )(xs, orders, centred, segment, count, seg_sum, aliased, num_segments, min_leaf)
+        )(xs, orders, centred, segment, count, seg_sum, aliased, num_segments, min_leaf, cuts)
         for j, (kind, i, _) in enumerate(columns):
             scores.append(s[:, j])
             kinds.append(jnp.full((num_segments,), kind, jnp.int32))

@@ -391,6 +391,7 @@ def test_forest_policy_acts_inside_the_box_and_attains_its_value():
         ({"regrow_every": 0}, "regrow_every"),
         ({"shrinkage": -1.0}, "shrinkage"),
         ({"pessimism": float("nan")}, "pessimism"),
+        ({"cuts": "extra"}, "cuts"),
     ],
 )
 def test_bad_arguments_are_one_line_errors(kwargs, message):
@@ -440,3 +441,29 @@ def test_honest_growth_keeps_the_true_splits_and_drops_the_noise(tmp_path):
     model.save(tmp_path / "honest.npz")
     assert model.honest and rj.load(tmp_path / "honest.npz").honest
     np.testing.assert_allclose(honest.threshold[0], 0.5, atol=0.02)
+
+
+def test_random_cuts_fit_the_same_step_with_other_thresholds(tmp_path):
+    """A noiseless step ``[x > 0.5]`` of the percept, grown to pure leaves: the best cut finds
+    it in 2 classes; random cuts (one random point of each class's range per column) fit it
+    exactly too, in more classes whose other thresholds are drawn, not chosen, and differ
+    from one seed to the next."""
+    data = _steps(400, 1, effect=0.0, noise=0.0)
+    conf = CONF.replace(min_leaf_size=1, alpha=0.99)
+    kw = dict(iterations=1, bootstrap=False, action_low=[0.0], action_high=[1.0])
+    best = rj.fit_forest(data, conf, 1, **kw)
+    models = [rj.fit_forest(data, conf.replace(seed=s), 1, cuts="random", **kw) for s in (0, 1)]
+    assert best.tree(0).n_leaves == 2
+    x = np.asarray(data.obs.real)
+    below, above = np.max(x[x[:, 0] <= 0.5]), np.min(x[x[:, 0] > 0.5])
+    thresholds = []
+    for m in models:
+        tree = m.tree(0)
+        assert tree.n_leaves > 2 and m.cuts == "random"
+        np.testing.assert_array_equal(m.q(data.obs, data.action), data.reward)  # pure leaves
+        t = tree.threshold[: tree.n_nodes][tree.kind[: tree.n_nodes] == REAL]
+        assert np.any((t > below) & (t <= above))  # the step's own cut is among them
+        thresholds.append(np.sort(t))
+    assert not np.array_equal(thresholds[0], thresholds[1])
+    models[0].save(tmp_path / "random.npz")
+    assert rj.load(tmp_path / "random.npz").cuts == "random"

@@ -100,8 +100,10 @@ def _mask_of(kind, index, threshold, bits, real, action):
 
 
 @settings(max_examples=40, deadline=None)
-@given(seeds, splits, st.sampled_from([1, 3, 6]), st.booleans())
-def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured):
+@given(seeds, splits, st.sampled_from([1, 3, 6]), st.booleans(), st.booleans())
+def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured, random_cuts):
+    """The split search against the oracle, with every partition a candidate or (random
+    cuts) one per column at a random point of each class's range."""
     rng = np.random.default_rng(seed)
     tree = random_tree(rng, n_splits)
     data = random_data(rng)
@@ -112,6 +114,9 @@ def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured):
     res = res.astype(np.float32)
     config = RLJCConfig(min_leaf_size=min_leaf)
     prep, _ = prepare(data)
+    n_columns = data.obs.real.shape[1] + data.action.shape[1]
+    cuts = rng.uniform(size=(tree.leaf_capacity, n_columns)).astype(np.float32)
+    cuts = cuts if random_cuts else None
     choice = choose_splits(
         jnp.asarray(res),
         jnp.asarray(leaf, jnp.int32),
@@ -123,12 +128,14 @@ def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured):
         tau=config.tau,
         alpha=config.alpha,
         min_leaf_size=config.min_leaf_size,
+        cuts=None if cuts is None else jnp.asarray(cuts),
     )
     res64 = res.astype(np.float64)
     for lf in range(tree.n_leaves):
         idx = np.flatnonzero(leaf == lf)
         b, r, a = data.obs.bits[idx], data.obs.real[idx], data.action[idx]
-        want = reference.best_split(res64[idx], b, r, a, config)
+        want = reference.best_split(res64[idx], b, r, a, config,
+                                    None if cuts is None else cuts[lf])  # fmt: skip
         assert bool(choice.aliased[lf]) == want["aliased"]
         if not want["aliased"]:
             assert not bool(choice.accept[lf])

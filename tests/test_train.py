@@ -221,6 +221,10 @@ def test_cli_help_and_validation():
     assert TrainConfig(seed=3).rljc.seed == 3  # one seed per run
     with pytest.raises(ValueError, match="reference_grid must be >= 2"):
         TrainConfig(reference_grid=1)
+    with pytest.raises(ValueError, match="forest_cuts"):
+        TrainConfig(forest_cuts="extra")
+    with pytest.raises(ValueError, match="forest_alpha"):
+        TrainConfig(forest_alpha=0.0)
 
 
 def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):

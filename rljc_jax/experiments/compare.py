@@ -243,9 +243,13 @@ def main(argv=None) -> int:
     p.add_argument("--learners", nargs="+", default=list(LEARNERS), choices=LEARNERS)
     p.add_argument("--rounds", type=int, default=3, help="refinement rounds of the refined forest")
     p.add_argument("--round-epsilon", type=float, default=0.2)
-    p.add_argument("--forest-trees", type=int, default=10)
-    p.add_argument("--forest-iterations", type=int, default=40)
-    p.add_argument("--forest-regrow-every", type=int, default=4)
+    p.add_argument("--forest-trees", type=int, default=TrainConfig.forest_trees)
+    p.add_argument("--forest-iterations", type=int, default=TrainConfig.forest_iterations)
+    p.add_argument("--forest-regrow-every", type=int, default=TrainConfig.forest_regrow_every)
+    p.add_argument("--forest-cuts", choices=("best", "random"), default=TrainConfig.forest_cuts)
+    p.add_argument("--forest-bootstrap", action=argparse.BooleanOptionalAction,
+                   default=TrainConfig.forest_bootstrap)  # fmt: skip
+    p.add_argument("--forest-alpha", type=float, default=TrainConfig.forest_alpha)
     p.add_argument("--extra-trees-trees", type=int, default=50)
     p.add_argument("--extra-trees-iterations", type=int, default=50)
     p.add_argument("--n-eval-starts", type=int, default=1000)
@@ -259,6 +263,8 @@ def main(argv=None) -> int:
         base = TrainConfig(
             forest_trees=args.forest_trees, forest_iterations=args.forest_iterations,
             forest_regrow_every=args.forest_regrow_every, round_epsilon=args.round_epsilon,
+            forest_cuts=args.forest_cuts, forest_bootstrap=args.forest_bootstrap,
+            forest_alpha=args.forest_alpha,
             extra_trees_trees=args.extra_trees_trees,
             extra_trees_iterations=args.extra_trees_iterations, n_eval_starts=args.n_eval_starts,
             horizon=args.horizon, reference_grid=args.reference_grid, value_grid=args.value_grid,

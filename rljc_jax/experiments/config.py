@@ -52,6 +52,11 @@ class TrainConfig:
     forest_iterations: int = _opt(40, "FQI iterations of the forest")
     forest_regrow_every: int = _opt(4, "the forest's trees are re-grown every this many "
                                     "iterations")  # fmt: skip
+    forest_cuts: str = _opt("best", "threshold candidates of the forest's trees: 'best' "
+                            "(every partition) or 'random' (Extra-Trees' cuts)")  # fmt: skip
+    forest_bootstrap: bool = _opt(True, "each forest tree learns from a bootstrap of the data "
+                                  "(else from all of it)")  # fmt: skip
+    forest_alpha: float = _opt(0.5, "t-test level of the forest trees' gate (no Bonferroni)")
     rounds: int = _opt(0, "closed-loop refinement rounds of the forest (collect, add, refit)")
     round_size: int = _opt(5000, "interactions collected per refinement round")
     round_epsilon: float = _opt(0.2, "epsilon of the refinement rounds' epsilon-greedy policy")
@@ -87,6 +92,12 @@ class TrainConfig:
         if not 0.0 <= self.round_epsilon <= 1.0:
             raise ValueError(f"TrainConfig.round_epsilon must be in [0, 1], got "
                              f"{self.round_epsilon}")  # fmt: skip
+        if self.forest_cuts not in ("best", "random"):
+            raise ValueError(f"TrainConfig.forest_cuts must be 'best' or 'random', got "
+                             f"{self.forest_cuts!r}")  # fmt: skip
+        if not 0.0 < self.forest_alpha < 1.0:
+            raise ValueError(f"TrainConfig.forest_alpha must lie in (0, 1), got "
+                             f"{self.forest_alpha}")  # fmt: skip
         if self.epsilon is not None and self.epsilon <= 0:
             raise ValueError(f"TrainConfig.epsilon must be > 0, got {self.epsilon}")
 

@@ -58,8 +58,9 @@ def learner_entry(name: str, interactions: int, scores: dict, seconds: float, mo
 
 
 def forest_config(cfg) -> rj.RLJCConfig:
-    """The forest's gate (``FOREST_CONFIG``) with the run's seed and discount."""
-    return rj.FOREST_CONFIG.replace(seed=cfg.seed, gamma=cfg.gamma)
+    """The forest's gate (``FOREST_CONFIG`` at the run's ``forest_alpha``) with the run's
+    seed and discount."""
+    return rj.FOREST_CONFIG.replace(seed=cfg.seed, gamma=cfg.gamma, alpha=cfg.forest_alpha)
 
 
 def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
@@ -70,8 +71,8 @@ def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
 
     return rj.fit_forest(
         data, forest_config(cfg), cfg.forest_trees, iterations=cfg.forest_iterations,
-        regrow_every=cfg.forest_regrow_every, action_low=[0.0], action_high=[360.0],
-        callback=progress,
+        regrow_every=cfg.forest_regrow_every, bootstrap=cfg.forest_bootstrap,
+        cuts=cfg.forest_cuts, action_low=[0.0], action_high=[360.0], callback=progress,
     )  # fmt: skip
 
 

@@ -124,8 +124,11 @@ def _threshold(lo, hi):
     return float(mid) if mid > np.float32(lo) else float(np.float32(hi))
 
 
-def best_split(res, bits, real, action, config: RLJCConfig):
+def best_split(res, bits, real, action, config: RLJCConfig, cuts=None):
     """Candidates of Eq. (19) for one class (its samples only), scored by CART, t-tested.
+
+    ``cuts``: optional, one ``u`` in ``[0, 1)`` per threshold column (REAL, then ACTION):
+    random cuts, the column's only candidate the partition at ``lo + u * (hi - lo)``.
 
     Returns a dict with ``aliased``, ``accept``, ``kind``, ``index``, ``threshold``, ``score``,
     ``p_value``, ``n_candidates`` (``kind`` is LEAF when there is no candidate).
@@ -156,9 +159,15 @@ def best_split(res, bits, real, action, config: RLJCConfig):
         columns += [(REAL, i, real[:, i]) for i in range(real.shape[1])]
     if config.action_splits and action is not None:
         columns += [(ACTION, i, action[:, i]) for i in range(action.shape[1])]
-    for kind, i, x in columns:
+    for j, (kind, i, x) in enumerate(columns):
         values = np.unique(x.astype(np.float32))
+        point = None
+        if cuts is not None:
+            u = np.float32(cuts[j])
+            point = values[0] + u * (values[-1] - values[0])
         for lo, hi in zip(values[:-1], values[1:], strict=True):
+            if point is not None and not lo < point <= hi:
+                continue
             t = _threshold(lo, hi)
             cands.append((kind, i, t, x.astype(np.float32) < np.float32(t)))
     best = None

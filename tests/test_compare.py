@@ -1,0 +1,48 @@
+"""`rljc compare` end to end on a tiny budget: the learners' rows, the forest's settings from
+the command line, resume, and one-line errors."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rljc_jax.experiments import compare as C
+
+TINY = ["--sizes", "400", "--percepts", "position", "--seeds", "0", "--n-eval-starts", "30",
+        "--horizon", "30", "--reference-grid", "30", "--value-grid", "12", "--forest-trees",
+        "2", "--forest-iterations", "2", "--forest-regrow-every", "1"]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_compare_writes_rows_plots_and_resumes(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
+    out = tmp_path / "cmp"
+    args = [*TINY, "--learners", "rljc-forest", "random", "reference", "--out", str(out),
+            "--forest-cuts", "random", "--no-forest-bootstrap",
+            "--forest-alpha", "0.9"]  # fmt: skip
+    assert C.main(args) == 0
+    saved = json.loads((out / "results.json").read_text())
+    rows = saved["runs"]
+    assert [r["learner"] for r in rows] == ["rljc-forest", "random", "reference"]
+    s = saved["settings"]
+    assert (s["forest_cuts"], s["forest_bootstrap"], s["forest_alpha"]) == ("random", False, 0.9)
+    forest = rows[0]
+    assert forest["leaves"] > 2 and np.isfinite(forest["normalized_score"])
+    assert 0.0 <= forest["success_rate"] <= 1.0 and forest["seconds"] > 0
+    assert (rows[1]["normalized_score"], rows[2]["normalized_score"]) == (0.0, 1.0)
+    for name in ("score.png", "size.png", "table.md"):
+        assert (out / name).stat().st_size > 0
+    capsys.readouterr()
+    assert C.main([*args, "--resume"]) == 0  # nothing left to do: the rows are kept
+    assert "score" not in capsys.readouterr().out.split("wrote")[0]
+    assert json.loads((out / "results.json").read_text())["runs"] == rows
+
+
+def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert C.main([*TINY, "--out", str(blocker / "sub")]) == 2
+    assert C.main([*TINY, "--forest-alpha", "1.5", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("rljc compare: error:") for line in err)
+    assert "forest_alpha" in err[1]

@@ -59,6 +59,7 @@ __all__ = [
     "forest_compatible",
     "forest_max",
     "max_over_rows",
+    "row_order",
     "compatible_width",
     "line_width",
 ]
@@ -138,10 +139,18 @@ def _gather(table, rows):
     return jax.vmap(lambda t, r: t[r])(table, safe)
 
 
-def _max_1d(low, high_full, values):
+def _order_1d(low):
+    """``int32[n, T * M]``: the order of the bounds ``low float32[T, n, M]`` of every percept's
+    row along the action (stable: ties by tree, then position)."""
+    t, n, m = low.shape
+    return jnp.argsort(jnp.moveaxis(low, 0, 1).reshape(n, t * m), axis=1, stable=True)
+
+
+def _max_1d(low, high_full, values, order=None):
     """Exact max for one action component: ``low, values float32[T, n, M]`` (the valid entries
     of each row in ascending action order, the others ``low = +inf``) -> ``(value [n],
-    action [n])``."""
+    action [n])``. ``order``: optional :func:`_order_1d` of ``low`` (it depends on the
+    structure only, so a caller that keeps the structure sorts once); default: sorted here."""
     t, n, m = low.shape
     valid = jnp.isfinite(low)
     # each tree's change of value at its bounds, from its previous valid (non-empty) leaf
@@ -152,7 +161,11 @@ def _max_1d(low, high_full, values):
     delta = jnp.where(valid, values - jnp.where(before >= 0, prev, 0.0), 0.0)
     pos = jnp.moveaxis(low, 0, 1).reshape(n, t * m)
     delta = jnp.moveaxis(delta, 0, 1).reshape(n, t * m)
-    pos, delta = jax.lax.sort((pos, delta), dimension=1, num_keys=1)
+    if order is None:
+        pos, delta = jax.lax.sort((pos, delta), dimension=1, num_keys=1)
+    else:
+        pos = jnp.take_along_axis(pos, order, axis=1)
+        delta = jnp.take_along_axis(delta, order, axis=1)
     total = jnp.cumsum(delta, axis=1) / t
     nxt = jnp.concatenate([pos[:, 1:], jnp.full((n, 1), jnp.inf, pos.dtype)], axis=1)
     last = (nxt != pos) & jnp.isfinite(pos)  # the value of a cell: after all its bounds
@@ -255,26 +268,45 @@ def forest_max(trees: TreeArrays, values, bits, real, full_low, full_high, *, st
     return value, action, jnp.max(counts) > width
 
 
+def _row_bounds(trees: TreeArrays, values_shape, rows):
+    """The boxes of ``rows`` (``low, high float32[T, n, M, a]``, ``+inf`` where invalid) and
+    their validity ``bool[T, n, M]``."""
+    low, high = _gather(trees.action_low, rows), _gather(trees.action_high, rows)
+    # padding, and the empty boxes a hand-made tree may hold (a test outside its box)
+    valid = (rows < values_shape[1]) & jnp.all(low < high, axis=-1)
+    low = jnp.where(valid[..., None], low, jnp.inf)
+    high = jnp.where(valid[..., None], high, jnp.inf)
+    return low, high, valid
+
+
+@jax.jit
+def row_order(trees: TreeArrays, rows):
+    """``int32[n, T * M]``: for a one-component action, the order along the action of the
+    bounds of the compatible rows ``int32[T, n, M]``: what :func:`max_over_rows` sorts, which
+    depends on the structure only. Given to it (``order=``), each call with the same rows
+    and new values skips the sort (``fit_forest``'s iterations between growths)."""
+    low, _, _ = _row_bounds(trees, trees.node_of_leaf.shape, rows)
+    return _order_1d(low[..., 0])
+
+
 @partial(jax.jit, static_argnames=("per_tree", "sweeps", "line"))
 def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high, *,
                   per_tree: int = CANDIDATES_PER_TREE, sweeps: int = LINE_SWEEPS,
-                  line: int | None = None):  # fmt: skip
+                  line: int | None = None, order=None):  # fmt: skip
     """The max of :func:`forest_max` from given compatible rows ``int32[T, n, M]`` (as
     :func:`forest_compatible` returns them): with the structure fixed, only ``values``
     changes between calls, and the walk of the trees is not repeated. ``per_tree`` and
     ``sweeps``: candidate boxes per tree and sweeps of coordinate ascent when the action has
     several components (see the module docstring). ``line``: a bound of any tree's boxes on
     one line (:func:`line_width`; ``None``: the row width), which makes the ascent's sweeps
-    cost ``T * line`` instead of ``T * M`` per percept."""
-    low, high = _gather(trees.action_low, rows), _gather(trees.action_high, rows)
-    # padding, and the empty boxes a hand-made tree may hold (a test outside its box)
-    valid = (rows < values.shape[1]) & jnp.all(low < high, axis=-1)
+    cost ``T * line`` instead of ``T * M`` per percept. ``order``: for one component, the
+    :func:`row_order` of ``rows`` (default: computed here; the result is the same)."""
+    low, high, valid = _row_bounds(trees, values.shape, rows)
     v = jnp.where(valid, _gather(values, rows), 0.0)
-    low = jnp.where(valid[..., None], low, jnp.inf)
-    high = jnp.where(valid[..., None], high, jnp.inf)
     a = full_low.shape[0]
     if a == 1:
-        value, act = _max_1d(low[..., 0], full_high[0], v)
+        order = _order_1d(low[..., 0]) if order is None else order
+        value, act = _max_1d(low[..., 0], full_high[0], v, order)
         action = act[:, None]
     else:
         line = rows.shape[2] if line is None else line

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
-from .forest import forest_compatible, line_width, max_over_rows
+from .forest import forest_compatible, line_width, max_over_rows, row_order
 from .forest_model import ForestStats, RLJCForest
 from .learner import initial_capacity
 from .splits import (
@@ -193,7 +193,8 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
     each tree's choosing half ``bool[T, n]``: the split is chosen on it and confirmed on the
     others (:func:`_confirm`); the orders are then sorted afresh each round (``None``).
     ``cuts``: ``None``, or (random cuts) ``float32[T, segments, columns]`` uniform in
-    ``[0, 1)``: each threshold column's one candidate per class (``choose_splits``)."""
+    ``[0, 1)``, drawn afresh each round: each threshold column's one candidate per class
+    (``choose_splits``)."""
     lc = trees.node_of_leaf.shape[1]
     ns = lc if half is None else lc + 1
 
@@ -285,8 +286,11 @@ class _Grower:
     def grow(self, y, key=None):
         """Trees grown from the root on targets ``y float32[T, n]``: ``(trees, n_nodes,
         n_leaves, leaf int32[T, n], rounds)``. ``key`` draws the random cuts (if any) of
-        this growth, round by round."""
+        this growth, afresh each round: a class that a round leaves unsplit is offered new
+        cuts in the next (measured against one draw per node in ``docs/policy_quality.md``)."""
         t, c = self.n_trees, self.config
+        if self.n_columns and key is None:
+            raise ValueError("_Grower.grow: random cuts need a key")
         trees = self.roots
         n_nodes = self.place(jnp.ones((t,), jnp.int32))
         n_leaves = self.place(jnp.ones((t,), jnp.int32))
@@ -396,7 +400,8 @@ def fit_forest(
     Args:
       data: the database, as for :func:`rljc_jax.fit`.
       config: the trees' gate and the discount (default :data:`FOREST_CONFIG`); ``seed``
-        draws the bootstraps, ``max_iterations`` caps the split rounds of one growth.
+        draws the bootstraps, the honest halves and the random cuts; ``max_iterations`` caps
+        the split rounds of one growth.
       n_trees: trees of the forest.
       iterations: FQI iterations.
       bootstrap: each tree learns from a bootstrap of the database (else from all of it).
@@ -417,8 +422,12 @@ def fit_forest(
       cuts: ``"best"``: every partition of a threshold column is a candidate (RLJC's split
         search); ``"random"``: Extra-Trees' cuts (Geurts et al. 2006): each column's one
         candidate per class is the partition at a uniform random point between the class's
-        smallest and largest value, drawn afresh in every growth; the best column still
-        faces the gate. Visual words (BIT) are scored as ever.
+        smallest and largest value, drawn afresh in every round of every growth; the best
+        column still faces the gate, and a class it refuses is offered new cuts in the next
+        round (so the gate's level holds per draw, not per class: "a random cut among the
+        significant ones"). Visual words (BIT) are scored as ever. A class has one candidate
+        per column, so Bonferroni's ``m`` (and ``action_alpha / m``) counts columns and
+        words, not partitions.
       sharding: a ``jax.sharding.Sharding`` of the tree axis, e.g.
         ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
         per-tree array (its sample, structure, leaf assignment, targets) is placed with it, so
@@ -473,11 +482,12 @@ def fit_forest(
             )
             rows, width = _next_rows(trees, prep, rounds + 1, width)
             line = line_width(trees, low.shape[0], rounds + 1) if low.shape[0] > 1 else None
+            order = row_order(trees, rows) if low.shape[0] == 1 else None  # sorted once
         if shrinkage or pessimism:
             values = _leaf_values(trees, y_b, leaf, zeros, kappa, c, depth=rounds + 1)
         else:
             values = _leaf_means(y_b, leaf, zeros)
-        v_next = max_over_rows(trees, values, rows, low_d, high_d, line=line)[0]
+        v_next = max_over_rows(trees, values, rows, low_d, high_d, line=line, order=order)[0]
         change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
         v_prev = v_next
         resvar = float(jnp.mean(jnp.var(y_b - jnp.take_along_axis(values, leaf, axis=1), axis=1)))

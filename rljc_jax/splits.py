@@ -412,7 +412,9 @@ def choose_splits(
         samples sorted by (segment, value) (:func:`segment_orders`, kept up to date by
         :func:`refine_orders`); default: sorted here.
       action_alpha: optional level of the stricter gate of action tests (``RLJCConfig``):
-        an accepted action test also needs ``p < action_alpha / m``.
+        an accepted action test also needs ``p < action_alpha / m``; a segment whose best
+        test is an action test that fails it takes its best percept test instead, under
+        ``alpha``'s gate (``m`` unchanged).
       cuts: optional ``float32[num_segments, c]`` in ``[0, 1)``, per segment and threshold
         column: random cuts (Extra-Trees' randomization, Geurts et al. 2006): each column's
         only candidate is the partition at the segment's ``lo + cut * (hi - lo)``; the best
@@ -442,6 +444,9 @@ def choose_splits(
         n_cand = n_cand + nv
 
     columns = threshold_columns(real, action, percept_splits, action_splits)
+    if cuts is not None and cuts.shape != (num_segments, len(columns)):
+        raise ValueError(f"choose_splits: cuts must have shape {(num_segments, len(columns))} "
+                         f"(segments, threshold columns), got {cuts.shape}")  # fmt: skip
     if columns:  # every segment at once: no per-segment state
         xs = jnp.stack([c for _, _, c in columns], axis=1)  # float32[n, c]
         if orders is None:
@@ -466,41 +471,38 @@ def choose_splits(
         scores, kinds, indices = [jnp.full_like(zero_f, -jnp.inf)], [zero_i], [zero_i]
         thresholds, n_trues, sum_trues = [zero_f], [zero_f], [zero_f]
 
-    score_m = jnp.stack(scores, axis=1)
-    pick = jnp.argmax(score_m, axis=1)  # ties: BIT, then REAL, then ACTION; lower index
+    def decide(score_cols):  # the best candidate per segment, its statistics and its gate
+        pick = jnp.argmax(jnp.stack(score_cols, axis=1), axis=1)
 
-    def take(cols):
-        return jnp.take_along_axis(jnp.stack(cols, axis=1), pick[:, None], axis=1)[:, 0]
+        def take(cols):
+            return jnp.take_along_axis(jnp.stack(cols, axis=1), pick[:, None], axis=1)[:, 0]
 
-    score = take(scores)
-    has = (score > 0) & aliased
-    n_true = take(n_trues)
-    sum_true = take(sum_trues)
-    n_false = count - n_true
-    mean_diff = sum_true / jnp.maximum(n_true, 1.0) - (seg_sum - sum_true) / jnp.maximum(
-        n_false, 1.0
-    )
-    within = jnp.maximum(sse - score, 0.0)
-    p, accept = accept_splits(has, n_true, n_false, mean_diff, within, n_cand, alpha, bonferroni)
-    kind = jnp.where(has, take(kinds), LEAF)
+        score = take(score_cols)
+        has = (score > 0) & aliased
+        n_true, sum_true = take(n_trues), take(sum_trues)
+        n_false = count - n_true
+        mean_diff = sum_true / jnp.maximum(n_true, 1.0) - (seg_sum - sum_true) / jnp.maximum(
+            n_false, 1.0
+        )
+        within = jnp.maximum(sse - score, 0.0)
+        p, accept = accept_splits(has, n_true, n_false, mean_diff, within, n_cand, alpha,
+                                  bonferroni)  # fmt: skip
+        return {"accept": accept, "kind": jnp.where(has, take(kinds), LEAF),
+                "index": take(indices), "threshold": take(thresholds),
+                "score": jnp.where(has, score, 0.0), "p_value": p, "n_true": n_true,
+                "mean_diff": mean_diff, "within_ss": within}  # fmt: skip
+
+    best = decide(scores)  # ties: BIT, then REAL, then ACTION; lower index
     if action_alpha is not None:
-        strict = p < action_alpha / jnp.maximum(n_cand, 1).astype(jnp.float32)
-        accept = accept & ((kind != ACTION) | strict)
-    return SplitChoice(
-        count=count,
-        variance=variance,
-        aliased=aliased,
-        accept=accept,
-        kind=kind,
-        index=take(indices),
-        threshold=take(thresholds),
-        score=jnp.where(has, score, 0.0),
-        p_value=p,
-        n_candidates=n_cand,
-        n_true=n_true,
-        mean_diff=mean_diff,
-        within_ss=within,
-    )
+        # an action test must also pass the stricter gate; where it does not, the segment's
+        # best percept test (if any) is taken instead, under the percept gate
+        passes = best["p_value"] < action_alpha / jnp.maximum(n_cand, 1).astype(jnp.float32)
+        failed = (best["kind"] == ACTION) & ~passes
+        no_action = [jnp.where(kd == ACTION, -jnp.inf, sc)
+                     for sc, kd in zip(scores, kinds, strict=True)]  # fmt: skip
+        percept = decide(no_action)  # no percept candidate: LEAF, not accepted
+        best = {f: jnp.where(failed, percept[f], v) for f, v in best.items()}
+    return SplitChoice(count=count, variance=variance, aliased=aliased, n_candidates=n_cand, **best)
 
 
 def accept_splits(

@@ -110,7 +110,8 @@ class RLJCConfig:
     action_alpha: float | None = None
     """A stricter gate for action tests: when set, a leaf's best split, if it tests an action
     component, is accepted only if its p-value is also below ``action_alpha / m`` (``m`` the
-    leaf's candidate splits: Bonferroni, whatever ``bonferroni`` says); percept tests keep
+    leaf's candidate splits: Bonferroni, whatever ``bonferroni`` says); where it is not, the
+    leaf takes its best percept test instead, under ``alpha``'s gate. Percept tests keep
     ``alpha``'s gate. None: one gate for both. It keeps loose gates (a forest's) from testing
     components that change nothing (issue 11, ``docs/design.md`` §10)."""
 

@@ -36,6 +36,15 @@ def test_compare_writes_rows_plots_and_resumes(tmp_path, monkeypatch, capsys):
     assert C.main([*args, "--resume"]) == 0  # nothing left to do: the rows are kept
     assert "score" not in capsys.readouterr().out.split("wrote")[0]
     assert json.loads((out / "results.json").read_text())["runs"] == rows
+    # a file written before the forest's cuts were a setting: its runs had the default
+    older = {**saved, "settings": {k: v for k, v in s.items() if k != "forest_cuts"}}
+    (out / "results.json").write_text(json.dumps(older))
+    best = list(args)
+    best[best.index("--forest-cuts") + 1] = "best"
+    assert C.main([*best, "--resume"]) == 0  # read as the default: nothing to run
+    assert json.loads((out / "results.json").read_text())["runs"] == rows
+    assert C.main([*args, "--resume"]) == 2  # not the default: other settings
+    assert "forest_cuts" in capsys.readouterr().err
 
 
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys):

@@ -413,8 +413,11 @@ def _steps(n: int, a: int, effect: float, noise: float) -> rj.Transitions:
 
 
 def test_the_stricter_action_gate_reaches_the_forest_trees():
+    """A weak action effect: the forest's loose gate tests it, ``action_alpha = 1e-30`` never
+    (the classes take percept tests instead). On all the data: a bootstrap's copies of one
+    interaction can make two sides of zero variance, whose exact decision passes any gate."""
     data = _steps(1000, 1, effect=0.05, noise=0.1)
-    kw = dict(iterations=1, action_low=[0.0], action_high=[1.0])
+    kw = dict(iterations=1, bootstrap=False, action_low=[0.0], action_high=[1.0])
     loose = rj.fit_forest(data, CONF, 2, **kw)
     strict = rj.fit_forest(data, CONF.replace(action_alpha=1e-30), 2, **kw)
     assert np.any(loose.arrays["kind"] == ACTION)
@@ -445,9 +448,9 @@ def test_honest_growth_keeps_the_true_splits_and_drops_the_noise(tmp_path):
 
 def test_random_cuts_fit_the_same_step_with_other_thresholds(tmp_path):
     """A noiseless step ``[x > 0.5]`` of the percept, grown to pure leaves: the best cut finds
-    it in 2 classes; random cuts (one random point of each class's range per column) fit it
-    exactly too, in more classes whose other thresholds are drawn, not chosen, and differ
-    from one seed to the next."""
+    it in 2 classes; random cuts (one random point of each class's range per column, new
+    points each round for a class not yet split) fit it exactly too, in more classes whose
+    other thresholds are drawn, not chosen, and differ from one seed to the next."""
     data = _steps(400, 1, effect=0.0, noise=0.0)
     conf = CONF.replace(min_leaf_size=1, alpha=0.99)
     kw = dict(iterations=1, bootstrap=False, action_low=[0.0], action_high=[1.0])

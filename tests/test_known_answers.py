@@ -146,6 +146,25 @@ def test_a_stricter_action_gate_keeps_percept_tests_and_drops_weak_action_tests(
     assert not np.any(kinds["strict"] == ACTION) and np.any(kinds["strict"] == REAL)
 
 
+def test_a_failed_action_test_falls_back_to_the_best_percept_test():
+    """Where the best test is an action test that fails the stricter gate, the class takes
+    its best percept test instead: reward = 0.08 [a > 0.5] + 0.05 [x > 0.5] + noise (t near 8
+    and 5). The paper's gate tests the action first; with ``action_alpha = 1e-30`` the root
+    tests the percept (it would otherwise stay one class) and no class tests the action."""
+    rng = np.random.default_rng(1)
+    n = 4000
+    x = rng.uniform(size=(n, 1)).astype(np.float32)
+    a = rng.uniform(size=(n, 1)).astype(np.float32)
+    r = (0.05 * (x[:, 0] > 0.5) + 0.08 * (a[:, 0] > 0.5) + rng.normal(0, 0.3, n)).astype(np.float32)
+    obs = Percepts(real=x)
+    data = Transitions(obs, a, r, obs, np.ones(n, bool))
+    paper = fit(data, RLJCConfig(), [0.0], [1.0]).tree
+    strict = fit(data, RLJCConfig(action_alpha=1e-30), [0.0], [1.0]).tree
+    assert paper.kind[0] == ACTION
+    assert strict.kind[0] == REAL and abs(strict.threshold[0] - 0.5) < 0.05
+    assert not np.any(strict.kind[: strict.n_nodes] == ACTION)
+
+
 def test_rlvc_on_the_discrete_chain():
     model = fit_rlvc(
         chain(4000, np.random.default_rng(4), discrete=True), 2, RLJCConfig(gamma=GAMMA)

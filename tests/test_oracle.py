@@ -100,10 +100,13 @@ def _mask_of(kind, index, threshold, bits, real, action):
 
 
 @settings(max_examples=40, deadline=None)
-@given(seeds, splits, st.sampled_from([1, 3, 6]), st.booleans(), st.booleans())
-def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured, random_cuts):
+@given(seeds, splits, st.sampled_from([1, 3, 6]), st.booleans(), st.booleans(),
+       st.sampled_from([None, 1e-4]))  # fmt: skip
+def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured, random_cuts,
+                                     action_alpha):  # fmt: skip
     """The split search against the oracle, with every partition a candidate or (random
-    cuts) one per column at a random point of each class's range."""
+    cuts) one per column at a random point of each class's range; with or without the
+    stricter gate of action tests (and its fall back to the best percept test)."""
     rng = np.random.default_rng(seed)
     tree = random_tree(rng, n_splits)
     data = random_data(rng)
@@ -112,7 +115,7 @@ def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured, rando
     if structured:  # plant a real effect so that some splits are accepted
         res = res * 0.1 + 2.0 * (data.action[:, 0] < 0.5) + 1.5 * (data.obs.bits == 3).any(1)
     res = res.astype(np.float32)
-    config = RLJCConfig(min_leaf_size=min_leaf)
+    config = RLJCConfig(min_leaf_size=min_leaf, action_alpha=action_alpha)
     prep, _ = prepare(data)
     n_columns = data.obs.real.shape[1] + data.action.shape[1]
     cuts = rng.uniform(size=(tree.leaf_capacity, n_columns)).astype(np.float32)
@@ -129,13 +132,20 @@ def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured, rando
         alpha=config.alpha,
         min_leaf_size=config.min_leaf_size,
         cuts=None if cuts is None else jnp.asarray(cuts),
+        action_alpha=action_alpha,
     )
     res64 = res.astype(np.float64)
     for lf in range(tree.n_leaves):
         idx = np.flatnonzero(leaf == lf)
         b, r, a = data.obs.bits[idx], data.obs.real[idx], data.action[idx]
-        want = reference.best_split(res64[idx], b, r, a, config,
-                                    None if cuts is None else cuts[lf])  # fmt: skip
+        leaf_cuts = None if cuts is None else cuts[lf]
+        want = reference.best_split(res64[idx], b, r, a, config, leaf_cuts)
+        if action_alpha is not None:  # too near the strict gate to tell float32 from float64
+            free = reference.best_split(res64[idx], b, r, a, config.replace(action_alpha=None),
+                                        leaf_cuts)  # fmt: skip
+            level = action_alpha / max(free["n_candidates"], 1)
+            if free["kind"] == ACTION and abs(np.log(max(free["p_value"], 1e-300) / level)) < 0.1:
+                continue
         assert bool(choice.aliased[lf]) == want["aliased"]
         if not want["aliased"]:
             assert not bool(choice.accept[lf])
@@ -154,6 +164,8 @@ def test_chosen_split_matches_oracle(seed, n_splits, min_leaf, structured, rando
         np.testing.assert_allclose(float(choice.score[lf]), want["score"], rtol=1e-3, atol=1e-4)
         np.testing.assert_allclose(int(choice.n_true[lf]), mask.sum())
         level = config.alpha / max(want["n_candidates"], 1)
+        if action_alpha is not None and kind == ACTION:
+            level = min(config.alpha, action_alpha) / max(want["n_candidates"], 1)
         if abs(np.log(max(want["p_value"], 1e-300)) - np.log(level)) > 0.05:
             assert bool(choice.accept[lf]) == want["accept"]
             if want["p_value"] > 1e-30:

@@ -174,26 +174,32 @@ FOREST_SCRIPT = textwrap.dedent(
     placed = []
     grow = forest_fit._Grower.grow
 
-    def spy(self, y):  # the per-tree arrays of the growth: on both devices
+    def spy(self, y, key=None):  # the per-tree arrays of the growth: on both devices
         placed.append(len(self.roots.kind.sharding.device_set) == 2
                       and len(y.sharding.device_set) == 2 and not y.sharding.is_fully_replicated)
-        return grow(self, y)
+        return grow(self, y, key)
 
     forest_fit._Grower.grow = spy
     kw = dict(iterations=3, regrow_every=2, action_low=[0.0], action_high=[1.0])
     single = rj.fit_forest(data, config, 4, **kw)
     multi = rj.fit_forest(data, config, 4, sharding=sharding, **kw)
+    # random cuts: drawn for all trees, then placed, so each device's trees get the same ones
+    single_r = rj.fit_forest(data, config, 4, cuts="random", **kw)
+    multi_r = rj.fit_forest(data, config, 4, cuts="random", sharding=sharding, **kw)
     try:
         rj.fit_forest(data, config, 3, sharding=sharding, **kw)
         error = None
     except ValueError as e:
         error = str(e)
     out = {
-        "placed": placed[len(placed) // 2:],
+        "placed": placed[len(placed) // 4: len(placed) // 2],
         "leaves": [single.tree_leaves.tolist(), multi.tree_leaves.tolist()],
         "arrays_equal": {k: bool(np.array_equal(single.arrays[k], multi.arrays[k]))
                          for k in single.arrays},
         "values": [single.values.tolist(), multi.values.tolist()],
+        "random_equal": {k: bool(np.array_equal(single_r.arrays[k], multi_r.arrays[k]))
+                         for k in single_r.arrays},
+        "random_values": [single_r.values.tolist(), multi_r.values.tolist()],
         "error": error,
     }
     print("RESULT " + json.dumps(out))
@@ -210,3 +216,6 @@ def test_forest_sharded_over_trees_equals_the_one_device_forest():
     np.testing.assert_allclose(np.asarray(out["values"][1]), np.asarray(out["values"][0]),
                                rtol=0, atol=1e-5)  # fmt: skip
     assert out["error"] is not None and "multiple" in out["error"]
+    assert all(out["random_equal"].values()), out["random_equal"]
+    np.testing.assert_allclose(np.asarray(out["random_values"][1]),
+                               np.asarray(out["random_values"][0]), rtol=0, atol=1e-5)  # fmt: skip

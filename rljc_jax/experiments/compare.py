@@ -156,7 +156,7 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), learners=LEARNERS, out="out/compar
     folder = check_writable(out)
     path = folder / "results.json"
     settings = _settings(base, rounds)
-    rows = _load(path, settings) if resume else []
+    rows = _load(path, settings, _settings(TrainConfig(), rounds)) if resume else []
     done = {(r["learner"], r["percepts"], r["n"], r["seed"]) for r in rows}
     task = _Task(base)
     for seed in seeds:

@@ -119,12 +119,13 @@ def _settings(base: TrainConfig) -> dict:
             "reference_grid": base.reference_grid, "value_grid": base.value_grid}  # fmt: skip
 
 
-def _load(path: Path, settings: dict) -> list[dict]:
-    """The finished runs of an earlier sweep with the same settings (else ValueError)."""
+def _load(path: Path, settings: dict, defaults: dict | None = None) -> list[dict]:
+    """The finished runs of an earlier sweep with the same settings (else ValueError). A
+    setting the file lacks (written before it existed) counts as its value in ``defaults``."""
     if not path.exists():
         return []
     saved = json.loads(path.read_text())
-    old = saved.get("settings", {})
+    old = {**(defaults or {}), **saved.get("settings", {})}
     if old != settings:
         diff = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
         raise ValueError(f"--resume: {path} was made with other settings (file, now): {diff}")

@@ -164,37 +164,50 @@ def best_split(res, bits, real, action, config: RLJCConfig, cuts=None):
         point = None
         if cuts is not None:
             u = np.float32(cuts[j])
-            point = values[0] + u * (values[-1] - values[0])
+            # rounded once, as the kernel's fused multiply-add
+            lo, hi = np.float64(values[0]), np.float64(values[-1])
+            point = np.float32(lo + np.float64(u) * (hi - lo))
         for lo, hi in zip(values[:-1], values[1:], strict=True):
             if point is not None and not lo < point <= hi:
                 continue
             t = _threshold(lo, hi)
             cands.append((kind, i, t, x.astype(np.float32) < np.float32(t)))
-    best = None
-    m = 0
-    for kind, i, t, mask in cands:
-        k = int(mask.sum())
-        if k < config.min_leaf_size or n - k < config.min_leaf_size:
-            continue
-        m += 1
-        score = total - _sse(res[mask]) - _sse(res[~mask])
-        if best is None or score > best[0]:
-            best = (score, kind, i, t, mask)
+    valid = [c for c in cands
+             if config.min_leaf_size <= int(c[3].sum()) <= n - config.min_leaf_size]  # fmt: skip
+    m = len(valid)
     out["n_candidates"] = m
-    if best is None or best[0] <= 1e-12 * max(total, 1e-30):
+
+    def best_of(candidates):  # the best candidate and its t-test, or None
+        best = None
+        for kind, i, t, mask in candidates:
+            score = total - _sse(res[mask]) - _sse(res[~mask])
+            if best is None or score > best[0]:
+                best = (score, kind, i, t, mask)
+        if best is None or best[0] <= 1e-12 * max(total, 1e-30):
+            return None
+        score, kind, i, t, mask = best
+        a, b = res[mask], res[~mask]
+        if len(a) + len(b) < 3:  # no degree of freedom left for a variance: no evidence
+            p = 1.0
+        elif _sse(a) + _sse(b) <= 1e-12 * total:  # both sides constant: exact decision
+            p = 0.0 if abs(a.mean() - b.mean()) > 0 else 1.0
+        else:
+            with warnings.catch_warnings():  # nearly constant sides: scipy warns, the p is fine
+                warnings.simplefilter("ignore", RuntimeWarning)
+                p = float(stats.ttest_ind(a, b, equal_var=True).pvalue)
+        level = config.alpha / max(m, 1) if config.bonferroni else config.alpha
+        return dict(kind=kind, index=i, threshold=t, score=score, p_value=p, accept=p < level)
+
+    best = best_of(valid)
+    if best is None:
         return out
-    score, kind, i, t, mask = best
-    a, b = res[mask], res[~mask]
-    if len(a) + len(b) < 3:  # no degree of freedom left for a variance: no evidence
-        p = 1.0
-    elif _sse(a) + _sse(b) <= 1e-12 * total:  # both sides constant: exact decision
-        p = 0.0 if abs(a.mean() - b.mean()) > 0 else 1.0
-    else:
-        with warnings.catch_warnings():  # nearly constant sides: scipy warns, the p is fine
-            warnings.simplefilter("ignore", RuntimeWarning)
-            p = float(stats.ttest_ind(a, b, equal_var=True).pvalue)
-    level = config.alpha / max(m, 1) if config.bonferroni else config.alpha
-    out.update(kind=kind, index=i, threshold=t, score=score, p_value=p, accept=p < level)
+    if (config.action_alpha is not None and best["kind"] == ACTION
+            and not best["p_value"] < config.action_alpha / max(m, 1)):  # fmt: skip
+        # the stricter gate refuses the action test: the best percept test instead
+        best = best_of([c for c in valid if c[0] != ACTION])
+        if best is None:
+            return out
+    out.update(best)
     return out
 
 

@@ -15,15 +15,11 @@ in ``bench_core``; this benchmark compares RLJC with itself across ``d``.
 from __future__ import annotations
 
 import argparse
-import datetime
-import platform
-import resource
 import sys
 import time
-from pathlib import Path
 
-import jax
 import numpy as np
+from _report import machine_line, publish  # benchmarks/ (run as scripts)
 
 import rljc_jax as rj
 from rljc_jax.envs import hypercube as hc
@@ -94,21 +90,13 @@ def main(argv=None) -> int:
                  f"seconds {_slope(sd, [r[6] for r in sub]):.2f}, forest value iteration "
                  f"{_slope(sd, [r[8] for r in sub]):.2f}")  # fmt: skip
     exps += "."
-    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    machine = (
-        f"Machine: {platform.platform()}, {len(jax.devices())} device(s), backend "
-        f"{jax.default_backend()}; python {platform.python_version()}, jax {jax.__version__}, "
-        f"numpy {np.__version__}; peak RSS {peak_gb:.2f} GB. "
+    setting = (
         f"Hypercube, {args.n} random interactions, seed 0; tree: `rj.fit`, paper settings; "
         "forest: 10 trees, 4 FQI iterations (one growth, three value iterations); warm = best of "
         "two fits after a cold one."
-    )  # fmt: skip
-    table = f"## bench_actions ({datetime.date.today()})\n\n{machine}\n\n{head}\n{body}\n\n{exps}\n"
-    print(table)
-    if not args.no_append:
-        path = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
-        with path.open("a") as f:
-            f.write("\n" + table)
+    )
+    publish("bench_actions", f"{machine_line()} {setting}\n\n{head}\n{body}\n\n{exps}",
+            not args.no_append)  # fmt: skip
     return 0
 
 

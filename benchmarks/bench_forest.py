@@ -16,16 +16,12 @@ appends it to BENCHMARKS.md (machine, versions, date).
 from __future__ import annotations
 
 import argparse
-import datetime
-import platform
-import resource
 import sys
 import time
-from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+from _report import best_of, machine_line, publish  # benchmarks/ (run as scripts)
 
 import rljc_jax as rj
 from rljc_jax import forest as F
@@ -49,16 +45,6 @@ def _fit(data, cuts: str):
     return model, cold, warm, grow, float(np.mean(kept))
 
 
-def _best(f, repeats: int = 5) -> float:
-    jax.block_until_ready(f())
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f())
-        times.append(time.perf_counter() - t0)
-    return min(times)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=10000)
@@ -79,9 +65,9 @@ def main(argv=None) -> int:
     with_order = F.max_over_rows(trees, values, rows_next, low, high, order=order)
     sorting = F.max_over_rows(trees, values, rows_next, low, high)
     assert np.array_equal(np.asarray(with_order[0]), np.asarray(sorting[0]))
-    t_sort = _best(lambda: F.max_over_rows(trees, values, rows_next, low, high))
-    t_order = _best(lambda: F.max_over_rows(trees, values, rows_next, low, high, order=order))
-    t_make = _best(lambda: F.row_order(trees, rows_next))
+    t_sort = best_of(lambda: F.max_over_rows(trees, values, rows_next, low, high), 5)
+    t_order = best_of(lambda: F.max_over_rows(trees, values, rows_next, low, high, order=order), 5)
+    t_make = best_of(lambda: F.row_order(trees, rows_next), 5)
     head = ("| split search | leaves (10 trees) | cold fit (s) | warm fit (s) | 10 growths (s) "
             "| one value iteration (s) |\n|---|---|---|---|---|---|")  # fmt: skip
     body = "\n".join(f"| {c} cuts | {lv} | {co:.1f} | {w:.1f} | {g:.1f} | {k:.3f} |"
@@ -92,21 +78,13 @@ def main(argv=None) -> int:
         f"with the rows' order given {t_order * 1e3:.1f} ms ({t_sort / t_order:.1f}x; the "
         f"order itself {t_make * 1e3:.1f} ms, once per growth); the same maxima."
     )
-    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    machine = (
-        f"Machine: {platform.platform()}, {len(jax.devices())} device(s), backend "
-        f"{jax.default_backend()}; python {platform.python_version()}, jax {jax.__version__}, "
-        f"numpy {np.__version__}; peak RSS {peak_gb:.2f} GB. Maze, position percepts, "
-        f"{args.n} random interactions (seed 0); `rj.fit_forest`, 10 trees, 40 FQI iterations, "
-        "re-grown every 4; best cuts: bootstraps, alpha 0.5; random cuts: all the data, alpha "
-        "0.9."
-    )  # fmt: skip
-    table = f"## bench_forest ({datetime.date.today()})\n\n{machine}\n\n{head}\n{body}\n\n{ratio}\n"
-    print(table)
-    if not args.no_append:
-        path = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
-        with path.open("a") as f:
-            f.write("\n" + table)
+    setting = (
+        f"Maze, position percepts, {args.n} random interactions (seed 0); `rj.fit_forest`, 10 "
+        "trees, 40 FQI iterations, re-grown every 4; best cuts: bootstraps, alpha 0.5; random "
+        "cuts: all the data, alpha 0.9."
+    )
+    publish("bench_forest", f"{machine_line()} {setting}\n\n{head}\n{body}\n\n{ratio}",
+            not args.no_append)  # fmt: skip
     return 0
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _report import best_of  # benchmarks/ (run as scripts)
 
 from rljc_jax.envs.maze import (
     collect_random,
@@ -28,15 +29,6 @@ from rljc_jax.envs.maze import (
 )
 from rljc_jax.envs.maze.ground_truth import _solve_fine, fine_reference
 from rljc_jax.testing import maze_reference as ref
-
-
-def best_of(fn, repeats=3):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def numpy_moves(n_moves, params, rng):

@@ -268,12 +268,12 @@ def forest_max(trees: TreeArrays, values, bits, real, full_low, full_high, *, st
     return value, action, jnp.max(counts) > width
 
 
-def _row_bounds(trees: TreeArrays, values_shape, rows):
+def _row_bounds(trees: TreeArrays, rows):
     """The boxes of ``rows`` (``low, high float32[T, n, M, a]``, ``+inf`` where invalid) and
     their validity ``bool[T, n, M]``."""
     low, high = _gather(trees.action_low, rows), _gather(trees.action_high, rows)
-    # padding, and the empty boxes a hand-made tree may hold (a test outside its box)
-    valid = (rows < values_shape[1]) & jnp.all(low < high, axis=-1)
+    # padding (the sentinel leaf id Lc), and the empty boxes a hand-made tree may hold
+    valid = (rows < trees.node_of_leaf.shape[1]) & jnp.all(low < high, axis=-1)
     low = jnp.where(valid[..., None], low, jnp.inf)
     high = jnp.where(valid[..., None], high, jnp.inf)
     return low, high, valid
@@ -285,7 +285,7 @@ def row_order(trees: TreeArrays, rows):
     bounds of the compatible rows ``int32[T, n, M]``: what :func:`max_over_rows` sorts, which
     depends on the structure only. Given to it (``order=``), each call with the same rows
     and new values skips the sort (``fit_forest``'s iterations between growths)."""
-    low, _, _ = _row_bounds(trees, trees.node_of_leaf.shape, rows)
+    low, _, _ = _row_bounds(trees, rows)
     return _order_1d(low[..., 0])
 
 
@@ -301,7 +301,7 @@ def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high, *,
     one line (:func:`line_width`; ``None``: the row width), which makes the ascent's sweeps
     cost ``T * line`` instead of ``T * M`` per percept. ``order``: for one component, the
     :func:`row_order` of ``rows`` (default: computed here; the result is the same)."""
-    low, high, valid = _row_bounds(trees, values.shape, rows)
+    low, high, valid = _row_bounds(trees, rows)
     v = jnp.where(valid, _gather(values, rows), 0.0)
     a = full_low.shape[0]
     if a == 1:

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import json
 
+import jax
 import numpy as np
 import pytest
 
 from rljc_jax.cli import main as cli
+from rljc_jax.envs.maze import collect_discrete, collect_discrete_actions, get_maze
 from rljc_jax.experiments import scaling_actions, scaling_cube, scaling_maze
 
 pytestmark = pytest.mark.slow  # an experiment
@@ -59,6 +61,29 @@ def test_maze_family_counts_action_tests_on_the_ignored_components(tmp_path):
         assert np.isfinite(r["normalized_score"]) and r["ignored_sensitivity"] >= 0
     with pytest.raises(ValueError, match="real percepts"):
         scaling_maze.run_learner("nfq", 2, 200, 0, {**scaling_maze.DEFAULTS, **TINY})
+
+
+def test_maze_rlvc_acts_from_its_discrete_table():
+    """RLVC on the maze family: every combination of 4 headings, 2 lengths and 2 levels per
+    ignored component; at a = 1 its data is ``rljc train``'s RLVC data; its greedy actions
+    are rows of the table."""
+    assert [len(scaling_maze.rlvc_actions(a)) for a in (1, 2, 3, 4, 6, 8)] == [4, 8, 16, 32,
+                                                                              128, 512]  # fmt: skip
+    table = scaling_maze.rlvc_actions(3)
+    assert table.shape == (16, 3) and len({tuple(r) for r in table}) == 16
+    params = get_maze("paper")
+    key = jax.random.PRNGKey(3)
+    old = collect_discrete(key, params, 200, (0.0, 90.0, 180.0, 270.0))
+    new = collect_discrete_actions(key, params, 200, scaling_maze.rlvc_actions(1))
+    for x, y in zip(old, new, strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    data = scaling_maze.rlvc_data(3, 300, 0, "position")
+    assert data.action.dtype == np.int32 and 0 <= data.action.min() <= data.action.max() < 16
+    settings = {**scaling_maze.DEFAULTS, **TINY, "percepts": "position", "n_eval_starts": 20,
+                "horizon": 10}  # fmt: skip
+    row = scaling_maze.run_learner("rlvc", 3, 600, 0, settings)
+    assert row["actions"] == 16 and row["size"] >= 1 and np.isfinite(row["normalized_score"])
+    assert row["action_tests_per_component"] is None and row["ignored_fraction"] is None
 
 
 class _Q:

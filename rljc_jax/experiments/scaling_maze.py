@@ -11,28 +11,46 @@ scored in closed loop by the maze's ``evaluate`` (1,000 fixed starts, horizon 10
 the paper maze's, 0 for uniform headings at full length and 1 for the fine reference at full
 length, so the scores of every ``a`` compare. The row's ``ignored_fraction`` is the fraction of
 the trees' action tests that land on the ignored components (issue 11's target: under 5 %).
+
+RLVC gets its own ``n`` interactions (``rlvc_data``, from the key of ``rljc train``'s RLVC
+data) whose actions are uniform rows of a discrete table (``rlvc_actions``): the 4 headings of
+``rljc train``'s RLVC, 2 step lengths (0.5, 1) and 2 levels (0.25, 0.75) of each ignored
+component, so its table has ``4 * 2^(a - 1)`` actions per class for ``a >= 2`` (``actions``
+in its row); it has no action tests.
 """
 
 from __future__ import annotations
 
 import functools
+import itertools
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import rljc_jax as rj
-from rljc_jax.envs.maze import action_bounds, collect_random_actions, get_maze
+from rljc_jax.envs.maze import (
+    action_bounds,
+    collect_discrete_actions,
+    collect_random_actions,
+    get_maze,
+)
 from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate
+from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.experiments.learners import fit_learner
 from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us
 
-__all__ = ["LEARNERS", "DEFAULTS", "maze_data", "run_learner", "ignored_sensitivity"]
+__all__ = ["LEARNERS", "DEFAULTS", "maze_data", "rlvc_actions", "rlvc_data", "run_learner",
+           "ignored_sensitivity"]  # fmt: skip
 
-LEARNERS = ("rljc", "rljc-forest", "nfq", "nfqca", "fqi-extra-trees")
+LEARNERS = ("rljc", "rljc-forest", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
 """The neural and Extra-Trees learners take real percepts: ``percepts = "position"`` only."""
+
+RLVC_LENGTHS = (0.5, 1.0)  # the step length's levels (a >= 2)
+RLVC_IGNORED = (0.25, 0.75)  # each ignored component's levels (a >= 3)
 
 DEFAULTS = {"percepts": "visual", "forest_trees": 10, "forest_iterations": 40,
             "neural_iterations": 30, "nfq_samples": 64, "et_trees": 50, "et_iterations": 50,
@@ -52,6 +70,24 @@ def maze_data(a: int, n: int, seed: int, percepts: str) -> rj.Transitions:
     if percepts == "visual":
         return T.sensed_transitions(_sensor(), *rt)
     return T.real_transitions(*rt)
+
+
+def rlvc_actions(a: int) -> np.ndarray:
+    """``float32[m, a]``: RLVC's discrete actions, every combination of the 4 headings of
+    ``rljc train``'s RLVC, 2 step lengths (``a >= 2``) and 2 levels of each ignored component:
+    ``m = 4 * 2^(a - 1)`` for ``a >= 2`` (4, 8, 16, 32, 128, 512 at a = 1, 2, 3, 4, 6, 8)."""
+    levels = [GRID_HEADINGS] + [RLVC_LENGTHS] * (a >= 2) + [RLVC_IGNORED] * max(a - 2, 0)
+    return np.array(list(itertools.product(*levels)), np.float32).reshape(-1, a)
+
+
+def rlvc_data(a: int, n: int, seed: int, percepts: str) -> rj.Transitions:
+    """``n`` interactions with uniform actions of :func:`rlvc_actions` (their row ids), from
+    the RLVC key of ``rljc train`` (at ``a = 1`` its RLVC data, ``collect_discrete``)."""
+    moves = collect_discrete_actions(T.data_keys(seed)[1], get_maze(_BASE.maze), n,
+                                     rlvc_actions(a))  # fmt: skip
+    if percepts == "visual":
+        return T.sensed_transitions(_sensor(), *moves)
+    return T.real_transitions(*moves)
 
 
 def _fit(learner: str, data: rj.Transitions, a: int, seed: int, settings: dict):
@@ -86,15 +122,23 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
     """Fit and score one learner on the maze with ``a`` action components; a results row."""
     if settings["percepts"] not in ("visual", "position"):
         raise ValueError(f"percepts must be 'visual' or 'position', got {settings['percepts']!r}")
-    data = maze_data(a, n, seed, settings["percepts"])
-    t0 = time.perf_counter()
-    model = _fit(learner, data, a, seed, settings)
+    to_action = lambda action: action  # noqa: E731
+    if learner == "rlvc":  # its own data: the discrete actions' ids
+        data = rlvc_data(a, n, seed, settings["percepts"])
+        t0 = time.perf_counter()
+        model = rj.fit_rlvc(data, len(rlvc_actions(a)), _BASE.rljc_config().replace(seed=seed))
+        table = jnp.asarray(rlvc_actions(a))
+        to_action = lambda ids: table[ids]  # noqa: E731
+    else:
+        data = maze_data(a, n, seed, settings["percepts"])
+        t0 = time.perf_counter()
+        model = _fit(learner, data, a, seed, settings)
     seconds = time.perf_counter() - t0
     pf = model.policy_fn()
     if settings["percepts"] == "visual":  # the sensor, then the policy, in one jit
-        policy = T.closed_loop(pf, _sensor(), lambda action: action)
+        policy = T.closed_loop(pf, _sensor(), to_action)
     else:
-        policy = jax.jit(lambda pos: pf(None, pos))
+        policy = jax.jit(lambda pos: to_action(pf(None, pos)))
     ev = evaluate(policy, get_maze(_BASE.maze), n_starts=settings["n_eval_starts"],
                   horizon=settings["horizon"], seed=seed, gamma=_BASE.gamma,
                   reference=ReferenceSettings(grid=_BASE.reference_grid))  # fmt: skip
@@ -106,7 +150,9 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
         "size": int(model.n_leaves), "bytes": int(model.nbytes),
         "action_tests_per_component": per,
         "ignored_fraction": (float(sum(per[2:]) / total) if per is not None and total else None),
-        "ignored_sensitivity": ignored_sensitivity(model, data, a, seed),
+        "ignored_sensitivity": (None if learner == "rlvc"
+                                else ignored_sensitivity(model, data, a, seed)),  # fmt: skip
+        "actions": len(rlvc_actions(a)) if learner == "rlvc" else None,
         "fit_seconds": round(seconds, 2),
         "greedy_us": round(greedy_cost_us(policy, 2, low=0.0, high=1.0), 2),
     }  # fmt: skip

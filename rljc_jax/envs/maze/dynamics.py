@@ -466,6 +466,21 @@ def collect_discrete(key, params: MazeParams, n: int, headings: tuple[float, ...
     return pos, action, reward, next_pos, done
 
 
+@functools.partial(jax.jit, static_argnames=("n",))
+def collect_discrete_actions(key, params: MazeParams, n: int, table):
+    """``collect_discrete`` over a table of action vectors ``float32[m, k]`` (``(heading,
+    length, ignored ...)``, as ``collect_random_actions`` takes them): ``n`` random
+    transitions whose action is a uniform row of ``table``; ``action`` is the row's index
+    (``int32[n]``). With ``k = 1`` and the headings as rows it is ``collect_discrete``."""
+    table = jnp.asarray(table, jnp.float32)
+    k_pos, k_act, k_step = jax.random.split(key, 3)
+    pos = sample_free_positions(k_pos, params, n)
+    action = jax.random.randint(k_act, (n,), 0, table.shape[0], jnp.int32)
+    move = table[action] if table.shape[1] > 1 else table[action, 0]
+    next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, move, params)
+    return pos, action, reward, next_pos, done
+
+
 @functools.partial(jax.jit, static_argnames=("policy", "n", "episode_length"))
 def collect_policy(
     key, params: MazeParams, policy: Callable, n: int, epsilon=0.1, episode_length: int = 20

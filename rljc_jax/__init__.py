@@ -1,5 +1,6 @@
 """rljc-jax: Reinforcement Learning of Joint Classes (and RLVC) on flat-array trees, in JAX."""
 
+from .bagging import fit_bagged
 from .forest_fit import FOREST_CONFIG, fit_forest
 from .forest_model import ForestStats, RLJCForest
 from .models import RLJCModel, RLVCModel, load
@@ -15,6 +16,7 @@ __all__ = [
     "fit",
     "fit_rlvc",
     "fit_forest",
+    "fit_bagged",
     "FOREST_CONFIG",
     "RLJCForest",
     "ForestStats",

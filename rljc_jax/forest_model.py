@@ -51,12 +51,13 @@ class RLJCForest:
     vocab_size: int
     real_dim: int
     has_bits: bool
-    history: list = field(default_factory=list)  # ForestStats per FQI iteration
+    history: list = field(default_factory=list)  # ForestStats per FQI iteration (bagged: tree)
     n_samples: int = 0
     bootstrap: bool = True
     complete: bool = True
     honest: bool = False  # grown honestly (``fit_forest(honest=True)``)
     cuts: str = "best"  # the threshold candidates (``fit_forest(cuts=...)``)
+    growth: str = "regrown"  # "regrown": fit_forest; "fixed-point": fit_bagged's rj.fit trees
 
     @classmethod
     def from_device(cls, trees: TreeArrays, values, n_nodes, n_leaves, **fields) -> RLJCForest:
@@ -203,6 +204,7 @@ class RLJCForest:
             "complete": self.complete,
             "honest": self.honest,
             "cuts": self.cuts,
+            "growth": self.growth,
             "checksum": _checksum(arrays),
         }
         _save_npz(path, arrays, meta)
@@ -227,6 +229,7 @@ def _load(path) -> RLJCForest:
         complete=bool(meta["complete"]),
         honest=bool(meta.get("honest", False)),  # files written before the option: False
         cuts=str(meta.get("cuts", "best")),
+        growth=str(meta.get("growth", "regrown")),  # files written before fit_bagged: regrown
     )
 
 

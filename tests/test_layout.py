@@ -10,7 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "rljc_jax"
 ENGINE = (
     "types", "tree", "fqi", "splits", "learner", "rljc", "rlvc", "models", "_prep", "io", "forest",
-    "forest_fit", "forest_model",
+    "forest_fit", "forest_model", "bagging",
 )  # fmt: skip
 
 

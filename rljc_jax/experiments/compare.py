@@ -250,6 +250,9 @@ def main(argv=None) -> int:
     p.add_argument("--forest-bootstrap", action=argparse.BooleanOptionalAction,
                    default=TrainConfig.forest_bootstrap)  # fmt: skip
     p.add_argument("--forest-alpha", type=float, default=TrainConfig.forest_alpha)
+    p.add_argument("--forest-min-leaf", type=int, default=TrainConfig.forest_min_leaf)
+    p.add_argument("--forest-growth", choices=("regrown", "fixed-point"),
+                   default=TrainConfig.forest_growth)  # fmt: skip
     p.add_argument("--extra-trees-trees", type=int, default=50)
     p.add_argument("--extra-trees-iterations", type=int, default=50)
     p.add_argument("--n-eval-starts", type=int, default=1000)
@@ -264,7 +267,8 @@ def main(argv=None) -> int:
             forest_trees=args.forest_trees, forest_iterations=args.forest_iterations,
             forest_regrow_every=args.forest_regrow_every, round_epsilon=args.round_epsilon,
             forest_cuts=args.forest_cuts, forest_bootstrap=args.forest_bootstrap,
-            forest_alpha=args.forest_alpha,
+            forest_alpha=args.forest_alpha, forest_min_leaf=args.forest_min_leaf,
+            forest_growth=args.forest_growth,
             extra_trees_trees=args.extra_trees_trees,
             extra_trees_iterations=args.extra_trees_iterations, n_eval_starts=args.n_eval_starts,
             horizon=args.horizon, reference_grid=args.reference_grid, value_grid=args.value_grid,

@@ -57,6 +57,13 @@ class TrainConfig:
     forest_bootstrap: bool = _opt(True, "each forest tree learns from a bootstrap of the data "
                                   "(else from all of it)")  # fmt: skip
     forest_alpha: float = _opt(0.5, "t-test level of the forest trees' gate (no Bonferroni)")
+    forest_min_leaf: int = _opt(2, "smallest class the forest trees' gate keeps")
+    forest_growth: str = _opt(
+        "regrown",
+        "how the forest's trees grow: 'regrown' (fit_forest: one FQI, every tree re-grown on "
+        "its targets) or 'fixed-point' (fit_bagged: rj.fit trees on bootstraps, each to its "
+        "own fixed point; the iterations and re-growth settings do not apply)",
+    )
     rounds: int = _opt(0, "closed-loop refinement rounds of the forest (collect, add, refit)")
     round_size: int = _opt(5000, "interactions collected per refinement round")
     round_epsilon: float = _opt(0.2, "epsilon of the refinement rounds' epsilon-greedy policy")
@@ -75,7 +82,7 @@ class TrainConfig:
         if self.rljc.seed != self.seed:  # one seed per run: the engine's follows the run's
             object.__setattr__(self, "rljc", self.rljc.replace(seed=self.seed))
         positive = ("n_interactions", "window", "n_eval_starts", "horizon", "forest_trees",
-                    "forest_iterations", "forest_regrow_every", "round_size",
+                    "forest_iterations", "forest_regrow_every", "forest_min_leaf", "round_size",
                     "extra_trees_trees", "extra_trees_iterations")  # fmt: skip
         for name in positive:
             if getattr(self, name) < 1:
@@ -95,6 +102,12 @@ class TrainConfig:
         if self.forest_cuts not in ("best", "random"):
             raise ValueError(f"TrainConfig.forest_cuts must be 'best' or 'random', got "
                              f"{self.forest_cuts!r}")  # fmt: skip
+        if self.forest_growth not in ("regrown", "fixed-point"):
+            raise ValueError(f"TrainConfig.forest_growth must be 'regrown' or 'fixed-point', "
+                             f"got {self.forest_growth!r}")  # fmt: skip
+        if self.forest_growth == "fixed-point" and self.forest_cuts != "best":
+            raise ValueError("TrainConfig.forest_cuts: the fixed-point trees (rj.fit) take "
+                             "the best cuts only")  # fmt: skip
         if not 0.0 < self.forest_alpha < 1.0:
             raise ValueError(f"TrainConfig.forest_alpha must lie in (0, 1), got "
                              f"{self.forest_alpha}")  # fmt: skip

@@ -58,13 +58,26 @@ def learner_entry(name: str, interactions: int, scores: dict, seconds: float, mo
 
 
 def forest_config(cfg) -> rj.RLJCConfig:
-    """The forest's gate (``FOREST_CONFIG`` at the run's ``forest_alpha``) with the run's
-    seed and discount."""
-    return rj.FOREST_CONFIG.replace(seed=cfg.seed, gamma=cfg.gamma, alpha=cfg.forest_alpha)
+    """The forest's gate (``FOREST_CONFIG`` at the run's ``forest_alpha`` and
+    ``forest_min_leaf``) with the run's seed and discount."""
+    return rj.FOREST_CONFIG.replace(seed=cfg.seed, gamma=cfg.gamma, alpha=cfg.forest_alpha,
+                                    min_leaf_size=cfg.forest_min_leaf)  # fmt: skip
 
 
 def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
-    """``rj.fit_forest`` with the run's settings; one progress line per FQI iteration."""
+    """``rj.fit_forest`` (or, ``forest_growth == "fixed-point"``, ``rj.fit_bagged``) with the
+    run's settings; one progress line per FQI iteration (per tree)."""
+    if cfg.forest_growth == "fixed-point":
+
+        def tree_done(s):
+            print(f"{label}: tree {s.iteration + 1:3d}/{cfg.forest_trees}: "
+                  f"{int(s.mean_leaves):6d} leaves, {s.rounds:4d} outer iterations, "
+                  f"{s.seconds:7.2f} s", flush=True)  # fmt: skip
+
+        return rj.fit_bagged(
+            data, forest_config(cfg), cfg.forest_trees, bootstrap=cfg.forest_bootstrap,
+            action_low=[0.0], action_high=[360.0], callback=tree_done,
+        )  # fmt: skip
 
     def progress(s):
         print(f"{label}: {progress_line(s)}", flush=True)

@@ -1,0 +1,116 @@
+"""``fit_bagged``: a forest of the paper's own joint trees, each grown by :func:`rljc_jax.fit` on
+a bootstrap of the database to its own FQI fixed point; ``Q(s, a) = mean_b Q_b(s, a)``.
+
+The other forest learner, :func:`rljc_jax.fit_forest`, runs one FQI over the whole forest and
+re-grows every tree from the root on the current targets. With visual percepts that re-growth is
+what costs the value map (``docs/policy_quality.md``, sixth study: with the paper's gate, one
+re-grown tree has value correlation 0.84 where ``rj.fit``'s tree has 0.94; ten bagged ``rj.fit``
+trees 0.90 where ten re-grown ones have 0.85), while averaging lifts the score in both. Bagging
+keeps each tree's criterion the paper's: a class is split where the Bellman residuals of its
+own fixed point vary.
+
+The trees are fitted one after the other (each fit is the paper's host-driven outer loop, not a
+``vmap``-able program), then stacked into an :class:`~rljc_jax.forest_model.RLJCForest` of one
+capacity, whose queries are the forest's ``vmap``-ped kernels.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from . import _prep
+from .forest_fit import FOREST_CONFIG, _samples
+from .forest_model import ForestStats, RLJCForest
+from .rljc import fit
+from .tree import JointTree
+from .types import RLJCConfig, Transitions
+
+__all__ = ["fit_bagged"]
+
+
+def _rows(data: Transitions, idx: np.ndarray) -> Transitions:
+    return Transitions(
+        obs=data.obs.take(idx), action=np.asarray(data.action)[idx],
+        reward=np.asarray(data.reward)[idx], next_obs=data.next_obs.take(idx),
+        done=np.asarray(data.done)[idx],
+    )  # fmt: skip
+
+
+def fit_bagged(
+    data: Transitions,
+    config: RLJCConfig | None = None,
+    n_trees: int = 10,
+    *,
+    bootstrap: bool = True,
+    action_low=None,
+    action_high=None,
+    verbose: bool = False,
+    callback: Callable[[ForestStats], None] | None = None,
+) -> RLJCForest:
+    """Bagged joint trees: ``n_trees`` fits of :func:`rljc_jax.fit`, each on its own bootstrap
+    of ``data`` (the bootstraps of :func:`rljc_jax.fit_forest` for the same seed), averaged.
+
+    Args:
+      data: the database, as for :func:`rljc_jax.fit`.
+      config: every tree's gate and FQI settings (default :data:`FOREST_CONFIG`); ``seed``
+        draws the bootstraps (and is each tree's seed).
+      n_trees: trees of the forest.
+      bootstrap: each tree learns from a bootstrap of the database (else every tree from all of
+        it: ``n_trees`` copies of ``rj.fit``'s tree).
+      action_low, action_high: the action box (default: the whole database's range).
+      verbose: one progress line per tree.
+      callback: called after each tree with a :class:`ForestStats` (``iteration``: the tree's
+        index, ``mean_leaves``: its leaves, ``rounds``: its outer iterations,
+        ``residual_variance``: its last residual variance, ``seconds``: its fit).
+    Returns:
+      an :class:`~rljc_jax.forest_model.RLJCForest` (``growth == "fixed-point"``).
+    """
+    config = FOREST_CONFIG if config is None else config
+    if not isinstance(config, RLJCConfig):
+        raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
+    if isinstance(n_trees, bool) or not isinstance(n_trees, (int, np.integer)) or n_trees < 1:
+        raise ValueError(f"fit_bagged: n_trees must be an int >= 1, got {n_trees!r}")
+    prep, host = _prep.prepare(data, discrete=False)  # validates the database once
+    low, high = _prep.check_action_bounds(host.action, action_low, action_high)
+    idx = np.asarray(_samples(jax.random.key(config.seed), int(n_trees), prep.n, bootstrap))
+    models, history = [], []
+    for b in range(int(n_trees)):  # independent fits: the paper's outer loop, once per tree
+        t0 = time.perf_counter()
+        model = fit(_rows(data, idx[b]), config, action_low=low, action_high=high)
+        last = model.history[-1]
+        stats = ForestStats(
+            iteration=b, mean_leaves=float(model.n_leaves), rounds=int(last.iteration) + 1,
+            residual_variance=float(last.residual_variance), value_change=float("nan"),
+            seconds=time.perf_counter() - t0,
+        )  # fmt: skip
+        history.append(stats)
+        models.append(model)
+        if verbose:
+            print(f"tree {b + 1:3d}/{n_trees}: {model.n_leaves:6d} leaves, "
+                  f"{stats.rounds:4d} outer iterations, {stats.seconds:7.2f} s",
+                  flush=True)  # fmt: skip
+        if callback is not None:
+            callback(stats)
+    cap = max(m.tree.capacity for m in models)
+    trees = []
+    for m in models:
+        t = m.tree.copy()
+        t._grow_to(cap)  # one capacity for the stack (padding as JointTree documents it)
+        trees.append(t)
+    values = np.zeros((len(models), cap // 2), np.float32)
+    for b, m in enumerate(models):
+        values[b, : m.n_leaves] = m.leaf_values
+    return RLJCForest(
+        arrays={k: np.stack([getattr(t, k) for t in trees]) for k in JointTree.ARRAY_FIELDS},
+        values=values,
+        n_nodes=np.array([t.n_nodes for t in trees], np.int32),
+        tree_leaves=np.array([m.n_leaves for m in models], np.int32),
+        config=config, action_low=np.asarray(low, np.float32),
+        action_high=np.asarray(high, np.float32), vocab_size=prep.vocab_size,
+        real_dim=prep.real_dim, has_bits=prep.bits is not None, history=history,
+        n_samples=prep.n, bootstrap=bool(bootstrap), growth="fixed-point",
+    )  # fmt: skip

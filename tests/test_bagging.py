@@ -1,0 +1,111 @@
+"""``rj.fit_bagged``: a forest of ``rj.fit`` trees on bootstraps, averaged."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+import rljc_jax as rj
+from rljc_jax.forest_fit import _samples
+
+CONF = rj.RLJCConfig(min_leaf_size=3, alpha=0.2, bonferroni=False, max_leaves=256)
+
+
+def _data(seed=0, n=400):
+    rng = np.random.default_rng(seed)
+    real = rng.uniform(0, 1, (n, 2)).astype(np.float32)
+    action = rng.uniform(0, 1, (n, 1)).astype(np.float32)
+    nxt = np.clip(real + 0.1 * (action - 0.5), 0, 1).astype(np.float32)
+    reward = ((nxt[:, 0] > 0.8) & (action[:, 0] > 0.5)).astype(np.float32)
+    done = reward > 0
+    return rj.Transitions(rj.Percepts(real=real), action, reward, rj.Percepts(real=nxt), done)
+
+
+def _rows(data, idx):
+    return rj.Transitions(data.obs.take(idx), data.action[idx], data.reward[idx],
+                          data.next_obs.take(idx), data.done[idx])  # fmt: skip
+
+
+def test_each_tree_is_rj_fit_on_its_bootstrap_and_q_is_their_mean():
+    """Tree ``b`` is ``rj.fit``'s tree on the bootstrap ``fit_forest`` draws for tree ``b``
+    (same tests, same values), and the forest's Q is the mean of the trees' Q."""
+    data = _data()
+    forest = rj.fit_bagged(data, CONF, 3, action_low=[0.0], action_high=[1.0])
+    assert forest.growth == "fixed-point" and forest.n_trees == 3 and len(forest.history) == 3
+    idx = np.asarray(_samples(jax.random.key(CONF.seed), 3, data.n, True))
+    models = [rj.fit(_rows(data, idx[b]), CONF, action_low=[0.0], action_high=[1.0])
+              for b in range(3)]  # fmt: skip
+    for b, model in enumerate(models):
+        tree = forest.tree(b)
+        assert tree.n_leaves == model.n_leaves == forest.history[b].mean_leaves
+        for f in ("kind", "index", "threshold", "true_child", "false_child"):
+            np.testing.assert_array_equal(getattr(tree, f)[: tree.n_nodes],
+                                          getattr(model.tree, f)[: tree.n_nodes])  # fmt: skip
+        np.testing.assert_array_equal(forest.values[b, : tree.n_leaves], model.leaf_values)
+    rng = np.random.default_rng(1)
+    obs = rj.Percepts(real=rng.uniform(0, 1, (50, 2)).astype(np.float32))
+    action = rng.uniform(0, 1, (50, 1)).astype(np.float32)
+    want = np.mean([m.q(obs, action) for m in models], axis=0)
+    np.testing.assert_allclose(forest.q(obs, action), want, rtol=1e-6, atol=1e-7)
+    # the greedy action attains the forest's value
+    best = forest.act(obs)
+    np.testing.assert_allclose(forest.q(obs, best), forest.value(obs), rtol=1e-5, atol=1e-6)
+
+
+def test_one_tree_without_bootstrap_is_rj_fit_and_the_seed_draws_the_bootstraps(tmp_path):
+    data = _data()
+    one = rj.fit_bagged(data, CONF, 1, bootstrap=False, action_low=[0.0], action_high=[1.0])
+    model = rj.fit(data, CONF, action_low=[0.0], action_high=[1.0])
+    np.testing.assert_array_equal(one.values[0, : model.n_leaves], model.leaf_values)
+    assert one.n_leaves == model.n_leaves
+    a = rj.fit_bagged(data, CONF, 2, action_low=[0.0], action_high=[1.0])
+    b = rj.fit_bagged(data, CONF, 2, action_low=[0.0], action_high=[1.0])
+    c = rj.fit_bagged(data, CONF.replace(seed=5), 2, action_low=[0.0], action_high=[1.0])
+    np.testing.assert_array_equal(a.values, b.values)
+    assert not np.array_equal(a.values, c.values)
+    path = tmp_path / "bagged.npz"
+    a.save(path)
+    back = rj.load(path)
+    assert isinstance(back, rj.RLJCForest) and back.growth == "fixed-point"
+    np.testing.assert_array_equal(back.values, a.values)
+
+
+def test_bad_input_is_one_line_errors():
+    data = _data()
+    with pytest.raises(ValueError, match="n_trees must be an int >= 1"):
+        rj.fit_bagged(data, CONF, 0)
+    with pytest.raises(TypeError, match="RLJCConfig"):
+        rj.fit_bagged(data, {"alpha": 0.1}, 2)
+    bad = rj.Transitions(data.obs, data.action, np.full(data.n, np.nan, np.float32),
+                         data.next_obs, data.done)  # fmt: skip
+    with pytest.raises(ValueError, match="NaN|finite"):
+        rj.fit_bagged(bad, CONF, 2)
+
+
+def test_the_experiments_fit_it_for_forest_growth_fixed_point(capsys):
+    """``rljc train`` / ``rljc compare``'s forest is ``fit_bagged`` with ``--forest-growth
+    fixed-point``, its gate from ``--forest-alpha`` and ``--forest-min-leaf``; one progress
+    line per tree."""
+    from rljc_jax.experiments import refine
+    from rljc_jax.experiments.config import TrainConfig
+
+    rng = np.random.default_rng(0)
+    n = 300
+    pos = rng.uniform(0, 1, (n, 2)).astype(np.float32)
+    heading = rng.uniform(0, 360, (n, 1)).astype(np.float32)
+    reward = (pos[:, 0] > 0.5).astype(np.float32)
+    data = rj.Transitions(rj.Percepts(real=pos), heading, reward, rj.Percepts(real=pos),
+                          np.ones(n, bool))  # fmt: skip
+    cfg = TrainConfig(forest_growth="fixed-point", forest_trees=2, forest_min_leaf=7,
+                      forest_alpha=0.3)  # fmt: skip
+    forest = refine.fit_forest(cfg, data, label="t")
+    assert isinstance(forest, rj.RLJCForest) and forest.growth == "fixed-point"
+    assert forest.config.min_leaf_size == 7 and forest.config.alpha == 0.3
+    assert capsys.readouterr().out.count("t: tree ") == 2
+    with pytest.raises(ValueError, match="forest_growth"):
+        TrainConfig(forest_growth="grown")
+    with pytest.raises(ValueError, match="best cuts"):
+        TrainConfig(forest_growth="fixed-point", forest_cuts="random")
+    with pytest.raises(ValueError, match="forest_min_leaf"):
+        TrainConfig(forest_min_leaf=0)

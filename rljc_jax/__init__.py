@@ -1,6 +1,6 @@
 """rljc-jax: Reinforcement Learning of Joint Classes (and RLVC) on flat-array trees, in JAX."""
 
-from .bagging import fit_bagged
+from .bagging import BAGGED_CONFIG, fit_bagged
 from .forest_fit import FOREST_CONFIG, fit_forest
 from .forest_model import ForestStats, RLJCForest
 from .models import RLJCModel, RLVCModel, load
@@ -17,6 +17,7 @@ __all__ = [
     "fit_rlvc",
     "fit_forest",
     "fit_bagged",
+    "BAGGED_CONFIG",
     "FOREST_CONFIG",
     "RLJCForest",
     "ForestStats",

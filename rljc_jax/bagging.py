@@ -29,7 +29,11 @@ from .rljc import fit
 from .tree import JointTree
 from .types import RLJCConfig, Transitions
 
-__all__ = ["fit_bagged"]
+__all__ = ["BAGGED_CONFIG", "fit_bagged"]
+
+BAGGED_CONFIG = FOREST_CONFIG.replace(min_leaf_size=5)
+"""The default gate of the bagged trees: the forest's (alpha 0.5, no Bonferroni) with classes
+of at least 5 (leaves of 2 cost the value map: ``docs/policy_quality.md``, sixth study)."""
 
 
 def _rows(data: Transitions, idx: np.ndarray) -> Transitions:
@@ -56,7 +60,7 @@ def fit_bagged(
 
     Args:
       data: the database, as for :func:`rljc_jax.fit`.
-      config: every tree's gate and FQI settings (default :data:`FOREST_CONFIG`); ``seed``
+      config: every tree's gate and FQI settings (default :data:`BAGGED_CONFIG`); ``seed``
         draws the bootstraps (and is each tree's seed).
       n_trees: trees of the forest.
       bootstrap: each tree learns from a bootstrap of the database (else every tree from all of
@@ -69,7 +73,7 @@ def fit_bagged(
     Returns:
       an :class:`~rljc_jax.forest_model.RLJCForest` (``growth == "fixed-point"``).
     """
-    config = FOREST_CONFIG if config is None else config
+    config = BAGGED_CONFIG if config is None else config
     if not isinstance(config, RLJCConfig):
         raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
     if isinstance(n_trees, bool) or not isinstance(n_trees, (int, np.integer)) or n_trees < 1:

@@ -109,3 +109,6 @@ def test_the_experiments_fit_it_for_forest_growth_fixed_point(capsys):
         TrainConfig(forest_growth="fixed-point", forest_cuts="random")
     with pytest.raises(ValueError, match="forest_min_leaf"):
         TrainConfig(forest_min_leaf=0)
+    assert refine.forest_config(TrainConfig(forest_growth="fixed-point")).min_leaf_size == 5
+    assert refine.forest_config(TrainConfig()).min_leaf_size == 2
+    assert rj.BAGGED_CONFIG == rj.FOREST_CONFIG.replace(min_leaf_size=5)

@@ -250,7 +250,8 @@ def main(argv=None) -> int:
     p.add_argument("--forest-bootstrap", action=argparse.BooleanOptionalAction,
                    default=TrainConfig.forest_bootstrap)  # fmt: skip
     p.add_argument("--forest-alpha", type=float, default=TrainConfig.forest_alpha)
-    p.add_argument("--forest-min-leaf", type=int, default=TrainConfig.forest_min_leaf)
+    p.add_argument("--forest-min-leaf", type=int, default=TrainConfig.forest_min_leaf,
+                   help="default 2 re-grown, 5 fixed-point")  # fmt: skip
     p.add_argument("--forest-growth", choices=("regrown", "fixed-point"),
                    default=TrainConfig.forest_growth)  # fmt: skip
     p.add_argument("--extra-trees-trees", type=int, default=50)

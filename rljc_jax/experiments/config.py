@@ -57,7 +57,8 @@ class TrainConfig:
     forest_bootstrap: bool = _opt(True, "each forest tree learns from a bootstrap of the data "
                                   "(else from all of it)")  # fmt: skip
     forest_alpha: float = _opt(0.5, "t-test level of the forest trees' gate (no Bonferroni)")
-    forest_min_leaf: int = _opt(2, "smallest class the forest trees' gate keeps")
+    forest_min_leaf: int | None = _opt(None, "smallest class the forest trees' gate keeps "
+                                       "(default 2 re-grown, 5 fixed-point)")  # fmt: skip
     forest_growth: str = _opt(
         "regrown",
         "how the forest's trees grow: 'regrown' (fit_forest: one FQI, every tree re-grown on "
@@ -82,7 +83,7 @@ class TrainConfig:
         if self.rljc.seed != self.seed:  # one seed per run: the engine's follows the run's
             object.__setattr__(self, "rljc", self.rljc.replace(seed=self.seed))
         positive = ("n_interactions", "window", "n_eval_starts", "horizon", "forest_trees",
-                    "forest_iterations", "forest_regrow_every", "forest_min_leaf", "round_size",
+                    "forest_iterations", "forest_regrow_every", "round_size",
                     "extra_trees_trees", "extra_trees_iterations")  # fmt: skip
         for name in positive:
             if getattr(self, name) < 1:
@@ -102,6 +103,9 @@ class TrainConfig:
         if self.forest_cuts not in ("best", "random"):
             raise ValueError(f"TrainConfig.forest_cuts must be 'best' or 'random', got "
                              f"{self.forest_cuts!r}")  # fmt: skip
+        if self.forest_min_leaf is not None and self.forest_min_leaf < 1:
+            raise ValueError(f"TrainConfig.forest_min_leaf must be >= 1, got "
+                             f"{self.forest_min_leaf}")  # fmt: skip
         if self.forest_growth not in ("regrown", "fixed-point"):
             raise ValueError(f"TrainConfig.forest_growth must be 'regrown' or 'fixed-point', "
                              f"got {self.forest_growth!r}")  # fmt: skip

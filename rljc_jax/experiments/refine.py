@@ -58,10 +58,12 @@ def learner_entry(name: str, interactions: int, scores: dict, seconds: float, mo
 
 
 def forest_config(cfg) -> rj.RLJCConfig:
-    """The forest's gate (``FOREST_CONFIG`` at the run's ``forest_alpha`` and
-    ``forest_min_leaf``) with the run's seed and discount."""
-    return rj.FOREST_CONFIG.replace(seed=cfg.seed, gamma=cfg.gamma, alpha=cfg.forest_alpha,
-                                    min_leaf_size=cfg.forest_min_leaf)  # fmt: skip
+    """The forest's gate (``FOREST_CONFIG``, or ``BAGGED_CONFIG`` for the fixed-point trees,
+    at the run's ``forest_alpha`` and ``forest_min_leaf`` if set) with the run's seed and
+    discount."""
+    base = rj.BAGGED_CONFIG if cfg.forest_growth == "fixed-point" else rj.FOREST_CONFIG
+    leaf = {} if cfg.forest_min_leaf is None else {"min_leaf_size": cfg.forest_min_leaf}
+    return base.replace(seed=cfg.seed, gamma=cfg.gamma, alpha=cfg.forest_alpha, **leaf)
 
 
 def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):

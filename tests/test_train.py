@@ -59,9 +59,21 @@ SCORES = [
 STAGES = ["tapestry_sift", "collection", "learning", "evaluation", "rlvc", "figures", "total"]
 
 
+_SHARED: dict = {}  # the module's one cache folder (vocabulary, compiled kernels)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _shared_cache(tmp_path_factory):
+    """Every run of this module shares one cache folder, so the later runs reuse the compiled
+    kernels of the first (the results do not depend on it; the suite's time does)."""
+    _SHARED["dir"] = tmp_path_factory.mktemp("cache")
+    yield
+    _SHARED.clear()
+
+
 def _train(out: Path, *extra: str, env_extra: dict | None = None) -> subprocess.CompletedProcess:
     env = dict(os.environ, **(env_extra or {}))
-    env.setdefault("RLJC_CACHE_DIR", str(out.parent / "cache"))
+    env.setdefault("RLJC_CACHE_DIR", str(_SHARED.get("dir", out.parent / "cache")))
     cmd = [sys.executable, "-m", "rljc_jax.cli", "train", *TINY, "--out", str(out), *extra]
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 

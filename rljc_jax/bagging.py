@@ -36,14 +36,6 @@ BAGGED_CONFIG = FOREST_CONFIG.replace(min_leaf_size=5)
 of at least 5 (leaves of 2 cost the value map: ``docs/policy_quality.md``, sixth study)."""
 
 
-def _rows(data: Transitions, idx: np.ndarray) -> Transitions:
-    return Transitions(
-        obs=data.obs.take(idx), action=np.asarray(data.action)[idx],
-        reward=np.asarray(data.reward)[idx], next_obs=data.next_obs.take(idx),
-        done=np.asarray(data.done)[idx],
-    )  # fmt: skip
-
-
 def fit_bagged(
     data: Transitions,
     config: RLJCConfig | None = None,
@@ -84,7 +76,7 @@ def fit_bagged(
     models, history = [], []
     for b in range(int(n_trees)):  # independent fits: the paper's outer loop, once per tree
         t0 = time.perf_counter()
-        model = fit(_rows(data, idx[b]), config, action_low=low, action_high=high)
+        model = fit(data.take(idx[b]), config, action_low=low, action_high=high)
         last = model.history[-1]
         stats = ForestStats(
             iteration=b, mean_leaves=float(model.n_leaves), rounds=int(last.iteration) + 1,

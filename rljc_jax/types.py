@@ -76,6 +76,14 @@ class Transitions:
     def n(self) -> int:
         return int(np.shape(self.reward)[0])
 
+    def take(self, idx) -> Transitions:
+        """Interactions ``idx`` (host-side helper: a bootstrap, a subset)."""
+        return Transitions(
+            obs=self.obs.take(idx), action=np.asarray(self.action)[idx],
+            reward=np.asarray(self.reward)[idx], next_obs=self.next_obs.take(idx),
+            done=np.asarray(self.done)[idx],
+        )  # fmt: skip
+
 
 @dataclass(frozen=True)
 class RLJCConfig:

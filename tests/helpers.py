@@ -37,3 +37,15 @@ def random_data(rng, n=N, terminal=0.2) -> Transitions:
     reward = rng.normal(0, 1, n).astype(np.float32) * (rng.uniform(size=n) < 0.5)
     done = rng.uniform(size=n) < terminal
     return Transitions(obs, action, reward.astype(np.float32), next_obs, done)
+
+
+def step_data(seed=0, n=400) -> Transitions:
+    """A small control task with position percepts: a step of ``0.1 (a - 1/2)`` along x,
+    reward (and the end) past ``x = 0.8`` with ``a > 1/2`` (the forest tests' task)."""
+    rng = np.random.default_rng(seed)
+    real = rng.uniform(0, 1, (n, 2)).astype(np.float32)
+    action = rng.uniform(0, 1, (n, 1)).astype(np.float32)
+    nxt = np.clip(real + 0.1 * (action - 0.5), 0, 1).astype(np.float32)
+    reward = ((nxt[:, 0] > 0.8) & (action[:, 0] > 0.5)).astype(np.float32)
+    done = reward > 0
+    return Transitions(Percepts(real=real), action, reward, Percepts(real=nxt), done)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
+from helpers import step_data
 
 import rljc_jax as rj
 from rljc_jax.forest_fit import _samples
@@ -12,29 +13,14 @@ from rljc_jax.forest_fit import _samples
 CONF = rj.RLJCConfig(min_leaf_size=3, alpha=0.2, bonferroni=False, max_leaves=256)
 
 
-def _data(seed=0, n=400):
-    rng = np.random.default_rng(seed)
-    real = rng.uniform(0, 1, (n, 2)).astype(np.float32)
-    action = rng.uniform(0, 1, (n, 1)).astype(np.float32)
-    nxt = np.clip(real + 0.1 * (action - 0.5), 0, 1).astype(np.float32)
-    reward = ((nxt[:, 0] > 0.8) & (action[:, 0] > 0.5)).astype(np.float32)
-    done = reward > 0
-    return rj.Transitions(rj.Percepts(real=real), action, reward, rj.Percepts(real=nxt), done)
-
-
-def _rows(data, idx):
-    return rj.Transitions(data.obs.take(idx), data.action[idx], data.reward[idx],
-                          data.next_obs.take(idx), data.done[idx])  # fmt: skip
-
-
 def test_each_tree_is_rj_fit_on_its_bootstrap_and_q_is_their_mean():
     """Tree ``b`` is ``rj.fit``'s tree on the bootstrap ``fit_forest`` draws for tree ``b``
     (same tests, same values), and the forest's Q is the mean of the trees' Q."""
-    data = _data()
+    data = step_data()
     forest = rj.fit_bagged(data, CONF, 3, action_low=[0.0], action_high=[1.0])
     assert forest.growth == "fixed-point" and forest.n_trees == 3 and len(forest.history) == 3
     idx = np.asarray(_samples(jax.random.key(CONF.seed), 3, data.n, True))
-    models = [rj.fit(_rows(data, idx[b]), CONF, action_low=[0.0], action_high=[1.0])
+    models = [rj.fit(data.take(idx[b]), CONF, action_low=[0.0], action_high=[1.0])
               for b in range(3)]  # fmt: skip
     for b, model in enumerate(models):
         tree = forest.tree(b)
@@ -54,7 +40,7 @@ def test_each_tree_is_rj_fit_on_its_bootstrap_and_q_is_their_mean():
 
 
 def test_one_tree_without_bootstrap_is_rj_fit_and_the_seed_draws_the_bootstraps(tmp_path):
-    data = _data()
+    data = step_data()
     one = rj.fit_bagged(data, CONF, 1, bootstrap=False, action_low=[0.0], action_high=[1.0])
     model = rj.fit(data, CONF, action_low=[0.0], action_high=[1.0])
     np.testing.assert_array_equal(one.values[0, : model.n_leaves], model.leaf_values)
@@ -72,7 +58,7 @@ def test_one_tree_without_bootstrap_is_rj_fit_and_the_seed_draws_the_bootstraps(
 
 
 def test_bad_input_is_one_line_errors():
-    data = _data()
+    data = step_data()
     with pytest.raises(ValueError, match="n_trees must be an int >= 1"):
         rj.fit_bagged(data, CONF, 0)
     with pytest.raises(TypeError, match="RLJCConfig"):

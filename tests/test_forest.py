@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import CAPACITY, VOCAB, D, random_percepts
+from helpers import CAPACITY, VOCAB, D, random_percepts, step_data
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -247,16 +247,6 @@ def test_split_leaves_on_the_device_equals_jointtree_split(seed, a):
 
 
 # ------------------------------------------------------------------------------- fit_forest
-def _data(seed=0, n=400):
-    rng = np.random.default_rng(seed)
-    real = rng.uniform(0, 1, (n, 2)).astype(np.float32)
-    action = rng.uniform(0, 1, (n, 1)).astype(np.float32)
-    nxt = np.clip(real + 0.1 * (action - 0.5), 0, 1).astype(np.float32)
-    reward = ((nxt[:, 0] > 0.8) & (action[:, 0] > 0.5)).astype(np.float32)
-    done = reward > 0
-    return rj.Transitions(rj.Percepts(real=real), action, reward, rj.Percepts(real=nxt), done)
-
-
 CONF = rj.RLJCConfig(min_leaf_size=3, alpha=0.2, bonferroni=False, max_leaves=256)
 
 
@@ -264,7 +254,7 @@ def test_one_tree_without_bootstrap_is_fqi_with_rljc_regression_trees():
     """A forest of one tree on all the data equals the loop it stands for: grow a tree with
     ``rj.fit`` on fixed targets (terminal transitions: the targets are the rewards), then
     targets ``r + gamma V(s')`` from that tree, and again."""
-    data = _data()
+    data = step_data()
     forest = rj.fit_forest(data, CONF, 1, iterations=3, bootstrap=False, regrow_every=1,
                            action_low=[0.0], action_high=[1.0])  # fmt: skip
     y = data.reward
@@ -285,7 +275,7 @@ def test_one_tree_without_bootstrap_is_fqi_with_rljc_regression_trees():
 def test_kept_structure_between_regrowths_is_fqi_on_that_structure():
     """``regrow_every=3``, 3 iterations: the tree grown on the rewards, then two FQI sweeps of
     its leaf values on that fixed structure (the loop written out with ``rj.fit``'s tree)."""
-    data = _data()
+    data = step_data()
     forest = rj.fit_forest(data, CONF, 1, iterations=3, bootstrap=False, regrow_every=3,
                            action_low=[0.0], action_high=[1.0])  # fmt: skip
     regression = rj.Transitions(data.obs, data.action, data.reward, data.next_obs,
@@ -321,7 +311,7 @@ def _subtree_leaves(tree, node):
 
 @pytest.mark.parametrize("kappa, c", [(3.0, 0.0), (0.0, 1.5), (2.0, 0.5)])
 def test_shrinkage_and_pessimism_against_a_loop_over_leaves(kappa, c):
-    data = _data()
+    data = step_data()
     noisy = data.reward + np.random.default_rng(5).normal(0, 0.5, data.n).astype(np.float32)
     terminal = rj.Transitions(data.obs, data.action, noisy, data.next_obs,
                               np.ones(data.n, bool))  # fmt: skip
@@ -351,7 +341,7 @@ def test_shrinkage_and_pessimism_against_a_loop_over_leaves(kappa, c):
 
 
 def test_deterministic_under_the_seed_and_the_seed_matters(tmp_path):
-    data = _data()
+    data = step_data()
     a = rj.fit_forest(data, CONF, 3, iterations=2)
     b = rj.fit_forest(data, CONF, 3, iterations=2)
     c = rj.fit_forest(data, CONF.__class__(**{**CONF.__dict__, "seed": 1}), 3, iterations=2)
@@ -374,7 +364,7 @@ def test_deterministic_under_the_seed_and_the_seed_matters(tmp_path):
 
 
 def test_forest_policy_acts_inside_the_box_and_attains_its_value():
-    data = _data()
+    data = step_data()
     f = rj.fit_forest(data, CONF, 4, iterations=3, action_low=[0.0], action_high=[1.0])
     act = f.act(data.obs)
     assert act.shape == (data.n, 1) and np.all((act >= 0) & (act <= 1))
@@ -396,9 +386,9 @@ def test_forest_policy_acts_inside_the_box_and_attains_its_value():
 )
 def test_bad_arguments_are_one_line_errors(kwargs, message):
     with pytest.raises(ValueError, match=message):
-        rj.fit_forest(_data(), CONF, **{"n_trees": 2, **kwargs})
+        rj.fit_forest(step_data(), CONF, **{"n_trees": 2, **kwargs})
     with pytest.raises(TypeError):
-        rj.fit_forest(_data(), {"gamma": 0.9})
+        rj.fit_forest(step_data(), {"gamma": 0.9})
 
 
 def _steps(n: int, a: int, effect: float, noise: float) -> rj.Transitions:

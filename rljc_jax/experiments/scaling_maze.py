@@ -123,12 +123,12 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
     if settings["percepts"] not in ("visual", "position"):
         raise ValueError(f"percepts must be 'visual' or 'position', got {settings['percepts']!r}")
     to_action = lambda action: action  # noqa: E731
-    if learner == "rlvc":  # its own data: the discrete actions' ids
+    table = rlvc_actions(a) if learner == "rlvc" else None  # RLVC: its own discrete actions
+    if table is not None:
         data = rlvc_data(a, n, seed, settings["percepts"])
         t0 = time.perf_counter()
-        model = rj.fit_rlvc(data, len(rlvc_actions(a)), _BASE.rljc_config().replace(seed=seed))
-        table = jnp.asarray(rlvc_actions(a))
-        to_action = lambda ids: table[ids]  # noqa: E731
+        model = rj.fit_rlvc(data, len(table), _BASE.rljc_config().replace(seed=seed))
+        to_action = lambda ids: jnp.asarray(table)[ids]  # noqa: E731
     else:
         data = maze_data(a, n, seed, settings["percepts"])
         t0 = time.perf_counter()
@@ -150,9 +150,9 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
         "size": int(model.n_leaves), "bytes": int(model.nbytes),
         "action_tests_per_component": per,
         "ignored_fraction": (float(sum(per[2:]) / total) if per is not None and total else None),
-        "ignored_sensitivity": (None if learner == "rlvc"
+        "ignored_sensitivity": (None if table is not None
                                 else ignored_sensitivity(model, data, a, seed)),  # fmt: skip
-        "actions": len(rlvc_actions(a)) if learner == "rlvc" else None,
+        "actions": None if table is None else len(table),
         "fit_seconds": round(seconds, 2),
         "greedy_us": round(greedy_cost_us(policy, 2, low=0.0, high=1.0), 2),
     }  # fmt: skip

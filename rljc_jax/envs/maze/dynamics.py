@@ -450,34 +450,27 @@ def collect_random_actions(key, params: MazeParams, n: int, n_actions: int) -> R
     return RandomTransitions(pos, action, reward, next_pos, done)
 
 
-@functools.partial(jax.jit, static_argnames=("n", "headings"))
 def collect_discrete(key, params: MazeParams, n: int, headings: tuple[float, ...]):
     """``n`` random transitions whose heading is drawn uniformly from ``headings`` (degrees):
-    the discrete-action version of the task (RLVC).
+    the discrete-action version of the task (RLVC); :func:`collect_discrete_actions` with the
+    headings as the table's rows.
 
     Returns ``(pos f32[n,2], action int32[n], reward f32[n], next_pos f32[n,2], done bool[n])``,
     ``action`` the index of the heading in ``headings``.
     """
-    k_pos, k_act, k_step = jax.random.split(key, 3)
-    pos = sample_free_positions(k_pos, params, n)
-    action = jax.random.randint(k_act, (n,), 0, len(headings), jnp.int32)
-    heading = jnp.asarray(headings, jnp.float32)[action]
-    next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, heading, params)
-    return pos, action, reward, next_pos, done
+    return collect_discrete_actions(key, params, n, np.asarray(headings, np.float32)[:, None])
 
 
 @functools.partial(jax.jit, static_argnames=("n",))
 def collect_discrete_actions(key, params: MazeParams, n: int, table):
-    """``collect_discrete`` over a table of action vectors ``float32[m, k]`` (``(heading,
-    length, ignored ...)``, as ``collect_random_actions`` takes them): ``n`` random
-    transitions whose action is a uniform row of ``table``; ``action`` is the row's index
-    (``int32[n]``). With ``k = 1`` and the headings as rows it is ``collect_discrete``."""
+    """``n`` random transitions whose action is a uniform row of ``table float32[m, k]``
+    (``(heading, length, ignored ...)``, as ``collect_random_actions`` takes them); ``action``
+    is the row's index (``int32[n]``)."""
     table = jnp.asarray(table, jnp.float32)
     k_pos, k_act, k_step = jax.random.split(key, 3)
     pos = sample_free_positions(k_pos, params, n)
     action = jax.random.randint(k_act, (n,), 0, table.shape[0], jnp.int32)
-    move = table[action] if table.shape[1] > 1 else table[action, 0]
-    next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, move, params)
+    next_pos, reward, done = step_batch(jax.random.split(k_step, n), pos, table[action], params)
     return pos, action, reward, next_pos, done
 
 

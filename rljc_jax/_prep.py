@@ -156,6 +156,29 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
     return prep, host
 
 
+def subset(prep: Prepared, host: Transitions, idx: np.ndarray) -> tuple[Prepared, Transitions]:
+    """The rows ``idx`` of a prepared database (a bootstrap, say), with the shapes of ``prep``:
+    the same word-row width and vocabulary (so the kernels compiled for one subset serve
+    every other), the entry list rebuilt from the subset's rows. A fit on it equals a fit on
+    ``host.take(idx)``: the padding columns and the unused vocabulary it keeps change no
+    candidate (absent words are never valid splits)."""
+    idx = np.asarray(idx)
+    sub = host.take(idx)
+    take = lambda x: None if x is None else jnp.take(x, jnp.asarray(idx), axis=0)  # noqa: E731
+    entry_sample = entry_word = None
+    bits = take(prep.bits)
+    if bits is not None:
+        entry_sample, entry_word = _entries(np.asarray(bits))
+    out = Prepared(
+        bits=bits, real=take(prep.real), action=take(prep.action), reward=take(prep.reward),
+        done=take(prep.done), next_bits=take(prep.next_bits), next_real=take(prep.next_real),
+        n=int(idx.shape[0]), vocab_size=prep.vocab_size, real_dim=prep.real_dim,
+        reward_scale=float(max(1.0, np.abs(sub.reward).max())),
+        entry_sample=entry_sample, entry_word=entry_word,
+    )  # fmt: skip
+    return out, sub
+
+
 def query_percepts(obs: Percepts, has_bits: bool, real_dim: int, name: str = "obs"):
     """Validate query percepts against what a model was trained on; device arrays."""
     p = validate_percepts(obs, name)

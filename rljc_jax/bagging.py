@@ -9,15 +9,19 @@ trees 0.90 where ten re-grown ones have 0.85), while averaging lifts the score i
 keeps each tree's criterion the paper's: a class is split where the Bellman residuals of its
 own fixed point vary.
 
-The trees are fitted one after the other (each fit is the paper's host-driven outer loop, not a
-``vmap``-able program), then stacked into an :class:`~rljc_jax.forest_model.RLJCForest` of one
-capacity, whose queries are the forest's ``vmap``-ped kernels.
+Each fit is the paper's host-driven outer loop, not a ``vmap``-able program: the first tree is
+fitted alone (it compiles the kernels; every tree learns from rows of the one prepared database,
+so all share its shapes), the others ``workers`` at a time in threads; then they are stacked
+into an :class:`~rljc_jax.forest_model.RLJCForest` of one capacity, whose queries are the
+forest's ``vmap``-ped kernels.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import numpy as np
@@ -25,7 +29,7 @@ import numpy as np
 from . import _prep
 from .forest_fit import FOREST_CONFIG, _samples
 from .forest_model import ForestStats, RLJCForest
-from .rljc import fit
+from .rljc import fit_prepared
 from .tree import JointTree
 from .types import RLJCConfig, Transitions
 
@@ -36,16 +40,34 @@ BAGGED_CONFIG = FOREST_CONFIG.replace(min_leaf_size=5)
 of at least 5 (leaves of 2 cost the value map: ``docs/policy_quality.md``, sixth study)."""
 
 
+def _check_workers(workers) -> int:
+    if workers is None:
+        return max(1, min(2, os.cpu_count() or 1))
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"fit_bagged: workers must be an int >= 1, got {workers!r}")
+    return int(workers)
+
+
+def _subsamples(key, n_trees: int, n: int, fraction) -> np.ndarray:
+    """``int[T, m]``: per tree ``m = round(fraction * n)`` distinct interactions, ascending."""
+    m = max(1, int(round(float(fraction) * n)))
+    keys = jax.random.split(key, n_trees)
+    perm = np.asarray(jax.vmap(lambda k: jax.random.permutation(k, n))(keys))
+    return np.sort(perm[:, :m], axis=1)
+
+
 def fit_bagged(
     data: Transitions,
     config: RLJCConfig | None = None,
     n_trees: int = 10,
     *,
     bootstrap: bool = True,
+    subsample: float | None = None,
     action_low=None,
     action_high=None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
+    workers: int | None = None,
 ) -> RLJCForest:
     """Bagged joint trees: ``n_trees`` fits of :func:`rljc_jax.fit`, each on its own bootstrap
     of ``data`` (the bootstraps of :func:`rljc_jax.fit_forest` for the same seed), averaged.
@@ -57,11 +79,18 @@ def fit_bagged(
       n_trees: trees of the forest.
       bootstrap: each tree learns from a bootstrap of the database (else every tree from all of
         it: ``n_trees`` copies of ``rj.fit``'s tree).
+      subsample: instead of a bootstrap, each tree learns from this fraction of the database,
+        drawn without replacement (no interaction twice: the t-test's samples stay
+        independent, where a bootstrap's copies of one interaction have identical residuals).
       action_low, action_high: the action box (default: the whole database's range).
       verbose: one progress line per tree.
       callback: called after each tree with a :class:`ForestStats` (``iteration``: the tree's
         index, ``mean_leaves``: its leaves, ``rounds``: its outer iterations,
-        ``residual_variance``: its last residual variance, ``seconds``: its fit).
+        ``residual_variance``: its last residual variance, ``seconds``: its fit), in tree
+        order.
+      workers: trees fitted at once, in threads (default: 2 where the machine has 2 cores or
+        more). The fits are independent and each is deterministic, so the forest does not
+        depend on it; the first tree is fitted alone (it compiles the kernels).
     Returns:
       an :class:`~rljc_jax.forest_model.RLJCForest` (``growth == "fixed-point"``).
     """
@@ -70,27 +99,50 @@ def fit_bagged(
         raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
     if isinstance(n_trees, bool) or not isinstance(n_trees, (int, np.integer)) or n_trees < 1:
         raise ValueError(f"fit_bagged: n_trees must be an int >= 1, got {n_trees!r}")
+    workers = _check_workers(workers)
+    if subsample is not None and (
+        isinstance(subsample, bool) or not isinstance(subsample, (int, float))
+        or not 0.0 < subsample <= 1.0
+    ):  # fmt: skip
+        raise ValueError(f"fit_bagged: subsample must be a fraction in (0, 1], got {subsample!r}")
     prep, host = _prep.prepare(data, discrete=False)  # validates the database once
     low, high = _prep.check_action_bounds(host.action, action_low, action_high)
-    idx = np.asarray(_samples(jax.random.key(config.seed), int(n_trees), prep.n, bootstrap))
-    models, history = [], []
-    for b in range(int(n_trees)):  # independent fits: the paper's outer loop, once per tree
+    key = jax.random.key(config.seed)
+    if subsample is None:
+        idx = np.asarray(_samples(key, int(n_trees), prep.n, bootstrap))
+    else:
+        idx = _subsamples(key, int(n_trees), prep.n, subsample)
+
+    def one(b):  # independent fits: the paper's outer loop, once per tree
         t0 = time.perf_counter()
-        model = fit(data.take(idx[b]), config, action_low=low, action_high=high)
+        # every tree on rows of the one prepared database: one set of kernel shapes, so the
+        # trees after the first compile (almost) nothing
+        sub, sub_host = _prep.subset(prep, host, idx[b])
+        model = fit_prepared(sub, sub_host, config, low, high)
         last = model.history[-1]
         stats = ForestStats(
             iteration=b, mean_leaves=float(model.n_leaves), rounds=int(last.iteration) + 1,
             residual_variance=float(last.residual_variance), value_change=float("nan"),
             seconds=time.perf_counter() - t0,
         )  # fmt: skip
+        return model, stats
+
+    models, history = [], []
+
+    def done(model, stats):
         history.append(stats)
         models.append(model)
         if verbose:
-            print(f"tree {b + 1:3d}/{n_trees}: {model.n_leaves:6d} leaves, "
+            print(f"tree {stats.iteration + 1:3d}/{n_trees}: {model.n_leaves:6d} leaves, "
                   f"{stats.rounds:4d} outer iterations, {stats.seconds:7.2f} s",
                   flush=True)  # fmt: skip
         if callback is not None:
             callback(stats)
+
+    done(*one(0))  # alone: it compiles the kernels the others reuse
+    with ThreadPoolExecutor(max_workers=workers) as pool:  # the rest, in tree order
+        for model, stats in pool.map(one, range(1, int(n_trees))):
+            done(model, stats)
     cap = max(m.tree.capacity for m in models)
     trees = []
     for m in models:
@@ -108,5 +160,5 @@ def fit_bagged(
         config=config, action_low=np.asarray(low, np.float32),
         action_high=np.asarray(high, np.float32), vocab_size=prep.vocab_size,
         real_dim=prep.real_dim, has_bits=prep.bits is not None, history=history,
-        n_samples=prep.n, bootstrap=bool(bootstrap), growth="fixed-point",
+        n_samples=prep.n, bootstrap=bool(bootstrap) and subsample is None, growth="fixed-point",
     )  # fmt: skip

@@ -40,7 +40,7 @@ from .splits import SplitChoice, count_aliased
 from .tree import JointTree
 from .types import RLJCConfig, Transitions
 
-__all__ = ["fit", "RLJCLearner"]
+__all__ = ["fit", "fit_prepared", "RLJCLearner"]
 
 
 def _bucket4(x: int) -> int:
@@ -187,7 +187,16 @@ def fit(
         raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
     prep, host = _prep.prepare(data, discrete=False)
     low, high = _prep.check_action_bounds(host.action, action_low, action_high)
+    return fit_prepared(
+        prep, host, config, low, high, callback=callback, resume=resume, verbose=verbose,
+        capacity=capacity,
+    )  # fmt: skip
 
+
+def fit_prepared(prep, host, config: RLJCConfig, low, high, *, callback=None, resume=None,
+                 verbose: bool = False, capacity: int | None = None) -> RLJCModel:  # fmt: skip
+    """:func:`fit` on a database already validated and placed (``_prep.prepare`` or
+    ``_prep.subset``), with a checked action box ``low, high: float32[a]``."""
     if resume is not None:
         _check_resume(resume, prep, low, high)
         tree, values, history = resume.tree.copy(), np.array(resume.values), list(resume.history)

@@ -50,6 +50,12 @@ def test_one_tree_without_bootstrap_is_rj_fit_and_the_seed_draws_the_bootstraps(
     c = rj.fit_bagged(data, CONF.replace(seed=5), 2, action_low=[0.0], action_high=[1.0])
     np.testing.assert_array_equal(a.values, b.values)
     assert not np.array_equal(a.values, c.values)
+    # trees fitted in threads: the same forest, whatever the number of workers
+    one_by_one = rj.fit_bagged(data, CONF, 3, action_low=[0.0], action_high=[1.0], workers=1)
+    threaded = rj.fit_bagged(data, CONF, 3, action_low=[0.0], action_high=[1.0], workers=3)
+    np.testing.assert_array_equal(one_by_one.values, threaded.values)
+    for f in ("kind", "index", "threshold", "true_child", "false_child"):
+        np.testing.assert_array_equal(one_by_one.arrays[f], threaded.arrays[f])
     path = tmp_path / "bagged.npz"
     a.save(path)
     back = rj.load(path)
@@ -61,6 +67,11 @@ def test_bad_input_is_one_line_errors():
     data = step_data()
     with pytest.raises(ValueError, match="n_trees must be an int >= 1"):
         rj.fit_bagged(data, CONF, 0)
+    with pytest.raises(ValueError, match="workers must be an int >= 1"):
+        rj.fit_bagged(data, CONF, 2, workers=0)
+    for bad_fraction in (0.0, 1.5, True):
+        with pytest.raises(ValueError, match="subsample must be a fraction"):
+            rj.fit_bagged(data, CONF, 2, subsample=bad_fraction)
     with pytest.raises(TypeError, match="RLJCConfig"):
         rj.fit_bagged(data, {"alpha": 0.1}, 2)
     bad = rj.Transitions(data.obs, data.action, np.full(data.n, np.nan, np.float32),
@@ -98,3 +109,54 @@ def test_the_experiments_fit_it_for_forest_growth_fixed_point(capsys):
     assert refine.forest_config(TrainConfig(forest_growth="fixed-point")).min_leaf_size == 5
     assert refine.forest_config(TrainConfig()).min_leaf_size == 2
     assert rj.BAGGED_CONFIG == rj.FOREST_CONFIG.replace(min_leaf_size=5)
+
+
+def test_word_percepts_trees_equal_rj_fit_though_shapes_are_the_databases():
+    """With visual words each tree learns from rows of the one prepared database (its word
+    rows as wide as the widest of all, its vocabulary the whole one): the trees still equal
+    ``rj.fit`` on the bootstrap, which trims both to what the bootstrap holds."""
+    rng = np.random.default_rng(3)
+    n, k, vocab = 240, 6, 12
+    pos = rng.uniform(0, 1, n)
+    nxt = np.clip(pos + rng.normal(0, 0.1, n), 0, 1)
+
+    def words(x):  # word w present where x is near w / vocab, plus noise words
+        ids = np.full((x.shape[0], k), -1, np.int32)
+        ids[:, 0] = np.minimum((x * vocab).astype(np.int32), vocab - 1)
+        extra = rng.integers(0, vocab, (x.shape[0], k - 1))
+        keep = rng.uniform(0, 1, (x.shape[0], k - 1)) < 0.3
+        ids[:, 1:] = np.where(keep, extra, -1)
+        return ids
+
+    bits, next_bits = words(pos), words(nxt)
+    idx = np.asarray(_samples(jax.random.key(CONF.seed), 3, n, True))
+    r = int(np.setdiff1d(np.arange(n), idx[0])[0])  # a row the first bootstrap misses
+    bits[r] = next_bits[r] = np.arange(k, dtype=np.int32) + vocab  # the widest, largest ids
+    action = rng.uniform(0, 1, (n, 1)).astype(np.float32)
+    reward = ((nxt > 0.8) * 10.0 + rng.normal(0, 0.5, n) * (action[:, 0] > 0.5)).astype(np.float32)
+    data = rj.Transitions(rj.Percepts(bits=bits), action, reward, rj.Percepts(bits=next_bits),
+                          nxt > 0.95)  # fmt: skip
+    forest = rj.fit_bagged(data, CONF, 3, action_low=[0.0], action_high=[1.0])
+    for b in range(3):
+        model = rj.fit(data.take(idx[b]), CONF, action_low=[0.0], action_high=[1.0])
+        tree = forest.tree(b)
+        assert tree.n_leaves == model.n_leaves > 1
+        for f in ("kind", "index", "threshold", "true_child", "false_child"):
+            np.testing.assert_array_equal(getattr(tree, f)[: tree.n_nodes],
+                                          getattr(model.tree, f)[: tree.n_nodes])  # fmt: skip
+        np.testing.assert_array_equal(forest.values[b, : tree.n_leaves], model.leaf_values)
+
+
+def test_subsamples_hold_each_interaction_at_most_once():
+    """``subsample=f``: each tree is ``rj.fit`` on ``round(f n)`` distinct interactions."""
+    from rljc_jax.bagging import _subsamples
+
+    data = step_data()
+    forest = rj.fit_bagged(data, CONF, 2, subsample=0.5, action_low=[0.0], action_high=[1.0])
+    assert not forest.bootstrap
+    idx = _subsamples(jax.random.key(CONF.seed), 2, data.n, 0.5)
+    assert idx.shape == (2, round(0.5 * data.n))
+    assert all(len(np.unique(row)) == row.size for row in idx) and not np.array_equal(*idx)
+    for b in range(2):
+        model = rj.fit(data.take(idx[b]), CONF, action_low=[0.0], action_high=[1.0])
+        np.testing.assert_array_equal(forest.values[b, : model.n_leaves], model.leaf_values)

@@ -256,6 +256,12 @@ def main(argv=None) -> int:
                    default=TrainConfig.forest_growth)  # fmt: skip
     p.add_argument("--extra-trees-trees", type=int, default=50)
     p.add_argument("--extra-trees-iterations", type=int, default=50)
+    p.add_argument(
+        "--window",
+        type=int,
+        default=TrainConfig.window,
+        help="the visual sensor's window side in pixels",
+    )
     p.add_argument("--n-eval-starts", type=int, default=1000)
     p.add_argument("--horizon", type=int, default=100)
     p.add_argument("--reference-grid", type=int, default=100)
@@ -273,6 +279,7 @@ def main(argv=None) -> int:
             extra_trees_trees=args.extra_trees_trees,
             extra_trees_iterations=args.extra_trees_iterations, n_eval_starts=args.n_eval_starts,
             horizon=args.horizon, reference_grid=args.reference_grid, value_grid=args.value_grid,
+            window=args.window,
         )  # fmt: skip
         enable_compilation_cache()
         run(args.sizes, args.percepts, args.seeds, args.learners, args.out, args.resume, base,

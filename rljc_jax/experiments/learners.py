@@ -10,7 +10,7 @@ import rljc_jax as rj
 
 __all__ = ["RLJC_LEARNERS", "BASELINES", "rljc_gate", "fit_learner"]
 
-RLJC_LEARNERS = ("rljc", "rljc-forest")
+RLJC_LEARNERS = ("rljc", "rljc-forest", "rljc-bagged")
 BASELINES = ("nfq", "nfqca", "fqi-extra-trees")
 
 
@@ -23,8 +23,9 @@ def rljc_gate(settings: dict) -> dict:
 def fit_learner(learner: str, data: rj.Transitions, settings: dict, *, config: rj.RLJCConfig,
                 low, high, seed: int, et_actions: tuple[int, int]):  # fmt: skip
     """Fit ``learner`` on ``data``: ``config`` is the paper tree's (its ``gamma`` is every
-    learner's), the forest takes :data:`rljc_jax.FOREST_CONFIG` with that ``gamma`` and seed;
-    both get the settings' ``action_alpha``. ``et_actions``: the actions Extra-Trees samples
+    learner's), the forest takes :data:`rljc_jax.FOREST_CONFIG` with that ``gamma`` and seed,
+    the bagged forest (``rj.fit_bagged``, ``forest_trees`` trees) :data:`rljc_jax.BAGGED_CONFIG`;
+    all get the settings' ``action_alpha``. ``et_actions``: the actions Extra-Trees samples
     for its FQI max and for its policy."""
     gate, gamma = rljc_gate(settings), config.gamma
     if learner == "rljc":
@@ -33,6 +34,10 @@ def fit_learner(learner: str, data: rj.Transitions, settings: dict, *, config: r
         forest = rj.FOREST_CONFIG.replace(seed=seed, gamma=gamma, **gate)
         return rj.fit_forest(data, forest, settings["forest_trees"],
                              iterations=settings["forest_iterations"], action_low=low,
+                             action_high=high)  # fmt: skip
+    if learner == "rljc-bagged":
+        bagged = rj.BAGGED_CONFIG.replace(seed=seed, gamma=gamma, **gate)
+        return rj.fit_bagged(data, bagged, settings["forest_trees"], action_low=low,
                              action_high=high)  # fmt: skip
     if learner == "nfq":
         from rljc_jax.baselines import fit_neural_fq

@@ -39,7 +39,7 @@ __all__ = [
     "greedy_cost_us",
 ]
 
-LEARNERS = ("rljc", "rljc-forest", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
+LEARNERS = ("rljc", "rljc-forest", "rljc-bagged", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
 
 
 def cube_data(params: hc.CubeParams, n: int, seed: int) -> rj.Transitions:

@@ -40,13 +40,13 @@ from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
-from rljc_jax.experiments.learners import fit_learner
+from rljc_jax.experiments.learners import RLJC_LEARNERS, fit_learner
 from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us
 
 __all__ = ["LEARNERS", "DEFAULTS", "maze_data", "rlvc_actions", "rlvc_data", "run_learner",
            "ignored_sensitivity"]  # fmt: skip
 
-LEARNERS = ("rljc", "rljc-forest", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
+LEARNERS = ("rljc", "rljc-forest", "rljc-bagged", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
 """The neural and Extra-Trees learners take real percepts: ``percepts = "position"`` only."""
 
 RLVC_LENGTHS = (0.5, 1.0)  # the step length's levels (a >= 2)
@@ -91,7 +91,7 @@ def rlvc_data(a: int, n: int, seed: int, percepts: str) -> rj.Transitions:
 
 
 def _fit(learner: str, data: rj.Transitions, a: int, seed: int, settings: dict):
-    if learner not in ("rljc", "rljc-forest") and settings["percepts"] != "position":
+    if learner not in RLJC_LEARNERS and settings["percepts"] != "position":
         raise ValueError(f"{learner} takes real percepts: use percepts 'position'")
     low, high = action_bounds(a)
     return fit_learner(learner, data, settings, config=_BASE.rljc_config(), low=low, high=high,

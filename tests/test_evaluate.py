@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import pytest
 
 from rljc_jax.envs.maze import paper_maze, random_policy
-from rljc_jax.envs.maze.evaluate import EvalResult, baselines, evaluate
+from rljc_jax.envs.maze.evaluate import EvalResult, baselines, evaluate, failure_ends
 from rljc_jax.envs.maze.ground_truth import fine_reference
 
 pytestmark = pytest.mark.slow  # an experiment, a notebook or a full fit per test
@@ -59,3 +59,16 @@ def test_baselines_are_cached_per_setting():
 def test_evaluate_rejects_bad_arguments():
     with pytest.raises(ValueError, match="n_starts"):
         evaluate(east, n_starts=0)
+
+
+def test_failure_ends_are_evaluates_failures_and_a_constant_heading_ends_blocked():
+    r = evaluate(east, n_starts=200, horizon=50, seed=3)
+    fails = failure_ends(east, n_starts=200, horizon=50, seed=3)
+    assert len(fails["index"]) == round((1.0 - r.success_rate) * 200) > 0
+    assert fails["end"].shape == (len(fails["index"]), 2)
+    # heading east for 50 moves: the episodes that reach no exit are pushing into a wall
+    assert fails["blocked"].mean() > 0.8  # (the move noise, sd 0.01, lets a few slide along it)
+    # the same episodes as evaluate's: the starts of the failures are evaluate's starts
+    assert fails["index"].max() < 200 and len(set(fails["index"].tolist())) == len(fails["index"])
+    with pytest.raises(ValueError, match="blocked_moves"):
+        failure_ends(east, n_starts=10, horizon=5, blocked_moves=6)

@@ -15,6 +15,11 @@ at most locations"): at the free centres of a regular ``25 x 25`` grid, the frac
 greedy heading loses at most one step against the fine reference,
 ``Q_ref(p, pi(p)) >= gamma * V_ref(p)``.
 
+``failure_ends(policy)`` replays the same episodes and says where the failed ones end and
+whether they ended *blocked* (moved less than ``blocked_distance`` in their last
+``blocked_moves`` moves, i.e. pushing into a wall): the measurement of
+``docs/policy_quality.md``'s seventh study.
+
 The random and reference numbers are cached in memory per (maze, seed, n_starts, horizon, gamma,
 reference settings), so repeated calls only roll out the policy under test.
 
@@ -53,6 +58,7 @@ __all__ = [
     "baselines",
     "policy_agreement",
     "policy_points",
+    "failure_ends",
 ]
 
 
@@ -225,3 +231,32 @@ def policy_agreement(
     q = np.asarray(ref.q_at(points, heading))
     v = np.asarray(ref.value_at(points))
     return float(np.mean(q >= gamma * v))
+
+
+def failure_ends(
+    policy: Callable,
+    params: MazeParams | None = None,
+    n_starts: int = 1000,
+    horizon: int = 100,
+    seed: int = 0,
+    gamma: float = GAMMA,
+    blocked_moves: int = 10,
+    blocked_distance: float = 0.03,
+) -> dict:
+    """The episodes of :func:`evaluate` (same starts, same rollout key) that reach no exit.
+
+    Returns ``{"index": int[f], "end": float32[f, 2], "blocked": bool[f]}``: each failed
+    episode's index among the starts, its last position, and whether it moved less than
+    ``blocked_distance`` over its last ``blocked_moves`` moves.
+    """
+    params = paper_maze() if params is None else params
+    if not 1 <= blocked_moves <= horizon:
+        raise ValueError(f"failure_ends: blocked_moves must lie in [1, horizon], got "
+                         f"{blocked_moves}")  # fmt: skip
+    starts, rkey = _starts_and_key(params, n_starts, seed)
+    result = rollout(rkey, params, policy, starts, horizon, gamma, trajectory=True)
+    traj = np.asarray(result.trajectory)  # [horizon + 1, m, 2]
+    index = np.flatnonzero(~np.asarray(result.success))
+    end = traj[-1, index]
+    moved = np.linalg.norm(end - traj[-1 - blocked_moves, index], axis=1)
+    return {"index": index, "end": end, "blocked": moved < blocked_distance}

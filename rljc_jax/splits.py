@@ -107,15 +107,15 @@ def _bit_candidates(
 
     ``entry_sample[e]`` has word ``entry_word[e]`` (a sparse list of the present features; words
     outside ``[0, vocab_size)`` are padding). Counts and residual sums go into ``(segment,
-    word)`` accumulators, one scatter each."""
+    word)`` accumulators in one scatter."""
     seg = segment[entry_sample]
     ok = (entry_word >= 0) & (entry_word < vocab_size) & live[seg]
     size = num_segments * vocab_size
     flat = jnp.where(ok, seg * vocab_size + entry_word, size)  # out of range: dropped
-    # two scalar scatters: on XLA's CPU ~30 % faster than one with an update window of 2
-    cnt = jnp.zeros((size,), jnp.float32).at[flat].add(1.0, mode="drop")
-    sm = jnp.zeros((size,), jnp.float32).at[flat].add(centred[entry_sample], mode="drop")
-    cnt, sm = cnt.reshape(num_segments, vocab_size), sm.reshape(num_segments, vocab_size)
+    upd = jnp.stack([jnp.ones_like(entry_word, jnp.float32), centred[entry_sample]], axis=1)
+    acc = jnp.zeros((size, 2), jnp.float32).at[flat].add(upd, mode="drop")
+    cnt = acc[:, 0].reshape(num_segments, vocab_size)
+    sm = acc[:, 1].reshape(num_segments, vocab_size)
     total = count[:, None]
     valid = (cnt >= min_leaf) & (total - cnt >= min_leaf) & live[:, None]
     score = jnp.where(valid, _between_ss(cnt, sm, total, seg_sum[:, None]), -jnp.inf)

@@ -11,14 +11,13 @@ own fixed point vary.
 
 Each fit is the paper's host-driven outer loop, not a ``vmap``-able program: the first tree is
 fitted alone (it compiles the kernels; every tree learns from rows of the one prepared database,
-so all share its shapes), the others ``workers`` at a time in threads; then they are stacked
+so all share its shapes), the others ``workers`` at a time (default 1); then they are stacked
 into an :class:`~rljc_jax.forest_model.RLJCForest` of one capacity, whose queries are the
 forest's ``vmap``-ped kernels.
 """
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -42,7 +41,7 @@ of at least 5 (leaves of 2 cost the value map: ``docs/policy_quality.md``, sixth
 
 def _check_workers(workers) -> int:
     if workers is None:
-        return max(1, min(2, os.cpu_count() or 1))
+        return 1
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ValueError(f"fit_bagged: workers must be an int >= 1, got {workers!r}")
     return int(workers)
@@ -88,9 +87,12 @@ def fit_bagged(
         index, ``mean_leaves``: its leaves, ``rounds``: its outer iterations,
         ``residual_variance``: its last residual variance, ``seconds``: its fit), in tree
         order.
-      workers: trees fitted at once, in threads (default: 2 where the machine has 2 cores or
-        more). The fits are independent and each is deterministic, so the forest does not
-        depend on it; the first tree is fitted alone (it compiles the kernels).
+      workers: trees fitted at once, in threads (default 1: one after the other; 2 on a 2-core
+        machine is 1.23x faster warm, ``benchmarks/bench_bagging.py``). The fits are
+        independent and each is deterministic, so the forest does not depend on it; the first
+        tree is fitted alone (it compiles the kernels). Opt-in because a test session with
+        JAX's persistent compilation cache enabled aborted once inside the cache's write,
+        after threaded fits (not separated from a flaky crash).
     Returns:
       an :class:`~rljc_jax.forest_model.RLJCForest` (``growth == "fixed-point"``).
     """

@@ -90,9 +90,7 @@ def fit_bagged(
       workers: trees fitted at once, in threads (default 1: one after the other; 2 on a 2-core
         machine is 1.23x faster warm, ``benchmarks/bench_bagging.py``). The fits are
         independent and each is deterministic, so the forest does not depend on it; the first
-        tree is fitted alone (it compiles the kernels). Opt-in because a test session with
-        JAX's persistent compilation cache enabled aborted once inside the cache's write,
-        after threaded fits (not separated from a flaky crash).
+        tree is fitted alone (it compiles the kernels).
     Returns:
       an :class:`~rljc_jax.forest_model.RLJCForest` (``growth == "fixed-point"``).
     """

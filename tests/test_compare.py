@@ -16,6 +16,9 @@ TINY = ["--sizes", "400", "--percepts", "position", "--seeds", "0", "--n-eval-st
 @pytest.mark.slow
 def test_compare_writes_rows_plots_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
+    # no persistent compilation cache in this test session: `rljc compare` would switch it on
+    # for every later test (a later cache write aborted the session, see docs/design.md §10)
+    monkeypatch.setenv("RLJC_NO_COMPILE_CACHE", "1")
     out = tmp_path / "cmp"
     args = [*TINY, "--learners", "rljc-forest", "random", "reference", "--out", str(out),
             "--forest-cuts", "random", "--no-forest-bootstrap",
@@ -50,7 +53,8 @@ def test_compare_writes_rows_plots_and_resumes(tmp_path, monkeypatch, capsys):
     assert "window" in capsys.readouterr().err
 
 
-def test_bad_arguments_are_one_line_errors(tmp_path, capsys):
+def test_bad_arguments_are_one_line_errors(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("RLJC_NO_COMPILE_CACHE", "1")
     blocker = tmp_path / "file"
     blocker.write_text("")
     assert C.main([*TINY, "--out", str(blocker / "sub")]) == 2

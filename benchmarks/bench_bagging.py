@@ -71,8 +71,7 @@ def main(argv=None) -> None:
         folder = Path(tmp)
         path = build("visual-10k", folder)
         base = baseline_worktree(args.baseline_commit, folder)
-        runs = [("baseline", str(base), "-"), ("checkout, 1 worker", None, "1"),
-                ("checkout, 2 workers", None, "2")]  # fmt: skip
+        runs = [("baseline", str(base), "-"), ("checkout", None, "-")]
         rows = []
         try:
             for label, pythonpath, workers in runs:

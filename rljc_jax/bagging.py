@@ -98,7 +98,8 @@ def fit_bagged(
     else:
         idx = _subsamples(key, int(n_trees), prep.n, subsample)
 
-    def one(b):  # independent fits: the paper's outer loop, once per tree
+    models, history = [], []
+    for b in range(int(n_trees)):  # independent fits: the paper's outer loop, once per tree
         t0 = time.perf_counter()
         # every tree on rows of the one prepared database: one set of kernel shapes, so the
         # trees after the first compile (almost) nothing
@@ -110,22 +111,14 @@ def fit_bagged(
             residual_variance=float(last.residual_variance), value_change=float("nan"),
             seconds=time.perf_counter() - t0,
         )  # fmt: skip
-        return model, stats
-
-    models, history = [], []
-
-    def done(model, stats):
         history.append(stats)
         models.append(model)
         if verbose:
-            print(f"tree {stats.iteration + 1:3d}/{n_trees}: {model.n_leaves:6d} leaves, "
+            print(f"tree {b + 1:3d}/{n_trees}: {model.n_leaves:6d} leaves, "
                   f"{stats.rounds:4d} outer iterations, {stats.seconds:7.2f} s",
                   flush=True)  # fmt: skip
         if callback is not None:
             callback(stats)
-
-    for b in range(int(n_trees)):  # one after the other (the first compiles the kernels)
-        done(*one(b))
     cap = max(m.tree.capacity for m in models)
     trees = []
     for m in models:

@@ -8,12 +8,13 @@ reuses them (``make train`` 43.6 s -> 23.8 s on the development machine).
 
 from __future__ import annotations
 
+import gc
 import os
 from pathlib import Path
 
 import jax
 
-__all__ = ["cache_dir", "enable_compilation_cache"]
+__all__ = ["cache_dir", "enable_compilation_cache", "memory_mappings", "release_compiled"]
 
 NO_CACHE_ENV = "RLJC_NO_COMPILE_CACHE"
 
@@ -41,3 +42,34 @@ def enable_compilation_cache(path=None) -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return folder
+
+
+def memory_mappings() -> tuple[int, int] | None:
+    """``(mappings in use, the kernel's cap vm.max_map_count)`` of this process; None where
+    ``/proc`` does not say (not Linux)."""
+    try:
+        with open("/proc/self/maps") as f:
+            used = sum(1 for _ in f)
+        return used, int(Path("/proc/sys/vm/max_map_count").read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def release_compiled(if_above: float | None = None) -> bool:
+    """Drop every compiled executable JAX holds in memory (the next call recompiles, or reads
+    the persistent cache when it is enabled); with ``if_above`` (a fraction), only when the
+    process uses more than that fraction of its memory mappings. Returns whether it dropped.
+
+    On the CPU each executable keeps about a dozen memory mappings of JIT code alive for as long
+    as a jit cache holds it, and Linux caps a process at ``vm.max_map_count`` (65,530 by
+    default): the test suite reached 65,445 in one process and XLA's compiler segfaulted on the
+    next compilation. Long sweeps call ``release_compiled(if_above=0.5)`` between runs (their
+    warm timings stay warm until then); arrays are not touched.
+    """
+    if if_above is not None:
+        maps = memory_mappings()
+        if maps is None or maps[0] <= if_above * maps[1]:
+            return False
+    jax.clear_caches()
+    gc.collect()
+    return True

@@ -20,6 +20,17 @@ if os.environ.get("RLJC_TEST_COMPILE_CACHE"):  # make test-fast: reuse compiled 
     enable_compilation_cache(os.environ["RLJC_TEST_COMPILE_CACHE"])
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_kernels():
+    """Each module's compiled executables are dropped after it: one process of the whole suite
+    otherwise holds them all, and their JIT code's memory mappings reached Linux's cap
+    (vm.max_map_count, 65,530) in test_scaling_actions, where XLA's compiler segfaulted."""
+    yield
+    from rljc_jax.cache import release_compiled
+
+    release_compiled()
+
+
 @pytest.fixture(scope="session")
 def tapestry():
     """The default procedural tapestry (shared by the vision tests)."""

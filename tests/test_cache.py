@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from rljc_jax.cache import NO_CACHE_ENV, cache_dir
+from rljc_jax.cache import NO_CACHE_ENV, cache_dir, memory_mappings, release_compiled
 
 CHILD = """
 import jax, jax.numpy as jnp
@@ -51,3 +51,23 @@ def test_the_cache_can_be_switched_off(tmp_path):
     env = dict(os.environ, RLJC_CACHE_DIR=str(tmp_path), **{NO_CACHE_ENV: "1"})
     assert _child(env).split() == ["None", "0"]
     assert not (tmp_path / "xla").exists()
+
+
+def test_release_compiled_frees_the_executables_memory_mappings():
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    if memory_mappings() is None:
+        return  # not Linux: nothing to count (the release itself is jax.clear_caches)
+    f = jax.jit(lambda x: jnp.cos(x) * 2 - x.sum())
+    before = memory_mappings()[0]
+    for n in range(1, 61):  # 60 shapes: 60 executables, each with its JIT code mapped
+        f(jnp.ones(n)).block_until_ready()
+    grown = memory_mappings()[0]
+    assert grown > before + 60
+    assert release_compiled(if_above=1.0) is False  # under the cap: nothing dropped
+    assert memory_mappings()[0] >= grown - 5
+    assert release_compiled() is True
+    assert memory_mappings()[0] < grown - 60  # the executables' mappings are gone
+    np.testing.assert_allclose(f(jnp.ones(3)), np.cos(1.0) * 2 - 3, rtol=1e-6)  # recompiles

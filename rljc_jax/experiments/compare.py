@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import rljc_jax as rj
-from rljc_jax.cache import enable_compilation_cache
+from rljc_jax.cache import enable_compilation_cache, release_compiled
 from rljc_jax.envs import collect_discrete, collect_policy, get_maze
 from rljc_jax.envs.maze.evaluate import ReferenceSettings, baselines
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS, fine_reference
@@ -174,6 +174,7 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), learners=LEARNERS, out="out/compar
                       f"{_num(row['normalized_score'])} success {_num(row['success_rate'])} "
                       f"corr {_num(row['value_correlation'])} leaves {row['leaves']} "
                       f"({row['seconds']:.1f} s)", flush=True)  # fmt: skip
+            release_compiled(if_above=0.5)  # a long sweep must not run out of mappings
     plot(rows, folder)
     (folder / "table.md").write_text(table(rows))
     return rows

@@ -31,7 +31,7 @@ import jax
 import numpy as np
 
 import rljc_jax as rj
-from rljc_jax.cache import enable_compilation_cache
+from rljc_jax.cache import enable_compilation_cache, release_compiled
 from rljc_jax.envs import get_maze
 from rljc_jax.envs.maze import collect_random
 from rljc_jax.envs.maze.ground_truth import fine_reference
@@ -168,6 +168,7 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), out="out/data_scaling", resume: bo
                       f"k {r.iterations:3d}  fit {r.fit_seconds:7.1f} s  "
                       f"score {_fmt(r.normalized_score)}  success {_fmt(r.success_rate)}  "
                       f"corr {_fmt(r.value_correlation)}", flush=True)  # fmt: skip
+            release_compiled(if_above=0.5)  # a long sweep must not run out of mappings
     plot(results, folder / "scaling.png")
     return results
 

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rljc_jax.cache import release_compiled
 from rljc_jax.experiments import scaling_cube, scaling_maze
 from rljc_jax.io import check_writable, write_json
 
@@ -94,6 +95,7 @@ def run(family: str, dims, n: int, seeds=(0,), learners=None, out=None, resume: 
                       f"success {row['success_rate']:.3f} size {row['size']} "
                       f"fit {row['fit_seconds']:.1f} s greedy {row['greedy_us']:.1f} us",
                       flush=True)  # fmt: skip
+                release_compiled(if_above=0.5)  # a long sweep must not run out of mappings
     for learner, e in exponents(rows).items():
         greedy = f" greedy {e['greedy_us']:.2f}" if "greedy_us" in e else ""
         print(f"{learner:>16} growth exponents in d: size {e['size']:.2f} "

@@ -1,7 +1,7 @@
 """Bagged fixed-point trees (``rj.fit_bagged``): this checkout against a baseline commit.
 
 The maze's visual 10k random interactions (``bench_engine``'s ``visual-10k``, built once by this
-checkout), ``rj.BAGGED_CONFIG``, ``T`` trees. Each version runs in a fresh
+checkout), ``rj.BAGGED_CONFIG``, ``T`` trees. Each (version, workers) runs in a fresh
 subprocess without the persistent compilation cache: one cold fit (compilation included), then
 one warm fit in the same process. Rows alternate so that the shared machine's load hits every
 version alike; compare the ratios. The forests must be equal (leaves and a checksum of the
@@ -28,12 +28,13 @@ CHILD = r"""
 import hashlib, inspect, json, resource, sys, time
 import numpy as np
 import rljc_jax as rj
-path, trees = sys.argv[1], int(sys.argv[2])
+path, trees, workers = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 z = np.load(path)
 P = lambda p: rj.Percepts(bits=z[p + "bits"])
 data = rj.Transitions(P("obs_"), z["action"], z["reward"], P("next_"), z["done"])
+kw = {} if workers == "-" else {"workers": int(workers)}
 fit = lambda: rj.fit_bagged(data, rj.BAGGED_CONFIG, trees, action_low=[0.0],
-                            action_high=[360.0])
+                            action_high=[360.0], **kw)
 t = time.perf_counter(); forest = fit(); cold = time.perf_counter() - t
 t = time.perf_counter(); again = fit(); warm = time.perf_counter() - t
 assert np.array_equal(forest.values, again.values)
@@ -43,12 +44,12 @@ print(json.dumps({"leaves": int(forest.n_leaves), "cold_s": cold, "warm_s": warm
 """
 
 
-def run_child(path: Path, trees: int, pythonpath: str | None, cwd: Path) -> dict:
+def run_child(path: Path, trees: int, workers: str, pythonpath: str | None, cwd: Path) -> dict:
     env = dict(os.environ, RLJC_NO_COMPILE_CACHE="1")
     env.pop("PYTHONPATH", None)
     if pythonpath:
         env["PYTHONPATH"] = pythonpath
-    cmd = [sys.executable, "-c", CHILD, str(path), str(trees)]
+    cmd = [sys.executable, "-c", CHILD, str(path), str(trees), workers]
     out = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=3600)
     if out.returncode:
         raise RuntimeError(f"child failed\n{out.stderr[-3000:]}")
@@ -70,11 +71,12 @@ def main(argv=None) -> None:
         folder = Path(tmp)
         path = build("visual-10k", folder)
         base = baseline_worktree(args.baseline_commit, folder)
-        runs = [("baseline", str(base)), ("checkout", None)]
+        runs = [("baseline", str(base), "-"), ("checkout, 1 worker", None, "1"),
+                ("checkout, 2 workers", None, "2")]  # fmt: skip
         rows = []
         try:
-            for label, pythonpath in runs:
-                r = run_child(path, args.trees, pythonpath, folder)
+            for label, pythonpath, workers in runs:
+                r = run_child(path, args.trees, workers, pythonpath, folder)
                 print(label, r, flush=True)
                 rows.append((label, r))
         finally:

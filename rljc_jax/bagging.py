@@ -11,7 +11,7 @@ own fixed point vary.
 
 Each fit is the paper's host-driven outer loop, not a ``vmap``-able program: the first tree is
 fitted alone (it compiles the kernels; every tree learns from rows of the one prepared database,
-so all share its shapes), the others one after the other; then they are stacked
+so all share its shapes), the others ``workers`` at a time (default 1); then they are stacked
 into an :class:`~rljc_jax.forest_model.RLJCForest` of one capacity, whose queries are the
 forest's ``vmap``-ped kernels.
 """
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import numpy as np
@@ -36,6 +37,14 @@ __all__ = ["BAGGED_CONFIG", "fit_bagged"]
 BAGGED_CONFIG = FOREST_CONFIG.replace(min_leaf_size=5)
 """The default gate of the bagged trees: the forest's (alpha 0.5, no Bonferroni) with classes
 of at least 5 (leaves of 2 cost the value map: ``docs/policy_quality.md``, sixth study)."""
+
+
+def _check_workers(workers) -> int:
+    if workers is None:
+        return 1
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise ValueError(f"fit_bagged: workers must be an int >= 1, got {workers!r}")
+    return int(workers)
 
 
 def _subsamples(key, n_trees: int, n: int, fraction) -> np.ndarray:
@@ -57,6 +66,7 @@ def fit_bagged(
     action_high=None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
+    workers: int | None = None,
 ) -> RLJCForest:
     """Bagged joint trees: ``n_trees`` fits of :func:`rljc_jax.fit`, each on its own bootstrap
     of ``data`` (the bootstraps of :func:`rljc_jax.fit_forest` for the same seed), averaged.
@@ -77,6 +87,10 @@ def fit_bagged(
         index, ``mean_leaves``: its leaves, ``rounds``: its outer iterations,
         ``residual_variance``: its last residual variance, ``seconds``: its fit), in tree
         order.
+      workers: trees fitted at once, in threads (default 1: one after the other; 2 on a 2-core
+        machine is 1.23x faster warm, ``benchmarks/bench_bagging.py``). The fits are
+        independent and each is deterministic, so the forest does not depend on it; the first
+        tree is fitted alone (it compiles the kernels).
     Returns:
       an :class:`~rljc_jax.forest_model.RLJCForest` (``growth == "fixed-point"``).
     """
@@ -85,6 +99,7 @@ def fit_bagged(
         raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
     if isinstance(n_trees, bool) or not isinstance(n_trees, (int, np.integer)) or n_trees < 1:
         raise ValueError(f"fit_bagged: n_trees must be an int >= 1, got {n_trees!r}")
+    workers = _check_workers(workers)
     if subsample is not None and (
         isinstance(subsample, bool) or not isinstance(subsample, (int, float))
         or not 0.0 < subsample <= 1.0
@@ -98,8 +113,7 @@ def fit_bagged(
     else:
         idx = _subsamples(key, int(n_trees), prep.n, subsample)
 
-    models, history = [], []
-    for b in range(int(n_trees)):  # independent fits: the paper's outer loop, once per tree
+    def one(b):  # independent fits: the paper's outer loop, once per tree
         t0 = time.perf_counter()
         # every tree on rows of the one prepared database: one set of kernel shapes, so the
         # trees after the first compile (almost) nothing
@@ -111,14 +125,24 @@ def fit_bagged(
             residual_variance=float(last.residual_variance), value_change=float("nan"),
             seconds=time.perf_counter() - t0,
         )  # fmt: skip
+        return model, stats
+
+    models, history = [], []
+
+    def done(model, stats):
         history.append(stats)
         models.append(model)
         if verbose:
-            print(f"tree {b + 1:3d}/{n_trees}: {model.n_leaves:6d} leaves, "
+            print(f"tree {stats.iteration + 1:3d}/{n_trees}: {model.n_leaves:6d} leaves, "
                   f"{stats.rounds:4d} outer iterations, {stats.seconds:7.2f} s",
                   flush=True)  # fmt: skip
         if callback is not None:
             callback(stats)
+
+    done(*one(0))  # alone: it compiles the kernels the others reuse
+    with ThreadPoolExecutor(max_workers=workers) as pool:  # the rest, in tree order
+        for model, stats in pool.map(one, range(1, int(n_trees))):
+            done(model, stats)
     cap = max(m.tree.capacity for m in models)
     trees = []
     for m in models:

@@ -50,12 +50,25 @@ def test_one_tree_without_bootstrap_is_rj_fit_and_the_seed_draws_the_bootstraps(
     c = rj.fit_bagged(data, CONF.replace(seed=5), 2, action_low=[0.0], action_high=[1.0])
     np.testing.assert_array_equal(a.values, b.values)
     assert not np.array_equal(a.values, c.values)
+    # trees fitted in threads: the same forest, whatever the number of workers
+    one_by_one = rj.fit_bagged(data, CONF, 3, action_low=[0.0], action_high=[1.0], workers=1)
+    threaded = rj.fit_bagged(data, CONF, 3, action_low=[0.0], action_high=[1.0], workers=3)
+    np.testing.assert_array_equal(one_by_one.values, threaded.values)
+    for f in ("kind", "index", "threshold", "true_child", "false_child"):
+        np.testing.assert_array_equal(one_by_one.arrays[f], threaded.arrays[f])
+    path = tmp_path / "bagged.npz"
+    a.save(path)
+    back = rj.load(path)
+    assert isinstance(back, rj.RLJCForest) and back.growth == "fixed-point"
+    np.testing.assert_array_equal(back.values, a.values)
 
 
 def test_bad_input_is_one_line_errors():
     data = step_data()
     with pytest.raises(ValueError, match="n_trees must be an int >= 1"):
         rj.fit_bagged(data, CONF, 0)
+    with pytest.raises(ValueError, match="workers must be an int >= 1"):
+        rj.fit_bagged(data, CONF, 2, workers=0)
     for bad_fraction in (0.0, 1.5, True):
         with pytest.raises(ValueError, match="subsample must be a fraction"):
             rj.fit_bagged(data, CONF, 2, subsample=bad_fraction)

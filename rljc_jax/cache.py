@@ -67,6 +67,13 @@ def release_compiled(if_above: float | None = None) -> bool:
     warm timings stay warm until then); arrays are not touched.
     """
     if if_above is not None:
+        if (
+            isinstance(if_above, bool)
+            or not isinstance(if_above, (int, float))
+            or not (0.0 <= if_above <= 1.0)
+        ):
+            raise ValueError(f"release_compiled: if_above must be a fraction in [0, 1], "
+                             f"got {if_above!r}")  # fmt: skip
         maps = memory_mappings()
         if maps is None or maps[0] <= if_above * maps[1]:
             return False

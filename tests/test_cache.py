@@ -54,6 +54,11 @@ def test_the_cache_can_be_switched_off(tmp_path):
 
 
 def test_release_compiled_frees_the_executables_memory_mappings():
+    import pytest
+
+    for bad in (-0.1, 1.5, True, "half"):
+        with pytest.raises(ValueError, match="if_above must be a fraction"):
+            release_compiled(if_above=bad)
     import jax
     import jax.numpy as jnp
     import numpy as np

@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from rljc_jax.cache import NO_CACHE_ENV, cache_dir, memory_mappings, release_compiled
 
 CHILD = """
@@ -54,8 +56,6 @@ def test_the_cache_can_be_switched_off(tmp_path):
 
 
 def test_release_compiled_frees_the_executables_memory_mappings():
-    import pytest
-
     for bad in (-0.1, 1.5, True, "half"):
         with pytest.raises(ValueError, match="if_above must be a fraction"):
             release_compiled(if_above=bad)

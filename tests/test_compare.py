@@ -17,7 +17,7 @@ TINY = ["--sizes", "400", "--percepts", "position", "--seeds", "0", "--n-eval-st
 def test_compare_writes_rows_plots_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
     # no persistent compilation cache in this test session: `rljc compare` would switch it on
-    # for every later test (a later cache write aborted the session, see docs/design.md §10)
+    # (a process-wide setting) for every later test of the session
     monkeypatch.setenv("RLJC_NO_COMPILE_CACHE", "1")
     out = tmp_path / "cmp"
     args = [*TINY, "--learners", "rljc-forest", "random", "reference", "--out", str(out),

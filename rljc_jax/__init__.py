@@ -6,6 +6,7 @@ from .forest_model import ForestStats, RLJCForest
 from .models import RLJCModel, RLVCModel, load
 from .rljc import fit
 from .rlvc import fit_rlvc
+from .screen import ActionScreen, screen_actions
 from .tree import JointTree
 from .types import IterationStats, Percepts, RLJCConfig, Transitions
 
@@ -17,6 +18,8 @@ __all__ = [
     "fit_rlvc",
     "fit_forest",
     "fit_bagged",
+    "screen_actions",
+    "ActionScreen",
     "BAGGED_CONFIG",
     "FOREST_CONFIG",
     "RLJCForest",

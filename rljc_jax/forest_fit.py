@@ -60,7 +60,7 @@ from .tree import (
 )
 from .types import RLJCConfig, Transitions
 
-__all__ = ["FOREST_CONFIG", "fit_forest", "progress_line"]
+__all__ = ["FOREST_CONFIG", "fit_forest", "grow_on_targets", "progress_line"]
 
 FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_leaves=16384)
 """The default gate of a forest's trees: small leaves, a loose test (averaging over trees and
@@ -254,10 +254,14 @@ class _Grower:
     """The per-tree data of a forest fit and the growth of all trees from the root."""
 
     def __init__(self, prep, config: RLJCConfig, idx, low, high, place=lambda x: x, half=None,
-                 random_cuts: bool = False):  # fmt: skip
+                 random_cuts: bool = False, action_mask=None):  # fmt: skip
         self.prep, self.config, self.place = prep, config, place
         self.bits, self.real = place(_take(prep.bits, idx)), place(_take(prep.real, idx))
-        self.action = place(_take(prep.action, idx))
+        self.action = _take(prep.action, idx)
+        if action_mask is not None and self.action is not None:
+            # a column a tree may not test is a constant to its split search: no partition
+            self.action = jnp.where(jnp.asarray(action_mask)[:, None, :], self.action, 0.0)
+        self.action = place(self.action)
         self.n_trees, self.n = idx.shape
         self.half = None if half is None else place(half)  # honest growth: the choosing half
         self.capacity = initial_capacity(prep.n, config)
@@ -328,6 +332,21 @@ class _Grower:
                 return trees, n_nodes, n_leaves, leaf, rounds
 
 
+def grow_on_targets(prep, config: RLJCConfig, y, action_mask):
+    """Trees grown from the root on fixed targets, one per row of ``action_mask bool[T, a]``
+    (the components each may test), all on the whole database ``prep`` (``_prep.prepare``)
+    with ``config``'s gate: one growth of :class:`_Grower`, as ``fit_forest`` grows its trees.
+    Returns ``(leaf int32[T, n], n_leaves int[T], capacity)``, ``capacity`` bounding the
+    leaf ids. ``y``: float32[n] (the same targets for every tree)."""
+    low, high = _prep.check_action_bounds(np.asarray(prep.action), None, None)
+    t = action_mask.shape[0]
+    idx = jnp.broadcast_to(jnp.arange(prep.n, dtype=jnp.int32), (t, prep.n))
+    grower = _Grower(prep, config, idx, low, high, action_mask=action_mask)
+    y = jnp.broadcast_to(jnp.asarray(y, jnp.float32), (t, prep.n))
+    _, _, n_leaves, leaf, _ = grower.grow(y)
+    return leaf, np.asarray(n_leaves), grower.lc
+
+
 def _tree_entries(bits, idx):
     """Each tree's present ``(position in its sample, word)`` pairs, in row order, padded
     (word ``-1``) to the longest tree: ``(int32[T, E], int32[T, E])``. Only the words a percept
@@ -390,6 +409,7 @@ def fit_forest(
     pessimism: float = 0.0,
     honest: bool = False,
     cuts: str = "best",
+    action_columns=None,
     sharding=None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
@@ -428,6 +448,10 @@ def fit_forest(
         significant ones"). Visual words (BIT) are scored as ever. A class has one candidate
         per column, so Bonferroni's ``m`` (and ``action_alpha / m``) counts columns and
         words, not partitions.
+      action_columns: the action components the trees may test (a sequence of component
+        ids; ``None``: all of them). The others are never tested, so the forest's Q does not
+        depend on them (its greedy action puts them at the middle of their range);
+        :func:`rljc_jax.screen_actions` finds the components that matter.
       sharding: a ``jax.sharding.Sharding`` of the tree axis, e.g.
         ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
         per-tree array (its sample, structure, leaf assignment, targets) is placed with it, so
@@ -460,13 +484,15 @@ def fit_forest(
     kappa, c = jnp.float32(shrinkage), jnp.float32(pessimism)
     prep, host = _prep.prepare(data, discrete=False)
     low, high = _prep.check_action_bounds(host.action, action_low, action_high)
+    columns, mask = _action_mask(action_columns, low.shape[0], int(n_trees))
     key = jax.random.key(config.seed)
     idx = place(_samples(key, int(n_trees), prep.n, bootstrap))
     half = None
     if honest:
         chooser = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.5, (int(n_trees), prep.n))
         half = jnp.take_along_axis(chooser, idx, axis=1)
-    grower = _Grower(prep, config, idx, low, high, place, half, random_cuts=cuts == "random")
+    grower = _Grower(prep, config, idx, low, high, place, half, random_cuts=cuts == "random",
+                     action_mask=mask)  # fmt: skip
     gamma = jnp.float32(config.gamma)
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
@@ -512,7 +538,26 @@ def fit_forest(
         trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,
         vocab_size=prep.vocab_size, real_dim=prep.real_dim, has_bits=prep.bits is not None,
         history=history, n_samples=prep.n, bootstrap=bootstrap, honest=bool(honest), cuts=cuts,
+        action_columns=columns,
     )  # fmt: skip
+
+
+def _action_mask(action_columns, a: int, n_trees: int):
+    """``(columns tuple | None, mask bool[T, a] | None)`` of ``fit_forest(action_columns=)``."""
+    if action_columns is None:
+        return None, None
+    if not isinstance(action_columns, (list, tuple, np.ndarray)) or not all(
+        isinstance(c, (int, np.integer)) and not isinstance(c, bool) for c in action_columns
+    ):
+        raise ValueError(f"fit_forest: action_columns must be a sequence of component ids, "
+                         f"got {action_columns!r}")  # fmt: skip
+    cols = [int(c) for c in action_columns]
+    if any(not 0 <= c < a for c in cols) or len(set(cols)) != len(cols):
+        raise ValueError(f"fit_forest: action_columns must be distinct ids in [0, {a}), got "
+                         f"{list(action_columns)}")  # fmt: skip
+    mask = np.zeros((n_trees, a), bool)
+    mask[:, cols] = True
+    return tuple(sorted(cols)), mask
 
 
 def progress_line(s: ForestStats) -> str:

@@ -58,6 +58,7 @@ class RLJCForest:
     honest: bool = False  # grown honestly (``fit_forest(honest=True)``)
     cuts: str = "best"  # the threshold candidates (``fit_forest(cuts=...)``)
     growth: str = "regrown"  # "regrown": fit_forest; "fixed-point": fit_bagged's rj.fit trees
+    action_columns: tuple | None = None  # the components the trees could test (None: all)
 
     @classmethod
     def from_device(cls, trees: TreeArrays, values, n_nodes, n_leaves, **fields) -> RLJCForest:
@@ -205,6 +206,7 @@ class RLJCForest:
             "honest": self.honest,
             "cuts": self.cuts,
             "growth": self.growth,
+            "action_columns": None if self.action_columns is None else list(self.action_columns),
             "checksum": _checksum(arrays),
         }
         _save_npz(path, arrays, meta)
@@ -230,6 +232,11 @@ def _load(path) -> RLJCForest:
         honest=bool(meta.get("honest", False)),  # files written before the option: False
         cuts=str(meta.get("cuts", "best")),
         growth=str(meta.get("growth", "regrown")),  # files written before fit_bagged: regrown
+        action_columns=(
+            None
+            if meta.get("action_columns") is None
+            else tuple(int(c) for c in meta["action_columns"])
+        ),  # fmt: skip
     )
 
 

@@ -26,8 +26,9 @@ def test_cube_every_learner_runs_and_resume_skips_finished_runs(tmp_path, capsys
     for r in rows:
         assert 0.0 <= r["success_rate"] <= 1.0 and r["size"] >= 1 and r["fit_seconds"] >= 0
         assert r["peak_rss_mb"] > 0
-        if r["learner"] in ("rljc", "rljc-forest", "rljc-bagged"):
+        if r["learner"] in ("rljc", "rljc-forest", "rljc-forest-screened", "rljc-bagged"):
             assert len(r["action_tests_per_component"]) == r["d"]
+        assert (r["action_columns"] is None) == (r["learner"] != "rljc-forest-screened")
     rlvc = [r for r in rows if r["learner"] == "rlvc" and r["d"] == 2][0]
     assert rlvc["bytes"] > 0
     assert (out / "scaling.png").read_bytes()[:4] == b"\x89PNG"

@@ -10,7 +10,7 @@ import rljc_jax as rj
 
 __all__ = ["RLJC_LEARNERS", "BASELINES", "rljc_gate", "fit_learner"]
 
-RLJC_LEARNERS = ("rljc", "rljc-forest", "rljc-bagged")
+RLJC_LEARNERS = ("rljc", "rljc-forest", "rljc-forest-screened", "rljc-bagged")
 BASELINES = ("nfq", "nfqca", "fqi-extra-trees")
 
 
@@ -24,17 +24,23 @@ def fit_learner(learner: str, data: rj.Transitions, settings: dict, *, config: r
                 low, high, seed: int, et_actions: tuple[int, int]):  # fmt: skip
     """Fit ``learner`` on ``data``: ``config`` is the paper tree's (its ``gamma`` is every
     learner's), the forest takes :data:`rljc_jax.FOREST_CONFIG` with that ``gamma`` and seed,
-    the bagged forest (``rj.fit_bagged``, ``forest_trees`` trees) :data:`rljc_jax.BAGGED_CONFIG`;
+    ``rljc-forest-screened`` the same forest on the action components that
+    ``rj.screen_actions`` keeps (the paper's tree as its pilot), the bagged forest
+    (``rj.fit_bagged``, ``forest_trees`` trees) :data:`rljc_jax.BAGGED_CONFIG`;
     all get the settings' ``action_alpha``. ``et_actions``: the actions Extra-Trees samples
     for its FQI max and for its policy."""
     gate, gamma = rljc_gate(settings), config.gamma
     if learner == "rljc":
         return rj.fit(data, config.replace(seed=seed, **gate), action_low=low, action_high=high)
-    if learner == "rljc-forest":
+    if learner in ("rljc-forest", "rljc-forest-screened"):
+        columns = None
+        if learner == "rljc-forest-screened":  # the paper's tree as the screen's pilot
+            columns = rj.screen_actions(data, config.replace(seed=seed), action_low=low,
+                                        action_high=high).columns  # fmt: skip
         forest = rj.FOREST_CONFIG.replace(seed=seed, gamma=gamma, **gate)
         return rj.fit_forest(data, forest, settings["forest_trees"],
                              iterations=settings["forest_iterations"], action_low=low,
-                             action_high=high)  # fmt: skip
+                             action_high=high, action_columns=columns)  # fmt: skip
     if learner == "rljc-bagged":
         bagged = rj.BAGGED_CONFIG.replace(seed=seed, gamma=gamma, **gate)
         return rj.fit_bagged(data, bagged, settings["forest_trees"], action_low=low,

@@ -9,10 +9,11 @@ scored in closed loop (``hypercube.evaluate``: 0 = the uniform random policy, 1 
 reference). RLVC gets its own ``n`` interactions whose actions are drawn from the ``2^d``
 corners ``{-1, 1}^d`` (its Q table has ``2^d`` columns). Recorded per run: normalized score,
 success, the model's size (joint classes, or parameters for the networks), action tests per
-component (the joint trees), fit seconds, the cost of one greedy action (microseconds, the
-compiled policy on 1,000 percepts), and bytes; for NFQ also ``samples_needed``, the number of
-uniform action samples its max needs to come within 1 % of the best mean max found over
-1,000 states (``baselines.samples_needed``, 4 to 4,096 samples).
+component (the joint trees), the components a screened forest could test (``action_columns``
+of ``rljc-forest-screened``: ``rj.screen_actions``), fit seconds, the cost of one greedy
+action (microseconds, the compiled policy on 1,000 percepts), and bytes; for NFQ also
+``samples_needed``, the number of uniform action samples its max needs to come within 1 % of
+the best mean max found over 1,000 states (``baselines.samples_needed``, 4 to 4,096 samples).
 ``rljc_jax.experiments.scaling_actions`` runs the grid.
 """
 
@@ -36,10 +37,20 @@ __all__ = [
     "cube_data",
     "run_learner",
     "action_tests",
+    "kept_columns",
     "greedy_cost_us",
 ]
 
-LEARNERS = ("rljc", "rljc-forest", "rljc-bagged", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
+LEARNERS = (
+    "rljc",
+    "rljc-forest",
+    "rljc-forest-screened",
+    "rljc-bagged",
+    "rlvc",
+    "nfq",
+    "nfqca",
+    "fqi-extra-trees",
+)
 
 
 def cube_data(params: hc.CubeParams, n: int, seed: int) -> rj.Transitions:
@@ -79,6 +90,12 @@ def action_tests(model, d: int) -> list[int] | None:
         for i in range(d):
             out[i] += int(np.sum((kind == ACTION) & (index == i)))
     return out
+
+
+def kept_columns(model) -> list[int] | None:
+    """The action components a screened forest could test (None: all of them)."""
+    columns = getattr(model, "action_columns", None)
+    return None if columns is None else list(columns)
 
 
 def greedy_cost_us(policy, d: int, low: float = 0.0, high: float = 1.0) -> float:
@@ -130,6 +147,7 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
         "normalized_score": ev.score, "success_rate": ev.success_rate,
         "size": int(model.n_leaves), "bytes": int(model.nbytes),
         "action_tests_per_component": per,
+        "action_columns": kept_columns(model),
         "fit_seconds": round(seconds, 2),
         "greedy_us": round(greedy_cost_us(policy, d), 2),
     }  # fmt: skip

@@ -41,12 +41,21 @@ from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.experiments.learners import RLJC_LEARNERS, fit_learner
-from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us
+from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us, kept_columns
 
 __all__ = ["LEARNERS", "DEFAULTS", "maze_data", "rlvc_actions", "rlvc_data", "run_learner",
            "ignored_sensitivity"]  # fmt: skip
 
-LEARNERS = ("rljc", "rljc-forest", "rljc-bagged", "rlvc", "nfq", "nfqca", "fqi-extra-trees")
+LEARNERS = (
+    "rljc",
+    "rljc-forest",
+    "rljc-forest-screened",
+    "rljc-bagged",
+    "rlvc",
+    "nfq",
+    "nfqca",
+    "fqi-extra-trees",
+)
 """The neural and Extra-Trees learners take real percepts: ``percepts = "position"`` only."""
 
 RLVC_LENGTHS = (0.5, 1.0)  # the step length's levels (a >= 2)
@@ -149,6 +158,7 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
         "normalized_score": ev.score, "success_rate": ev.success_rate,
         "size": int(model.n_leaves), "bytes": int(model.nbytes),
         "action_tests_per_component": per,
+        "action_columns": kept_columns(model),
         "ignored_fraction": (float(sum(per[2:]) / total) if per is not None and total else None),
         "ignored_sensitivity": (None if table is not None
                                 else ignored_sensitivity(model, data, a, seed)),  # fmt: skip

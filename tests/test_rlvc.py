@@ -133,7 +133,9 @@ def _value_iteration(leaf, action, next_leaf, reward, done, n_leaves, n_actions,
     "capacity, max_leaves",
     [
         (None, 4096),  # the default capacity: every iteration refines the assignment
-        (4, 4096),  # a tiny capacity: it doubles while growing (the assignment is recomputed)
+        # a tiny capacity: it doubles while growing (the assignment is recomputed); slow: a
+        # compilation of every kernel per capacity
+        pytest.param(4, 4096, marks=pytest.mark.slow),
         (None, 3),  # room for 2 splits: best scores first
     ],
 )

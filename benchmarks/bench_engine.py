@@ -18,7 +18,6 @@ on the host: ``int()``, ``float()``, ``np.asarray``, ``device_get``) and host ->
 ``--million`` also fits 1M position interactions with this checkout (time, peak memory).
 Prints the tables and appends them to BENCHMARKS.md. Usage:
     python benchmarks/bench_engine.py [--baseline-commit b2dbb35] [--datasets ...] [--million]
-        [--ahead-off]   (also this checkout with RLJC_COMPILE_AHEAD=0: compiling ahead off / on)
 """
 
 from __future__ import annotations
@@ -158,10 +157,9 @@ def build(name: str, folder: Path) -> Path:
     return path
 
 
-def run_child(path: Path, name: str, pythonpath: str | None, folder: Path, once=False,
-              ahead: bool = True) -> dict:  # fmt: skip
+def run_child(path: Path, name: str, pythonpath: str | None, folder: Path, once=False) -> dict:
     min_leaf, high = SETTINGS[name.split("-")[0]]
-    env = dict(os.environ, RLJC_NO_COMPILE_CACHE="1", RLJC_COMPILE_AHEAD="1" if ahead else "0")
+    env = dict(os.environ, RLJC_NO_COMPILE_CACHE="1")
     env.pop("PYTHONPATH", None)
     if pythonpath:
         env["PYTHONPATH"] = pythonpath
@@ -217,18 +215,13 @@ def main(argv=None) -> None:
     ap.add_argument("--baseline-commit", default="b2dbb35", help="the code to compare against")
     ap.add_argument("--datasets", nargs="+", default=list(DATASETS), choices=DATASETS)
     ap.add_argument("--million", action="store_true", help="also fit 1M position interactions")
-    ap.add_argument(
-        "--ahead-off",
-        action="store_true",
-        help="also fit each dataset with RLJC_COMPILE_AHEAD=0 (the same checkout)",
-    )
     ap.add_argument("--no-append", action="store_true")
     args = ap.parse_args(argv)
     import jax
 
     import rljc_jax
 
-    rows, notes, offs = [], [], []
+    rows, notes = [], []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         base = baseline_worktree(args.baseline_commit, folder)
@@ -239,10 +232,6 @@ def main(argv=None) -> None:
                 new = run_child(path, name, None, folder)
                 rows.append((name, old, new))
                 print(name, "baseline", old, "\n", name, "checkout", new, flush=True)
-                if args.ahead_off:
-                    off = run_child(path, name, None, folder, ahead=False)
-                    offs.append((name, off, new))
-                    print(name, "checkout, compiling ahead off", off, flush=True)
                 if name == "synthetic-10k":
                     b, note = floor_bytes(path)
                     gbs = bandwidth_gbs()
@@ -283,17 +272,6 @@ def main(argv=None) -> None:
             f"{old['uploads_per_iter']:.1f} / {new['uploads_per_iter']:.1f} | "
             f"{new['peak_rss_gb']:.2f} |"
         )
-    if offs:
-        lines += ["", "Compiling ahead (`rljc_jax/ahead.py`) off and on, same checkout and data:",
-                  "", "| dataset | leaves (off / on) | cold s (off / on) | compile s (off / on) | "
-                  "compile ratio | warm s (off / on) |", "|" + "---|" * 6]  # fmt: skip
-        for name, off, new in offs:
-            c_off, c_on = off["cold_s"] - off["warm_s"], new["cold_s"] - new["warm_s"]
-            lines.append(
-                f"| {name} | {off['leaves']} / {new['leaves']} | {off['cold_s']:.1f} / "
-                f"{new['cold_s']:.1f} | {c_off:.1f} / {c_on:.1f} | {c_off / c_on:.2f}x | "
-                f"{off['warm_s']:.2f} / {new['warm_s']:.2f} |"
-            )
     header = (
         f"\n## bench_engine ({datetime.date.today()})\n\nMachine: {platform.platform()}, "
         f"{os.cpu_count()} CPUs, backend {jax.default_backend()}; python "

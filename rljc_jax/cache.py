@@ -77,9 +77,6 @@ def release_compiled(if_above: float | None = None) -> bool:
         maps = memory_mappings()
         if maps is None or maps[0] <= if_above * maps[1]:
             return False
-    from .ahead import wait
-
-    wait(forget=True)  # no compilation in flight while the caches go
     jax.clear_caches()
     gc.collect()
     return True

@@ -29,11 +29,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .ahead import compile_ahead, kernel
 from .splits import (
     SplitChoice,
     bit_candidates,
-    bit_candidates_ahead,
     choose_splits,
     chunk_for,
     refine_orders,
@@ -56,7 +54,6 @@ from .types import IterationStats, RLJCConfig
 __all__ = [
     "Assignment",
     "Scalars",
-    "compile_search_ahead",
     "Decision",
     "Evaluation",
     "Learner",
@@ -203,26 +200,6 @@ class Assignment:
         )
         return refined, values
 
-    @classmethod
-    def shapes(cls, n: int, width: int, n_columns: int, leaf_capacity: int, m: int = 1,
-               cell_action=None) -> Assignment:  # fmt: skip
-        """The ``jax.ShapeDtypeStruct`` of a fresh assignment (:meth:`compute` with ``width``
-        and ``n_columns`` threshold columns), for compiling ahead before it exists."""
-        i32 = lambda *shape: jax.ShapeDtypeStruct(shape, jnp.int32)  # noqa: E731
-        orders = i32(n_columns, n) if n_columns else None
-        overflow = jax.ShapeDtypeStruct((), jnp.bool_)
-        return cls(i32(n), i32(n, width), i32(n), orders, overflow, leaf_capacity, m, cell_action)
-
-    def compile_refine_ahead(self, prep, tree: JointTree, action, values) -> None:
-        """Compile :meth:`refine`'s kernel at this capacity in the background (``ahead``;
-        ``values``: an array or its ``jax.ShapeDtypeStruct``)."""
-        split = jax.ShapeDtypeStruct((tree.leaf_capacity,), jnp.int32)
-        compile_ahead(
-            _refine_step, tree.as_arrays(), split, split, self.leaf, self.rows, self.segment,
-            self.orders, values, prep.bits, prep.real, action, prep.next_bits, prep.next_real,
-            self.cell_action, m=self.m,
-        )  # fmt: skip
-
     def widen(self, prep, tree: JointTree) -> Assignment:
         """The same assignment with rows recomputed wider (after an ``overflow``)."""
         rows = full_compatible(tree, prep.next_bits, prep.next_real, 2 * self.rows.shape[1])
@@ -241,7 +218,6 @@ def _warm_start(values, split_node, new_leaf):
     return values.at[dest].set(values[: dest.shape[0]], mode="drop")
 
 
-@kernel
 @partial(jax.jit, static_argnames=("m",))
 def _refine_step(ta, split_node, new_leaf, leaf, rows, segment, orders, values, bits, real,
                  action, next_bits, next_real, cell_action, *, m: int):  # fmt: skip
@@ -283,59 +259,39 @@ def search_segments(
     Nothing is read back in between. The switches default to the config's."""
     percept_splits = config.percept_splits if percept_splits is None else percept_splits
     action_splits = config.action_splits if action_splits is None else action_splits
-    num_segments, n_aliased = evaluation.num_segments, evaluation.n_aliased_segments
     bit = None
     if percept_splits and prep.entry_word is not None and prep.vocab_size > 0:
         bit = bit_candidates(
-            evaluation.residual, evaluation.segment, (prep.entry_sample, prep.entry_word),
-            n_aliased=n_aliased, **_bit_kwargs(prep, scalars, num_segments, n_aliased),
-        )  # fmt: skip
+            evaluation.residual,
+            evaluation.segment,
+            (prep.entry_sample, prep.entry_word),
+            num_segments=evaluation.num_segments,
+            vocab_size=prep.vocab_size,
+            tau=scalars.tau,
+            min_leaf_size=scalars.min_leaf_size,
+            n_aliased=evaluation.n_aliased_segments,
+            chunk=chunk_for(
+                evaluation.n_aliased_segments, prep.vocab_size, evaluation.num_segments
+            ),
+        )
     return choose_splits(
-        evaluation.residual, evaluation.segment, prep.bits, prep.real, action,
-        **_choose_kwargs(prep, config, scalars, num_segments, orders, percept_splits,
-                         action_splits, bit),
-    )  # fmt: skip
-
-
-def _bit_kwargs(prep, scalars: Scalars, num_segments: int, n_aliased: int) -> dict:
-    return dict(
-        num_segments=num_segments, vocab_size=prep.vocab_size, tau=scalars.tau,
+        evaluation.residual,
+        evaluation.segment,
+        prep.bits,
+        prep.real,
+        action,
+        num_segments=evaluation.num_segments,
+        vocab_size=prep.vocab_size,
+        tau=scalars.tau,
+        alpha=scalars.alpha,
         min_leaf_size=scalars.min_leaf_size,
-        chunk=chunk_for(n_aliased, prep.vocab_size, num_segments),
-    )  # fmt: skip
-
-
-def _choose_kwargs(prep, config, scalars, num_segments, orders, percept_splits, action_splits,
-                   bit) -> dict:  # fmt: skip
-    return dict(
-        num_segments=num_segments, vocab_size=prep.vocab_size, tau=scalars.tau,
-        alpha=scalars.alpha, min_leaf_size=scalars.min_leaf_size, percept_splits=percept_splits,
-        action_splits=action_splits, bonferroni=config.bonferroni, bit=bit, orders=orders,
+        percept_splits=percept_splits,
+        action_splits=action_splits,
+        bonferroni=config.bonferroni,
+        bit=bit,
+        orders=orders,
         action_alpha=scalars.action_alpha,
-    )  # fmt: skip
-
-
-def compile_search_ahead(prep, config: RLJCConfig, scalars: Scalars, num_segments: int,
-                         action, orders, percept_splits: bool | None = None,
-                         action_splits: bool | None = None) -> None:  # fmt: skip
-    """Compile the first iteration's split search (:func:`search_segments`, one aliased
-    segment) in the background (``ahead``): its shapes are the data's and the tree's
-    capacity, known before the first FQI. The switches default to the config's."""
-    percept_splits = config.percept_splits if percept_splits is None else percept_splits
-    action_splits = config.action_splits if action_splits is None else action_splits
-    residual = jax.ShapeDtypeStruct((prep.n,), jnp.float32)
-    segment = jax.ShapeDtypeStruct((prep.n,), jnp.int32)
-    bit = None
-    if percept_splits and prep.entry_word is not None and prep.vocab_size > 0:
-        bit = bit_candidates_ahead(
-            residual, segment, (prep.entry_sample, prep.entry_word),
-            **_bit_kwargs(prep, scalars, num_segments, 1),
-        )  # fmt: skip
-    compile_ahead(
-        choose_splits, residual, segment, prep.bits, prep.real, action,
-        **_choose_kwargs(prep, config, scalars, num_segments, orders, percept_splits,
-                         action_splits, bit),
-    )  # fmt: skip
+    )
 
 
 def stacked_columns(real, action, percept_splits: bool, action_splits: bool):

@@ -23,14 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
-from .ahead import compile_ahead, kernel
 from .fqi import build_problem, fqi, group_by_compatible_set, n_pairs, residuals, trim_problem
 from .learner import (
     Assignment,
     Decision,
     Evaluation,
     Scalars,
-    compile_search_ahead,
     initial_capacity,
     run,
     search_segments,
@@ -66,7 +64,6 @@ def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int):
     return group, problem, sizes
 
 
-@kernel
 @partial(jax.jit, static_argnames=("n_groups_cap", "n_pairs_cap"))
 def _solve(problem, group, leaf, reward, done, r0, gamma, tol, max_iter, tau, min_leaf, *,
            n_groups_cap: int, n_pairs_cap: int):  # fmt: skip
@@ -89,14 +86,6 @@ class RLJCLearner:
         self.columns = stacked_columns(
             prep.real, prep.action, config.percept_splits, config.action_splits
         )
-        # the first iteration's split search and refinement compile (in the background) while
-        # the assignment and the first FQI compile and run
-        n_columns = 0 if self.columns is None else self.columns.shape[1]
-        shapes = Assignment.shapes(prep.n, 8, n_columns, tree.leaf_capacity)
-        compile_search_ahead(prep, config, self.scalars, tree.leaf_capacity, prep.action,
-                             shapes.orders)  # fmt: skip
-        values = jax.ShapeDtypeStruct((tree.leaf_capacity,), jnp.float32)
-        shapes.compile_refine_ahead(prep, tree, prep.action, values)
         self.assignment = Assignment.compute(prep, tree, prep.action, 8, self.columns)
 
     def evaluate(self, values) -> Evaluation:
@@ -113,12 +102,11 @@ class RLJCLearner:
             self.assignment = a.widen(prep, self.tree)  # rare: a compatible set outgrew M
         n_groups, n_pairs = int(n_groups), int(n_pairs)
         cap = min(_bucket4(max(n_groups, n_pairs)), a.rows.shape[0])  # one size: few compiles
-        args = (problem, group, a.leaf, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
-                c.fqi_max_iter, c.tau, c.min_leaf_size)  # fmt: skip
-        r, res, scalars = _solve(*args, n_groups_cap=cap, n_pairs_cap=cap)
-        bigger = min(_bucket4(cap + 1), a.rows.shape[0])
-        if bigger > cap:  # the next bucket, compiled while the tree grows into it
-            compile_ahead(_solve, *args, n_groups_cap=bigger, n_pairs_cap=bigger)
+        r, res, scalars = _solve(
+            problem, group, a.leaf, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
+            c.fqi_max_iter, c.tau, c.min_leaf_size,
+            n_groups_cap=cap, n_pairs_cap=cap,
+        )  # fmt: skip
         sweeps, delta, n_aliased = np.asarray(scalars).tolist()
         return Evaluation(
             values=r,

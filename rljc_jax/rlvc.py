@@ -21,7 +21,6 @@ from .learner import (
     Decision,
     Evaluation,
     Scalars,
-    compile_search_ahead,
     initial_capacity,
     run,
     search_segments,
@@ -100,13 +99,6 @@ class RLVCLearner:
         self.action, self.n_actions = action, n_actions
         self.scalars = Scalars.of(config, prep.reward_scale)
         self.columns = stacked_columns(prep.real, None, True, False)
-        n_columns = 0 if self.columns is None else self.columns.shape[1]
-        capacity = tree.leaf_capacity
-        shapes = Assignment.shapes(prep.n, 1, n_columns, capacity, n_actions, action)
-        compile_search_ahead(prep, config, self.scalars, capacity * n_actions, None, shapes.orders,
-                             percept_splits=True, action_splits=False)  # fmt: skip
-        values = jax.ShapeDtypeStruct((capacity, n_actions), jnp.float32)
-        shapes.compile_refine_ahead(prep, tree, None, values)  # both compile during the first FQI
         self.assignment = Assignment.compute(
             prep, tree, None, 1, self.columns, m=n_actions, cell_action=action
         )

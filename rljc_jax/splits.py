@@ -35,7 +35,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import betainc
 
-from .ahead import abstract, compile_ahead, kernel
 from .tree import ACTION, BIT, LEAF, REAL
 
 __all__ = [
@@ -44,7 +43,6 @@ __all__ = [
     "choose_splits",
     "chunk_for",
     "bit_candidates",
-    "bit_candidates_ahead",
     "count_aliased",
     "max_chunk",
     "bit_entries",
@@ -331,7 +329,6 @@ def count_aliased(residual, segment, num_segments: int, tau, min_leaf_size):
     return jnp.sum(_aliasing(residual, segment, num_segments, tau, min_leaf)[-1])
 
 
-@kernel
 @partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk"))
 def _bit_pass_jit(residual, segment, entries, tau, min_leaf_size, start, acc, *,
                   num_segments: int, vocab_size: int, chunk: int):  # fmt: skip
@@ -361,27 +358,9 @@ def bit_candidates(
             residual, segment, entries, tau, min_leaf_size, np.int32(start), acc,
             num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
         )  # fmt: skip
-    wider = min(2 * chunk, max_chunk(vocab_size), num_segments)
-    if wider > chunk:  # the tree grows: the next chunk size, compiled meanwhile
-        compile_ahead(
-            _bit_pass_jit, residual, segment, entries, tau, min_leaf_size, np.int32(0), None,
-            num_segments=num_segments, vocab_size=vocab_size, chunk=wider,
-        )  # fmt: skip
     return acc
 
 
-def bit_candidates_ahead(residual, segment, entries, *, num_segments: int, vocab_size: int, tau,
-                         min_leaf_size, chunk: int):  # fmt: skip
-    """Compile the first BIT pass of :func:`bit_candidates` in the background
-    (``ahead.compile_ahead``; arrays or ``jax.ShapeDtypeStruct``) and return the abstract
-    candidates (for compiling :func:`choose_splits` ahead too)."""
-    args = (residual, segment, entries, tau, min_leaf_size, np.int32(0), None)
-    static = dict(num_segments=num_segments, vocab_size=vocab_size, chunk=chunk)
-    compile_ahead(_bit_pass_jit, *args, **static)
-    return jax.eval_shape(partial(_bit_pass_jit.jitted, **static), *abstract(args))
-
-
-@kernel
 @partial(
     jax.jit,
     static_argnames=(

@@ -22,10 +22,11 @@ test: $(STAMP)
 	$(BIN)/pytest -q
 
 # the edit-test cycle: everything but the tests marked slow (experiments, notebooks, full fits),
-# with compiled kernels kept in .cache/xla-tests between runs (only changed kernels recompile)
+# with compiled kernels kept in .cache/xla-tests between runs (only changed kernels recompile),
+# in two worker processes (pytest-xdist)
 test-fast: $(STAMP)
 	$(BIN)/ruff check .
-	RLJC_TEST_COMPILE_CACHE=.cache/xla-tests $(BIN)/pytest -q -m "not slow"
+	RLJC_TEST_COMPILE_CACHE=.cache/xla-tests $(BIN)/pytest -q -m "not slow" -n 2
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

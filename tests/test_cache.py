@@ -34,6 +34,7 @@ def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     assert cache_dir().parts[-2:] == (".cache", "rljc_jax")
 
 
+@pytest.mark.slow  # two fresh processes
 def test_compilations_persist_across_processes(tmp_path):
     import os
 

@@ -85,6 +85,7 @@ def test_words_changed_is_the_size_of_the_symmetric_difference(seed):
     np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.slow  # permutation p-values of many null draws
 def test_the_pvalues_find_the_dependence_and_are_calibrated_under_the_null():
     """``y`` follows component 0 (a cyclic bump: a median cut would miss it), not 1. Under the
     null the p-values spread over (0, 1)."""

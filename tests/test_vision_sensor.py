@@ -139,6 +139,7 @@ def test_crop_window_is_black_outside(tapestry):
     assert np.array_equal(c[96:, 96:], tapestry[:96, :96])
 
 
+@pytest.mark.slow  # the sensor at 120,000 positions
 def test_observability(sense):
     """Positions more than one step apart almost never see the same feature set.
 

@@ -17,11 +17,11 @@ install: $(STAMP)
 train: $(STAMP)
 	$(BIN)/rljc train $(ARGS)
 
-# the whole suite in two worker processes (an idle worker takes tests queued for the other, so
-# the notebooks at the end do not run on one worker alone); the slowest tests listed at the end
+# the whole suite in two worker processes, each test module whole in one of them (its module
+# fixtures and its release of compiled kernels stay as in one process); the slowest listed
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q -n 2 --dist worksteal --durations=15
+	$(BIN)/pytest -q -n 2 --dist loadfile --durations=15
 
 # the edit-test cycle: everything but the tests marked slow (experiments, notebooks, full fits),
 # with compiled kernels kept in .cache/xla-tests between runs (only changed kernels recompile),

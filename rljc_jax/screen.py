@@ -46,7 +46,7 @@ import numpy as np
 from . import _prep
 from .forest_fit import grow_on_targets
 from .models import RLJCModel
-from .rljc import fit
+from .rljc import fit_prepared
 from .tree import PAD_KEY
 from .types import RLJCConfig, Transitions
 
@@ -206,9 +206,12 @@ def screen_actions(
     if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0.0 < alpha < 1.0:
         raise ValueError(f"screen_actions: alpha must lie in (0, 1), got {alpha!r}")
     config = RLJCConfig() if config is None else config
-    prep, _ = _prep.prepare(data, discrete=False)  # validates the database
+    if not isinstance(config, RLJCConfig):
+        raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
+    prep, host = _prep.prepare(data, discrete=False)  # validates the database, once
     if pilot is None:
-        pilot = fit(data, config, action_low=action_low, action_high=action_high)
+        box = _prep.check_action_bounds(host.action, action_low, action_high)
+        pilot = fit_prepared(prep, host, config, *box)
     elif not hasattr(pilot, "value") or not hasattr(pilot, "config"):
         raise TypeError(f"screen_actions: pilot must be a fitted model, got {type(pilot).__name__}")
     v_next = jnp.asarray(pilot.value(data.next_obs), jnp.float32)

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import rljc_jax as rj
 
-__all__ = ["RLJC_LEARNERS", "BASELINES", "rljc_gate", "fit_learner"]
+__all__ = ["RLJC_LEARNERS", "BASELINES", "LEARNERS", "rljc_gate", "fit_learner"]
 
 RLJC_LEARNERS = ("rljc", "rljc-forest", "rljc-forest-screened", "rljc-bagged")
 BASELINES = ("nfq", "nfqca", "fqi-extra-trees")
+LEARNERS = (*RLJC_LEARNERS, "rlvc", *BASELINES)
+"""Every learner of ``rljc scaling-actions``, in the order of its tables."""
 
 
 def rljc_gate(settings: dict) -> dict:

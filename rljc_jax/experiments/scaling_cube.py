@@ -27,7 +27,7 @@ import numpy as np
 
 import rljc_jax as rj
 from rljc_jax.envs import hypercube as hc
-from rljc_jax.experiments.learners import fit_learner
+from rljc_jax.experiments.learners import LEARNERS, fit_learner
 from rljc_jax.experiments.train import real_transitions
 from rljc_jax.tree import ACTION
 
@@ -40,17 +40,6 @@ __all__ = [
     "kept_columns",
     "greedy_cost_us",
 ]
-
-LEARNERS = (
-    "rljc",
-    "rljc-forest",
-    "rljc-forest-screened",
-    "rljc-bagged",
-    "rlvc",
-    "nfq",
-    "nfqca",
-    "fqi-extra-trees",
-)
 
 
 def cube_data(params: hc.CubeParams, n: int, seed: int) -> rj.Transitions:

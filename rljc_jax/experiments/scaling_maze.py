@@ -40,23 +40,14 @@ from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
-from rljc_jax.experiments.learners import RLJC_LEARNERS, fit_learner
+from rljc_jax.experiments.learners import LEARNERS, RLJC_LEARNERS, fit_learner
 from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us, kept_columns
 
 __all__ = ["LEARNERS", "DEFAULTS", "maze_data", "rlvc_actions", "rlvc_data", "run_learner",
            "ignored_sensitivity"]  # fmt: skip
 
-LEARNERS = (
-    "rljc",
-    "rljc-forest",
-    "rljc-forest-screened",
-    "rljc-bagged",
-    "rlvc",
-    "nfq",
-    "nfqca",
-    "fqi-extra-trees",
-)
-"""The neural and Extra-Trees learners take real percepts: ``percepts = "position"`` only."""
+# LEARNERS (from experiments.learners): the neural and Extra-Trees learners take real
+# percepts, ``percepts = "position"`` only
 
 RLVC_LENGTHS = (0.5, 1.0)  # the step length's levels (a >= 2)
 RLVC_IGNORED = (0.25, 0.75)  # each ignored component's levels (a >= 3)

@@ -34,6 +34,8 @@ __all__ = [
     "bootstrap_values",
     "residuals",
     "group_by_compatible_set",
+    "group_fast",
+    "group_exact",
 ]
 
 
@@ -166,6 +168,30 @@ def _group_exact(rows, h1, h2):
     return group, table, gid_sorted[-1] + 1
 
 
+def _group_hashed(rows, h1):
+    """Groups by the hash ``h1`` alone, and whether two different rows share one."""
+    sorted_h = jnp.sort(h1)
+    new = jnp.concatenate([jnp.ones((1,), bool), sorted_h[1:] != sorted_h[:-1]])
+    dense = (jnp.cumsum(new) - 1).astype(jnp.int32)  # group of each sorted position
+    group = dense[jnp.searchsorted(sorted_h, h1)]
+    table = jnp.zeros_like(rows).at[group].set(rows)  # one member's row per group
+    collision = jnp.any(table[group] != rows)
+    return group, table, dense[-1] + 1, collision
+
+
+def group_fast(rows, key):
+    """:func:`group_by_compatible_set`'s fast path alone (traceable): ``(group, table,
+    n_groups, collision)``; where ``collision`` is true the grouping is wrong and
+    :func:`group_exact` must replace it. A caller that reads ``collision`` anyway compiles
+    the exact path only when it happens."""
+    return _group_hashed(rows, _hashes(rows, key)[0])
+
+
+def group_exact(rows, key):
+    """:func:`group_by_compatible_set`'s exact path alone (traceable)."""
+    return _group_exact(rows, *_hashes(rows, key))
+
+
 @jax.jit
 def group_by_compatible_set(rows, key=None):
     """Group percepts whose compatible-leaf lists (sorted rows ``int32[n, M]``) are identical.
@@ -180,14 +206,9 @@ def group_by_compatible_set(rows, key=None):
     """
     key = jax.random.key(0) if key is None else key
     h1, h2 = _hashes(rows, key)
-    sorted_h = jnp.sort(h1)
-    new = jnp.concatenate([jnp.ones((1,), bool), sorted_h[1:] != sorted_h[:-1]])
-    dense = (jnp.cumsum(new) - 1).astype(jnp.int32)  # group of each sorted position
-    group = dense[jnp.searchsorted(sorted_h, h1)]
-    table = jnp.zeros_like(rows).at[group].set(rows)  # one member's row per group
-    collision = jnp.any(table[group] != rows)
+    group, table, n_groups, collision = _group_hashed(rows, h1)
     return jax.lax.cond(
         collision,
         lambda: _group_exact(rows, h1, h2),
-        lambda: (group, table, dense[-1] + 1),
+        lambda: (group, table, n_groups),
     )

@@ -33,7 +33,7 @@ from .splits import (
     SplitChoice,
     bit_candidates,
     choose_splits,
-    chunk_for,
+    fit_chunk,
     refine_orders,
     segment_orders,
     threshold_columns,
@@ -255,8 +255,9 @@ def search_segments(
     percept_splits: bool | None = None, action_splits: bool | None = None,
 ):  # fmt: skip
     """The split search of ``evaluation``'s residual segments, on the device: the BIT passes
-    (``splits.bit_candidates``, usually one) then ``choose_splits`` (the rest, t-test included).
-    Nothing is read back in between. The switches default to the config's."""
+    (``splits.bit_candidates``, ``splits.fit_chunk`` aliased segments per pass: one compiled
+    pass per fit, usually one or two calls of it) then ``choose_splits`` (the rest, t-test
+    included). Nothing is read back in between. The switches default to the config's."""
     percept_splits = config.percept_splits if percept_splits is None else percept_splits
     action_splits = config.action_splits if action_splits is None else action_splits
     bit = None
@@ -270,9 +271,7 @@ def search_segments(
             tau=scalars.tau,
             min_leaf_size=scalars.min_leaf_size,
             n_aliased=evaluation.n_aliased_segments,
-            chunk=chunk_for(
-                evaluation.n_aliased_segments, prep.vocab_size, evaluation.num_segments
-            ),
+            chunk=fit_chunk(prep.vocab_size, evaluation.num_segments),
         )
     return choose_splits(
         evaluation.residual,

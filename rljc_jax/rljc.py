@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
-from .fqi import build_problem, fqi, group_by_compatible_set, n_pairs, residuals, trim_problem
+from . import fqi as fqi_lib
+from .fqi import build_problem, fqi, n_pairs, residuals, trim_problem
 from .learner import (
     Assignment,
     Decision,
@@ -43,24 +44,31 @@ from .types import RLJCConfig, Transitions
 __all__ = ["fit", "fit_prepared", "RLJCLearner"]
 
 
-def _bucket4(x: int) -> int:
-    """Powers of four from 256: few group-count buckets, so few FQI recompilations."""
-    b = 256
-    while b < x:
+def fqi_cap(size: int, n: int) -> int:
+    """The static group and pair capacity of FQI for ``size`` live groups or pairs out of
+    ``n`` interactions: powers of four from ``max(1024, n / 64)``, capped at ``n``. A few
+    sizes, so a few compilations (three at 10k interactions), and sweeps that stay
+    proportional to the tree there is (a sweep at the full size costs a 10k fit 20 % more)."""
+    b = max(1024, n // 64)
+    while b < size:
         b *= 4
-    return b
+    return min(b, n)
 
 
-@partial(jax.jit, static_argnames=("n_leaves_cap",))
-def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int):
+@partial(jax.jit, static_argnames=("n_leaves_cap", "exact"))
+def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int, exact: bool = False):
     """Group the next percepts (Eq. 14) and fold the database into an FQI problem; with what
-    the host reads, as one ``int32[3]``: the live group and pair counts (which size the FQI
-    sweeps) and the rows' ``overflow`` flag."""
-    group, table, n_groups = group_by_compatible_set(rows, key)
+    the host reads, as one ``int32[4]``: the live group and pair counts (which size the FQI
+    sweeps), the rows' ``overflow`` flag and whether the fast grouping met a hash collision
+    (then the host folds again with ``exact``: that program compiles only if it happens)."""
+    if exact:
+        (group, table, n_groups), collision = fqi_lib.group_exact(rows, key), False
+    else:
+        group, table, n_groups, collision = fqi_lib.group_fast(rows, key)
     problem = build_problem(
         leaf, group, table, reward, done, n_leaves_cap=n_leaves_cap, n_groups_cap=rows.shape[0]
     )
-    sizes = jnp.stack([n_groups, n_pairs(problem), overflow]).astype(jnp.int32)
+    sizes = jnp.stack([n_groups, n_pairs(problem), overflow, collision]).astype(jnp.int32)
     return group, problem, sizes
 
 
@@ -90,22 +98,25 @@ class RLJCLearner:
 
     def evaluate(self, values) -> Evaluation:
         prep, c = self.prep, self.scalars
+        exact = False
         while True:
             a = self.assignment
             group, problem, sizes = _fold(
                 a.rows, a.overflow, self.hash_key, a.leaf, prep.reward, prep.done,
-                n_leaves_cap=self.tree.leaf_capacity,
+                n_leaves_cap=self.tree.leaf_capacity, exact=exact,
             )  # fmt: skip
-            n_groups, n_pairs, overflow = np.asarray(sizes).tolist()
-            if not overflow:
+            n_groups, n_pairs, overflow, collision = np.asarray(sizes).tolist()
+            if overflow:  # rare: a compatible set outgrew M
+                self.assignment = a.widen(prep, self.tree)
+            elif collision:  # rarer: two different sets share a 32-bit hash
+                exact = True
+            else:
                 break
-            self.assignment = a.widen(prep, self.tree)  # rare: a compatible set outgrew M
         n_groups, n_pairs = int(n_groups), int(n_pairs)
-        cap = min(_bucket4(max(n_groups, n_pairs)), a.rows.shape[0])  # one size: few compiles
+        cap = fqi_cap(max(n_groups, n_pairs), a.rows.shape[0])
         r, res, scalars = _solve(
             problem, group, a.leaf, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
-            c.fqi_max_iter, c.tau, c.min_leaf_size,
-            n_groups_cap=cap, n_pairs_cap=cap,
+            c.fqi_max_iter, c.tau, c.min_leaf_size, n_groups_cap=cap, n_pairs_cap=cap,
         )  # fmt: skip
         sweeps, delta, n_aliased = np.asarray(scalars).tolist()
         return Evaluation(

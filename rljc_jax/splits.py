@@ -42,6 +42,7 @@ __all__ = [
     "segment_stats",
     "choose_splits",
     "chunk_for",
+    "fit_chunk",
     "bit_candidates",
     "count_aliased",
     "max_chunk",
@@ -275,6 +276,16 @@ def chunk_for(n_aliased: int, vocab_size: int, num_segments: int) -> int:
     return max(1, min(want, max_chunk(vocab_size), num_segments))
 
 
+def fit_chunk(vocab_size: int, num_segments: int) -> int:
+    """The one BIT pass size of a fit's split search (one compiled pass per fit): an eighth of
+    the segments as a power of two (about the aliased segments of a late iteration: a third
+    to a half of the classes on the benchmark datasets), from ``SPLIT_CHUNK``, within
+    :func:`max_chunk` and the number of segments. More aliased segments than that take more
+    passes of the same program."""
+    want = max(SPLIT_CHUNK, 1 << (max(num_segments // 8, 1) - 1).bit_length())
+    return max(1, min(want, max_chunk(vocab_size), num_segments))
+
+
 def _bit_init(num_segments: int):
     """BIT candidates of no segment: ``(score, word, n_true, sum_true, n_valid)``."""
     return (
@@ -284,6 +295,9 @@ def _bit_init(num_segments: int):
         jnp.zeros((num_segments,), jnp.float32),
         jnp.zeros((num_segments,), jnp.int32),
     )
+
+
+_bit_init_jit = jax.jit(_bit_init, static_argnums=0)
 
 
 def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk,
@@ -352,7 +366,9 @@ def bit_candidates(
     ``n_aliased`` (from the caller's residual statistics) sets the number of passes. Each pass
     is compiled once per ``chunk``; the rest of the split search once per fit.
     """
-    acc = None  # the first pass starts from no candidate
+    # the first pass starts from no candidate; given as an array (not None), so that every
+    # pass is one signature: one compiled program
+    acc = _bit_init_jit(num_segments)
     for start in range(0, max(int(n_aliased), 1), chunk):
         acc = _bit_pass_jit(
             residual, segment, entries, tau, min_leaf_size, np.int32(start), acc,

@@ -14,10 +14,20 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
-if os.environ.get("RLJC_TEST_COMPILE_CACHE"):  # make test-fast: reuse compiled kernels
+_CACHE = os.environ.get("RLJC_TEST_COMPILE_CACHE")
+if _CACHE:  # reuse compiled kernels: make test-fast across runs, make test within one
+    import atexit
+    import shutil
+    import tempfile
+
     from rljc_jax.cache import enable_compilation_cache
 
-    enable_compilation_cache(os.environ["RLJC_TEST_COMPILE_CACHE"])
+    if _CACHE == "fresh":  # a folder of this process's own, deleted at its exit (make test:
+        # a module's kernels, dropped after it by _release_compiled_kernels, are read back
+        # by the later modules of the same worker instead of compiled again)
+        _CACHE = tempfile.mkdtemp(prefix="rljc-xla-tests-")
+        atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+    enable_compilation_cache(_CACHE)
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -1,5 +1,6 @@
 """The JAX kernels against the NumPy oracle (rljc_jax.testing.reference) on random small cases."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from helpers import A, random_data, random_percepts, random_tree
@@ -58,6 +59,31 @@ def test_compatible_sets_match_depth_first_search(seed, n_splits):
     assert got == want
     assert n_groups == len({tuple(w) for w in want})  # groups are exactly the distinct sets
     assert m >= max(len(w) for w in want)
+
+
+def test_a_hash_collision_takes_the_exact_grouping():
+    """Two different rows built to share the fast path's hash: ``group_fast`` flags it, and
+    ``group_exact`` (what the fit folds with then) keeps them apart, numbering the groups as
+    the fast path does when there is no collision."""
+    from rljc_jax.fqi import group_exact, group_fast
+
+    key = jax.random.key(7)
+    w = np.asarray(jax.random.bits(key, (2, 2), jnp.uint32) | np.uint32(1))[0]
+    base = np.array([[3, 5], [1, 2], [3, 5]], np.uint32)
+    twin = base[0] + np.array([w[1], -w[0]], np.uint32)  # same weighted sum mod 2^32
+    rows = jnp.asarray(np.vstack([base, twin]).view(np.int32))
+    *fast, collision = group_fast(rows, key)
+    assert bool(collision)
+    group, table, n_groups = group_exact(rows, key)
+    g = np.asarray(group)
+    assert int(n_groups) == 3 and g[0] == g[2] and len({g[0], g[1], g[3]}) == 3
+    for got, want in zip(group_by_compatible_set(rows, key), (group, table, n_groups), strict=True):
+        np.testing.assert_array_equal(got, want)
+    clean = rows[:3]  # no collision: both paths give the same numbering
+    *fast, collision = group_fast(clean, key)
+    assert not bool(collision)
+    for got, want in zip(fast, group_exact(clean, key), strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 def _fit_pieces(tree, data, config):

@@ -46,13 +46,16 @@ __all__ = ["fit", "fit_prepared", "RLJCLearner"]
 
 def fqi_cap(size: int, n: int) -> int:
     """The static group and pair capacity of FQI for ``size`` live groups or pairs out of
-    ``n`` interactions: powers of four from ``max(1024, n / 64)``, capped at ``n``. A few
-    sizes, so a few compilations (three at 10k interactions), and sweeps that stay
-    proportional to the tree there is (a sweep at the full size costs a 10k fit 20 % more)."""
+    ``n`` interactions (``size <= n``: groups and pairs are padded to ``n``): x4 steps from
+    ``max(1024, n / 64)``, and ``n`` itself once a step passes ``n / 2``. A few sizes, so a few
+    compilations (three at 10k interactions), and sweeps that stay proportional to the tree
+    there is (a sweep at the full size costs a 10k visual fit 20 % more)."""
+    if not 0 <= size <= n:
+        raise ValueError(f"fqi_cap: {size} live groups or pairs out of {n} interactions")
     b = max(1024, n // 64)
     while b < size:
         b *= 4
-    return min(b, n)
+    return n if 2 * b > n else b
 
 
 @partial(jax.jit, static_argnames=("n_leaves_cap", "exact"))

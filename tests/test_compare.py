@@ -16,8 +16,9 @@ TINY = ["--sizes", "400", "--percepts", "position", "--seeds", "0", "--n-eval-st
 @pytest.mark.slow
 def test_compare_writes_rows_plots_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
-    # no persistent compilation cache in this test session: `rljc compare` would switch it on
-    # (a process-wide setting) for every later test of the session
+    # `rljc compare` must not switch the persistent compilation cache on for every later test
+    # of the session (a process-wide setting; make test's workers enable their own, fresh one
+    # in conftest.py before any test, and a second enable has no effect)
     monkeypatch.setenv("RLJC_NO_COMPILE_CACHE", "1")
     out = tmp_path / "cmp"
     args = [*TINY, "--learners", "rljc-forest", "random", "reference", "--out", str(out),

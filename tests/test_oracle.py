@@ -70,7 +70,8 @@ def test_a_hash_collision_takes_the_exact_grouping():
     key = jax.random.key(7)
     w = np.asarray(jax.random.bits(key, (2, 2), jnp.uint32) | np.uint32(1))[0]
     base = np.array([[3, 5], [1, 2], [3, 5]], np.uint32)
-    twin = base[0] + np.array([w[1], -w[0]], np.uint32)  # same weighted sum mod 2^32
+    # the same weighted sum mod 2^32 (array arithmetic wraps without a warning)
+    twin = base[0] + np.array([w[1], 0], np.uint32) - np.array([0, w[0]], np.uint32)
     rows = jnp.asarray(np.vstack([base, twin]).view(np.int32))
     *fast, collision = group_fast(rows, key)
     assert bool(collision)
@@ -378,3 +379,34 @@ def test_t_test_is_clean_at_zero_variance():
         )
     )
     np.testing.assert_allclose(got, want, rtol=1e-3)
+
+
+def test_a_collision_in_the_fit_folds_again_exactly(monkeypatch):
+    """The learner's evaluation when the fast grouping reports a collision: it folds again with
+    the exact path and gets the evaluation it gets without one (the groups are numbered
+    alike). ``calls`` proves that the patched fast path is the one the fit traced."""
+    import rljc_jax.fqi as fqi_lib
+
+    rng = np.random.default_rng(3)
+    tree = random_tree(rng, 4)
+    data = random_data(rng)
+    config = RLJCConfig(gamma=0.9, min_leaf_size=1)
+    _, plain = _fit_pieces(tree, data, config)
+    fast, calls = fqi_lib.group_fast, []
+
+    def colliding(rows, key):
+        calls.append(1)
+        *out, _ = fast(rows, key)
+        return (*out, jnp.asarray(True))  # as if two different sets shared a hash
+
+    monkeypatch.setattr(fqi_lib, "group_fast", colliding)
+    jax.clear_caches()  # the fold traces afresh, through the patched fast path
+    try:
+        _, again = _fit_pieces(tree, data, config)
+    finally:
+        monkeypatch.undo()
+        jax.clear_caches()  # no later test gets the patched trace
+    assert calls
+    for name in ("values", "residual", "segment"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(plain, name), err_msg=name)
+    assert (again.n_groups, again.fqi_iterations) == (plain.n_groups, plain.fqi_iterations)

@@ -282,8 +282,7 @@ def fit_chunk(vocab_size: int, num_segments: int) -> int:
     to a half of the classes on the benchmark datasets), from ``SPLIT_CHUNK``, within
     :func:`max_chunk` and the number of segments. More aliased segments than that take more
     passes of the same program."""
-    want = max(SPLIT_CHUNK, 1 << (max(num_segments // 8, 1) - 1).bit_length())
-    return max(1, min(want, max_chunk(vocab_size), num_segments))
+    return chunk_for(num_segments // 8, vocab_size, num_segments)
 
 
 def _bit_init(num_segments: int):

@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -34,8 +33,10 @@ from rljc_jax.cache import enable_compilation_cache, release_compiled
 from rljc_jax.envs import collect_discrete, collect_policy, get_maze
 from rljc_jax.envs.maze.evaluate import ReferenceSettings, baselines
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS, fine_reference
+from rljc_jax.experiments import compare_report
 from rljc_jax.experiments import refine as refinement
 from rljc_jax.experiments import train as T
+from rljc_jax.experiments.compare_report import LEARNERS, plot, table
 from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.experiments.data_scaling import PERCEPTS, _load, closed_loop_of, datasets
 from rljc_jax.io import check_writable, write_json
@@ -43,8 +44,6 @@ from rljc_jax.io import check_writable, write_json
 __all__ = ["LEARNERS", "run", "plot", "main", "table"]
 
 PROG = "rljc compare"
-LEARNERS = ("rljc-paper", "rljc-forest", "rljc-forest-refined", "fqi-extra-trees", "rlvc",
-            "random", "reference")  # fmt: skip
 
 
 class _Task:
@@ -180,62 +179,6 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), learners=LEARNERS, out="out/compar
     return rows
 
 
-def table(rows: list[dict]) -> str:
-    """A Markdown table: mean (and per-seed) score, success, value correlation, leaves."""
-    keys = sorted({(r["percepts"], r["n"], r["learner"]) for r in rows},
-                  key=lambda k: (k[0], k[1], LEARNERS.index(k[2])))  # fmt: skip
-    lines = ["| percepts | n | learner | score (mean; per seed) | success | value corr. | "
-             "agreement | leaves | seconds |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for p, n, learner in keys:
-        rs = sorted((r for r in rows if (r["percepts"], r["n"], r["learner"]) == (p, n, learner)),
-                    key=lambda r: r["seed"])  # fmt: skip
-
-        def mean(k, rs=rs):
-            v = [r[k] for r in rs if r.get(k) is not None]
-            return "" if not v else f"{np.mean(v):.3f}"
-
-        per_seed = " / ".join(_num(r["normalized_score"]) for r in rs)
-        leaves = mean("leaves")
-        lines.append(f"| {p} | {n} | {learner} | {mean('normalized_score')} ({per_seed}) | "
-                     f"{mean('success_rate')} | {mean('value_correlation')} | "
-                     f"{mean('policy_agreement')} | {leaves.split('.')[0]} | "
-                     f"{mean('seconds')} |")  # fmt: skip
-    return "\n".join(lines) + "\n"
-
-
-def plot(rows: list[dict], folder: Path):
-    """``score.png`` (score against interactions) and ``size.png`` (against leaves)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    kinds = [p for p in PERCEPTS if any(r["percepts"] == p for r in rows)]
-    for name, xkey, xlabel in (("score.png", "n", "interactions"),
-                               ("size.png", "leaves", "leaves of the model")):  # fmt: skip
-        fig, axes = plt.subplots(1, max(1, len(kinds)), figsize=(5.2 * max(1, len(kinds)), 3.8),
-                                 squeeze=False)  # fmt: skip
-        for ax, p in zip(axes[0], kinds, strict=False):
-            for learner in LEARNERS:
-                rs = [r for r in rows if r["percepts"] == p and r["learner"] == learner]
-                rs = [r for r in rs if None not in (r.get(xkey), r["normalized_score"])]
-                if not rs:
-                    continue
-                groups = sorted({r["n"] for r in rs})
-                x = [np.mean([r[xkey] for r in rs if r["n"] == n]) for n in groups]
-                y = [np.mean([r["normalized_score"] for r in rs if r["n"] == n]) for n in groups]
-                ax.plot(x, y, "o-", label=learner)
-            ax.set_xscale("log")
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("normalized score")
-            ax.set_title(f"{p} percepts")
-            ax.set_ylim(-0.05, 1.05)
-            ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(folder / name, dpi=100)
-        plt.close(fig)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     p.add_argument("--sizes", type=int, nargs="+", default=[10000, 40000])
@@ -269,7 +212,21 @@ def main(argv=None) -> int:
     p.add_argument("--value-grid", type=int, default=50)
     p.add_argument("--resume", action="store_true", help="skip the runs already in results.json")
     p.add_argument("--out", default="out/compare", help="output folder")
+    p.add_argument("--report", nargs="+", metavar="FILE",
+                   help="fit nothing: one table.md, score.png and size.png in --out from "
+                        "these rljc compare results.json / rljc train metrics.json files, "
+                        "each run labelled with its recipe "
+                        "(rljc_jax.experiments.compare_report)")  # fmt: skip
     args = p.parse_args(argv)
+    if args.report:
+        try:
+            rows = compare_report.report(args.report, args.out)
+        except ValueError as e:
+            print(f"{PROG}: error: {e}", file=sys.stderr)
+            return 2
+        print(f"{len(rows)} runs from {len(args.report)} files: wrote {args.out}/table.md, "
+              f"score.png and size.png", flush=True)  # fmt: skip
+        return 0
     try:
         base = TrainConfig(
             forest_trees=args.forest_trees, forest_iterations=args.forest_iterations,

@@ -39,7 +39,6 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .tree import (
     ACTION,
@@ -49,7 +48,8 @@ from .tree import (
     TreeArrays,
     _leaf_of,
     _test,
-    canonical_bits,
+    _word_rows,
+    compatible_width,
 )
 
 __all__ = [
@@ -76,7 +76,7 @@ LINE_SWEEPS = 2
 def forest_q(trees: TreeArrays, values, bits, real, action):
     """``float32[n]``: the forest's Q of every (percept, action) pair (trees stacked on axis 0,
     ``values float32[T, Lc]``)."""
-    bits = canonical_bits(bits)
+    bits = _word_rows(bits)
 
     def one(tree, v):
         leaf = jax.vmap(_leaf_of, in_axes=(None, 0, 0, 0))(tree, bits, real, action)
@@ -88,7 +88,9 @@ def forest_q(trees: TreeArrays, values, bits, real, action):
 # ------------------------------------------------------------------------------- C_J(s) per tree
 def _compatible_in_order(tree, bits_row, real_row, stack_cap: int, width: int):
     """Compatible leaf ids of one percept in DFS order (true child first, so in one action
-    dimension ascending along the action), padded with the leaf capacity; and their count.
+    dimension ascending along the action), padded with the leaf capacity; and their count
+    (exact, unless the stack of ``stack_cap`` entries overflowed: it then reads at least
+    ``stack_cap + 1``, so a caller whose ``stack_cap <= width`` sees an overflow).
 
     The same walk as ``tree._fold_compatible``, with the leaf written by a scatter that drops
     non-leaves (no ``cond``: under ``vmap`` a ``cond`` would copy the whole row every step).
@@ -96,7 +98,7 @@ def _compatible_in_order(tree, bits_row, real_row, stack_cap: int, width: int):
     sentinel = tree.node_of_leaf.shape[0]
 
     def body(state):
-        stack, sp, out, count = state
+        stack, sp, out, count, lost = state
         node = stack[sp - 1]
         sp = sp - 1
         is_leaf = tree.kind[node] == LEAF
@@ -108,26 +110,32 @@ def _compatible_in_order(tree, bits_row, real_row, stack_cap: int, width: int):
         stack = stack.at[jnp.where(n_push > 0, sp, stack_cap)].set(first, mode="drop")
         stack = stack.at[jnp.where(n_push > 1, sp + 1, stack_cap)].set(tc, mode="drop")
         out = out.at[jnp.where(is_leaf, count, width)].set(tree.leaf_id[node], mode="drop")
-        return stack, sp + n_push, out, count + is_leaf.astype(jnp.int32)
+        lost = lost | (sp + n_push > stack_cap)
+        return (stack, jnp.minimum(sp + n_push, stack_cap), out,
+                count + is_leaf.astype(jnp.int32), lost)  # fmt: skip
 
     state = (
         jnp.zeros((stack_cap,), jnp.int32),
         jnp.int32(1),
         jnp.full((width,), sentinel, jnp.int32),
         jnp.int32(0),
+        jnp.bool_(False),
     )
-    _, _, out, count = jax.lax.while_loop(lambda s: s[1] > 0, body, state)
-    return out, count
+    _, _, out, count, lost = jax.lax.while_loop(lambda s: s[1] > 0, body, state)
+    return out, jnp.where(lost, jnp.maximum(count, stack_cap + 1), count)
 
 
 @partial(jax.jit, static_argnames=("stack_cap", "width"))
 def forest_compatible(trees: TreeArrays, bits, real, *, stack_cap: int, width: int):
     """``(rows int32[T, n, width], counts int32[T, n])``: each tree's compatible set of every
     percept in DFS order (see :func:`_compatible_in_order`); a count above ``width`` means the
-    row overflowed (the caller widens)."""
-    bits = canonical_bits(bits)
+    row overflowed (the caller widens). ``bits``: id rows or a ``tree.word_bitmap``;
+    ``stack_cap`` (from the depth) is cut to ``width`` (``tree.walk_stack``), so the count of
+    an overflowing row may read just ``width + 1``."""
+    bits = _word_rows(bits)
+    cap = min(stack_cap, max(2, width))
     per_percept = jax.vmap(_compatible_in_order, in_axes=(None, 0, 0, None, None))
-    return jax.lax.map(lambda tree: per_percept(tree, bits, real, stack_cap, width), trees)
+    return jax.lax.map(lambda tree: per_percept(tree, bits, real, cap, width), trees)
 
 
 # ------------------------------------------------------------------------------- the max
@@ -316,20 +324,6 @@ def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high, *,
 
 
 # ------------------------------------------------------------------------------- static sizes
-def compatible_width(kind: np.ndarray, true_child: np.ndarray, false_child: np.ndarray,
-                     n_nodes: int) -> int:  # fmt: skip
-    """An upper bound of the compatible-set size of any percept in one tree (host): a leaf
-    counts 1, a percept test the larger child, an action test both children."""
-    w = np.ones(max(n_nodes, 1), np.int64)
-    for i in range(n_nodes - 1, -1, -1):  # children ids exceed their parent's
-        k = kind[i]
-        if k == LEAF:
-            continue
-        t, f = true_child[i], false_child[i]
-        w[i] = w[t] + w[f] if k == ACTION else max(w[t], w[f])
-    return int(w[0])
-
-
 @partial(jax.jit, static_argnames=("action_dim", "depth"))
 def _line_widths(trees: TreeArrays, *, action_dim: int, depth: int):
     def one(tree):

@@ -57,6 +57,7 @@ from .tree import (
     refine_leaves,
     split_leaves,
     stack_capacity,
+    word_bitmap,
 )
 from .types import RLJCConfig, Transitions
 
@@ -373,16 +374,14 @@ def _columns(real, action, config):
     return cols
 
 
-def _next_rows(trees, prep, depth: int, width: int):
+def _next_rows(trees, next_bits, next_real, depth: int, width: int):
     """Every tree's compatible leaves at every next percept (``forest_compatible``), widening
-    the rows until none overflows. Returns ``(rows int32[T, n, M], width)``. The counts are
-    exact even when a row overflows, so a second walk at the next power of two above the
-    largest always fits."""
+    the rows until none overflows. Returns ``(rows int32[T, n, M], width)``. A count is exact
+    unless the walk's stack (cut to the width) overflowed, when it reads just over the width,
+    so a walk widens to the next power of two above the largest count, and at least twice."""
     cap = stack_capacity(depth)
     while True:
-        rows, counts = forest_compatible(
-            trees, prep.next_bits, prep.next_real, stack_cap=cap, width=width
-        )
+        rows, counts = forest_compatible(trees, next_bits, next_real, stack_cap=cap, width=width)
         most = int(jnp.max(counts))
         if most <= width:
             return rows, width
@@ -499,6 +498,8 @@ def fit_forest(
 
     y, y_b = prep.reward, place(prep.reward[idx])
     v_prev, width, history = None, 16, []
+    # the next percepts as bitmaps, once: each growth walks them (a BIT test is then one load)
+    next_bits = None if prep.next_bits is None else word_bitmap(prep.next_bits, prep.vocab_size)
     for k in range(int(iterations)):
         t0 = time.perf_counter()
         regrown = k % int(regrow_every) == 0
@@ -506,7 +507,7 @@ def fit_forest(
             trees, n_nodes, n_leaves, leaf, rounds = grower.grow(
                 y_b, jax.random.fold_in(jax.random.fold_in(key, 2), k)
             )
-            rows, width = _next_rows(trees, prep, rounds + 1, width)
+            rows, width = _next_rows(trees, next_bits, prep.next_real, rounds + 1, width)
             line = line_width(trees, low.shape[0], rounds + 1) if low.shape[0] > 1 else None
             order = row_order(trees, rows) if low.shape[0] == 1 else None  # sorted once
         if shrinkage or pessimism:

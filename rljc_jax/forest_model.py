@@ -17,7 +17,7 @@ import numpy as np
 from . import _prep
 from .forest import compatible_width, forest_max, forest_q, line_width
 from .models import _checksum, _load_npz, _save_npz, register_format
-from .tree import ACTION, BIT, REAL, JointTree, TreeArrays, stack_capacity
+from .tree import ACTION, BIT, REAL, JointTree, TreeArrays, stack_capacity, word_bitmap
 from .types import RLJCConfig
 
 __all__ = ["RLJCForest", "ForestStats", "FOREST_FORMAT"]
@@ -137,6 +137,13 @@ class RLJCForest:
             )
         return self._cache
 
+    def _words(self, bits):
+        """The walks' form of the percepts' words: a bitmap over the model's vocabulary
+        (``tree.word_bitmap``; traceable)."""
+        if bits is None or not self.has_bits or bits.shape[-1] == 0:
+            return bits
+        return word_bitmap(bits, max(1, int(self.vocab_size)))
+
     # --------------------------------------------------------------- queries
     def _percepts(self, obs, name="obs"):
         return _prep.query_percepts(obs, self.has_bits, self.real_dim, name)
@@ -165,8 +172,9 @@ class RLJCForest:
 
         def value(bits, real):
             return forest_max(
-                trees, values, bits, real, low, high, stack_cap=cap, width=width, line=line
-            )[0]
+                trees, values, self._words(bits), real, low, high, stack_cap=cap, width=width,
+                line=line,
+            )[0]  # fmt: skip
 
         return value
 
@@ -176,8 +184,9 @@ class RLJCForest:
 
         def policy(bits, real):
             return forest_max(
-                trees, values, bits, real, low, high, stack_cap=cap, width=width, line=line
-            )[1]
+                trees, values, self._words(bits), real, low, high, stack_cap=cap, width=width,
+                line=line,
+            )[1]  # fmt: skip
 
         return policy
 

@@ -23,7 +23,17 @@ import numpy as np
 
 from . import _prep
 from .io import atomic_write
-from .tree import ACTION, BIT, REAL, JointTree, assign_leaves, best_compatible, stack_capacity
+from .tree import (
+    ACTION,
+    BIT,
+    REAL,
+    JointTree,
+    assign_leaves,
+    best_compatible,
+    compatible_width,
+    walk_stack,
+    word_bitmap,
+)
 from .types import IterationStats, RLJCConfig
 
 __all__ = ["RLJCModel", "RLVCModel", "TreeModel", "load", "register_format", "FORMAT_VERSION"]
@@ -160,15 +170,26 @@ class RLJCModel(TreeModel):
         """The compatible class that attains V(s) (ties: lowest id), ``int32[n]``."""
         bits, real, _ = self._percepts(obs)
         ta = self.tree.as_arrays()
-        _, leaf = best_compatible(
-            ta, jnp.asarray(self.values), bits, real, stack_capacity(self.tree.depth())
-        )
+        _, leaf = best_compatible(ta, jnp.asarray(self.values), bits, real, self._stack())
         return np.asarray(leaf)
+
+    def _stack(self) -> int:
+        """The walks' stack: the tree's depth or its compatible-width bound, the smaller."""
+        t = self.tree
+        width = compatible_width(t.kind, t.true_child, t.false_child, t.n_nodes)
+        return walk_stack(t.depth(), width)
+
+    def _words(self, bits):
+        """The walks' form of the percepts' words: a bitmap over the model's vocabulary
+        (``tree.word_bitmap``; traceable)."""
+        if bits is None or not self.has_bits or bits.shape[-1] == 0:
+            return bits
+        return word_bitmap(bits, max(1, int(self.vocab_size)))
 
     def _greedy(self):
         ta = self.tree.as_arrays()
         values = jnp.asarray(self.values)
-        cap = stack_capacity(self.tree.depth())
+        cap = self._stack()
         centre = jnp.asarray(
             np.clip(
                 0.5 * (self.tree.action_low + self.tree.action_high),
@@ -183,7 +204,7 @@ class RLJCModel(TreeModel):
         ta, values, cap, _ = self._greedy()
 
         def value(bits, real):
-            return best_compatible(ta, values, bits, real, cap)[0]
+            return best_compatible(ta, values, self._words(bits), real, cap)[0]
 
         return value
 
@@ -196,7 +217,7 @@ class RLJCModel(TreeModel):
         ta, values, cap, centre = self._greedy()
 
         def policy(bits, real):
-            _, leaf = best_compatible(ta, values, bits, real, cap)
+            _, leaf = best_compatible(ta, values, self._words(bits), real, cap)
             return centre[leaf]
 
         return policy

@@ -46,6 +46,9 @@ __all__ = [
     "compatible_leaves",
     "best_compatible",
     "decision_path",
+    "word_bitmap",
+    "walk_stack",
+    "compatible_width",
 ]
 
 
@@ -237,6 +240,21 @@ def stack_capacity(depth: int) -> int:
     return max(16, 1 << (need - 1).bit_length())
 
 
+def compatible_width(kind: np.ndarray, true_child: np.ndarray, false_child: np.ndarray,
+                     n_nodes: int) -> int:  # fmt: skip
+    """An upper bound of the compatible-set size of any percept in one tree (host): a leaf
+    counts 1, a percept test the larger child, an action test both children."""
+    w = np.ones(max(n_nodes, 1), np.int64)
+    for i in range(n_nodes - 1, -1, -1):  # children ids exceed their parent's
+        k = kind[i]
+        if k == LEAF:
+            continue
+        t, f = true_child[i], false_child[i]
+        w[i] = w[t] + w[f] if k == ACTION else max(w[t], w[f])
+    return int(w[0])
+
+
+
 # --------------------------------------------------------------------------- the shared test
 PAD_KEY = np.iinfo(np.int32).max  # padding in canonical rows: sorts after every id
 
@@ -259,6 +277,47 @@ def canonical_bits_host(bits):
     return np.sort(np.where(bits < 0, PAD_KEY, bits), axis=1).astype(np.int32)
 
 
+@partial(jax.jit, static_argnames=("vocab_size",))
+def word_bitmap(bits, vocab_size: int):
+    """The percepts as bitmaps ``uint32[n, ceil(vocab_size / 32)]`` (jittable): bit ``w % 32``
+    of word ``w // 32`` is set when word ``w`` is present. ``bits`` are id rows in any order
+    with -1 padding, repeats allowed; ids outside ``[0, vocab_size)`` are dropped (no test of
+    a tree over that vocabulary asks for them).
+
+    Every walk accepts this form in place of the id rows (the dtype tells them apart): a BIT
+    test is then one load and a shift instead of a binary search over the row, about twice
+    as fast a walk on the maze's visual percepts (368 ids a row).
+    """
+    n_words = max(1, -(-int(vocab_size) // 32))
+    rows = canonical_bits(bits)
+    n, k = rows.shape
+    repeat = jnp.concatenate([jnp.zeros((n, 1), bool), rows[:, 1:] == rows[:, :-1]], axis=1)
+    ok = (rows >= 0) & (rows < vocab_size) & ~repeat
+    w = jnp.where(ok, rows, 0)
+    bit = jnp.where(ok, jnp.left_shift(jnp.uint32(1), (w & 31).astype(jnp.uint32)), 0)
+    sample = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], (n, k))
+    # distinct bits of one word: their sum is their OR
+    return jnp.zeros((n, n_words), jnp.uint32).at[sample, w >> 5].add(bit.astype(jnp.uint32))
+
+
+def _word_rows(bits):
+    """The walks' form of ``bits``: a :func:`word_bitmap` as it is, id rows made canonical."""
+    if bits is None or bits.dtype == jnp.uint32:
+        return bits
+    return canonical_bits(bits)
+
+
+def walk_stack(depth: int, width: int | None = None) -> int:
+    """The DFS stack of a compatible-set walk: :func:`stack_capacity` of ``depth``, or fewer
+    slots when ``width`` bounds the compatible sets. Every entry of the stack is the root of
+    a subtree that still holds at least one compatible leaf, so the stack never holds more
+    entries than the set has leaves. The walk carries its stack in every step of its loop (under
+    ``vmap``, for every percept), so a stack of the width instead of the depth makes it several
+    times faster on deep trees (a 10-tree forest of depth 140 and width 11: about 4x)."""
+    cap = stack_capacity(depth)
+    return cap if width is None else max(2, min(cap, int(width)))
+
+
 def _test(tree: TreeArrays, node, bits_row, real_row, action_row):
     """Eq. (12): does the sample satisfy the test at ``node``? (``False`` at leaves).
 
@@ -268,7 +327,12 @@ def _test(tree: TreeArrays, node, bits_row, real_row, action_row):
     kind = tree.kind[node]
     idx = tree.index[node]
     thr = tree.threshold[node]
-    if bits_row is not None and bits_row.shape[0]:
+    if bits_row is not None and bits_row.shape[0] and bits_row.dtype == jnp.uint32:
+        # a word_bitmap row: one load and a shift
+        w = jnp.clip(idx, 0, 32 * bits_row.shape[0] - 1)
+        word = jnp.right_shift(bits_row[w >> 5], (w & 31).astype(jnp.uint32))
+        bit = ((word & jnp.uint32(1)) == 1) & (idx >= 0) & (idx < 32 * bits_row.shape[0])
+    elif bits_row is not None and bits_row.shape[0]:
         # canonical rows (see canonical_bits): binary search, O(log k) instead of O(k)
         k = bits_row.shape[0]
         pos = jnp.searchsorted(bits_row, idx, method="scan_unrolled")
@@ -306,7 +370,7 @@ def _leaf_of(tree: TreeArrays, bits_row, real_row, action_row):
 @jax.jit
 def assign_leaves(tree: TreeArrays, bits, real, action):
     """Leaf id ``int32[n]`` of every (percept, action) pair; vmapped descent."""
-    return jax.vmap(_leaf_of, in_axes=(None, 0, 0, 0))(tree, canonical_bits(bits), real, action)
+    return jax.vmap(_leaf_of, in_axes=(None, 0, 0, 0))(tree, _word_rows(bits), real, action)
 
 
 def _path_of(tree: TreeArrays, bits_row, real_row, action_row, max_depth: int):
@@ -332,7 +396,7 @@ def _path_of(tree: TreeArrays, bits_row, real_row, action_row, max_depth: int):
 def decision_path(tree: TreeArrays, bits, real, action, max_depth: int):
     """Nodes on each sample's root-to-leaf path, ``int32[n, max_depth + 1]``, -1 padded."""
     return jax.vmap(_path_of, in_axes=(None, 0, 0, 0, None))(
-        tree, canonical_bits(bits), real, action, max_depth
+        tree, _word_rows(bits), real, action, max_depth
     )
 
 
@@ -341,12 +405,15 @@ def _fold_compatible(tree: TreeArrays, bits_row, real_row, stack_cap: int, init,
     """Depth-first walk over C_J(s) (Eq. 14): percept tests pick one child, action tests both.
 
     ``visit_leaf(carry, leaf_id) -> carry`` is applied to every compatible leaf, in DFS order
-    (true child first). The explicit stack replaces recursion (``stack_cap >= depth + 1``).
+    (true child first). The explicit stack replaces recursion; it holds at most ``depth + 1``
+    and at most ``|C_J(s)|`` entries (:func:`walk_stack`). Returns ``(carry, lost)``: ``lost``
+    says that the stack overflowed (``stack_cap`` below both bounds), so some leaves were not
+    visited.
     """
     stack0 = jnp.zeros((stack_cap,), jnp.int32)  # root at slot 0
 
     def body(state):
-        stack, sp, carry = state
+        stack, sp, carry, lost = state
         node = stack[sp - 1]
         sp = sp - 1
         is_leaf = tree.kind[node] == LEAF
@@ -361,15 +428,19 @@ def _fold_compatible(tree: TreeArrays, bits_row, real_row, stack_cap: int, init,
         carry = jax.lax.cond(
             is_leaf, lambda c: visit_leaf(c, tree.leaf_id[node]), lambda c: c, carry
         )
-        return stack, sp + n_push, carry
+        lost = lost | (sp + n_push > stack_cap)
+        return stack, jnp.minimum(sp + n_push, stack_cap), carry, lost
 
-    _, _, carry = jax.lax.while_loop(lambda s: s[1] > 0, body, (stack0, jnp.int32(1), init))
-    return carry
+    state = (stack0, jnp.int32(1), init, jnp.bool_(False))
+    _, _, carry, lost = jax.lax.while_loop(lambda s: s[1] > 0, body, state)
+    return carry, lost
 
 
 def _compatible_list(tree, bits_row, real_row, stack_cap: int, max_compat: int):
     """Compatible leaf ids of one percept, ``int32[max_compat]`` padded with the leaf capacity
-    (a sentinel larger than every id), plus their count (may exceed ``max_compat``)."""
+    (a sentinel larger than every id), plus their count (may exceed ``max_compat``: exact
+    unless the walk's stack, of at most ``max_compat`` entries, overflowed, when it reads
+    ``max_compat + 1``)."""
     sentinel = tree.node_of_leaf.shape[0]
     out0 = jnp.full((max_compat,), sentinel, jnp.int32)
 
@@ -377,16 +448,21 @@ def _compatible_list(tree, bits_row, real_row, stack_cap: int, max_compat: int):
         out, count = carry
         return out.at[count].set(leaf, mode="drop"), count + 1
 
-    out, count = _fold_compatible(tree, bits_row, real_row, stack_cap, (out0, jnp.int32(0)), visit)
-    return jnp.sort(out), count
+    (out, count), lost = _fold_compatible(
+        tree, bits_row, real_row, stack_cap, (out0, jnp.int32(0)), visit
+    )
+    return jnp.sort(out), jnp.where(lost, jnp.maximum(count, max_compat + 1), count)
 
 
 @partial(jax.jit, static_argnames=("stack_cap", "max_compat"))
 def compatible_leaves(tree: TreeArrays, bits, real, stack_cap: int, max_compat: int):
     """C_J(s) for every percept (Eq. 14): sorted ids ``int32[n, max_compat]`` padded with the
-    leaf capacity, and counts ``int32[n]`` (a count above ``max_compat`` means overflow)."""
+    leaf capacity, and counts ``int32[n]`` (a count above ``max_compat`` means overflow).
+    ``bits``: id rows or a :func:`word_bitmap`. ``stack_cap`` (from the tree's depth) is cut
+    to ``max_compat`` (:func:`walk_stack`)."""
+    cap = min(stack_cap, max(2, max_compat))
     return jax.vmap(_compatible_list, in_axes=(None, 0, 0, None, None))(
-        tree, canonical_bits(bits), real, stack_cap, max_compat
+        tree, _word_rows(bits), real, cap, max_compat
     )
 
 
@@ -400,14 +476,16 @@ def _best_compatible(tree, values, bits_row, real_row, stack_cap: int):
         return jnp.where(better, v, best_v), jnp.where(better, leaf, best_l)
 
     init = (jnp.float32(-jnp.inf), jnp.int32(tree.node_of_leaf.shape[0]))
-    return _fold_compatible(tree, bits_row, real_row, stack_cap, init, visit)
+    return _fold_compatible(tree, bits_row, real_row, stack_cap, init, visit)[0]
 
 
 @partial(jax.jit, static_argnames=("stack_cap",))
 def best_compatible(tree: TreeArrays, values, bits, real, stack_cap: int):
-    """``(value float32[n], leaf int32[n])``: the best compatible leaf of each percept."""
+    """``(value float32[n], leaf int32[n])``: the best compatible leaf of each percept.
+    ``bits``: id rows or a :func:`word_bitmap`; ``stack_cap`` must hold the tree's compatible
+    sets (:func:`walk_stack` of its depth, or of its width bound)."""
     return jax.vmap(_best_compatible, in_axes=(None, None, 0, 0, None))(
-        tree, values, canonical_bits(bits), real, stack_cap
+        tree, values, _word_rows(bits), real, stack_cap
     )
 
 

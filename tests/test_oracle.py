@@ -410,3 +410,72 @@ def test_a_collision_in_the_fit_folds_again_exactly(monkeypatch):
     for name in ("values", "residual", "segment"):
         np.testing.assert_array_equal(getattr(again, name), getattr(plain, name), err_msg=name)
     assert (again.n_groups, again.fqi_iterations) == (plain.n_groups, plain.fqi_iterations)
+
+
+@SETTINGS
+@given(seeds, st.integers(1, 100))
+def test_word_bitmap_holds_exactly_the_words_of_the_vocabulary(seed, vocab):
+    from rljc_jax.tree import word_bitmap
+
+    rng = np.random.default_rng(seed)
+    # any order, -1 padding, repeats, ids past the vocabulary
+    bits = rng.integers(-1, vocab + 40, (9, 7)).astype(np.int32)
+    bits[:, 1] = bits[:, 0]
+    got = np.asarray(word_bitmap(jnp.asarray(bits), vocab))
+    assert got.dtype == np.uint32 and got.shape == (9, -(-vocab // 32))
+    for row, words in zip(bits, got, strict=True):
+        present = {int(w) for w in row if 0 <= w < vocab}
+        have = {32 * j + b for j, word in enumerate(words) for b in range(32) if word >> b & 1}
+        assert have == present
+
+
+@SETTINGS
+@given(seeds, splits, st.integers(1, 6))
+def test_walks_on_word_bitmaps_and_on_cut_stacks_equal_the_oracle(seed, n_splits, max_compat):
+    """Every walk takes the percepts as id rows or as bitmaps alike; the compatible-set walk's
+    stack is cut to ``max_compat``, and an overflowing set reads above it (then widened:
+    the sets of the oracle)."""
+    from rljc_jax.forest import forest_compatible
+    from rljc_jax.tree import (
+        best_compatible,
+        compatible_leaves,
+        compatible_width,
+        stack_capacity,
+        walk_stack,
+        word_bitmap,
+    )
+
+    rng = np.random.default_rng(seed)
+    tree = random_tree(rng, n_splits)
+    p = random_percepts(rng)
+    action = rng.uniform(0, 1, (p.n, A)).astype(np.float32)
+    ta, real = tree.as_arrays(), jnp.asarray(p.real)
+    words = word_bitmap(jnp.asarray(p.bits), 12)  # VOCAB
+    np.testing.assert_array_equal(
+        np.asarray(assign_leaves(ta, words, real, jnp.asarray(action))),
+        reference.assign_leaves(tree, p.bits, p.real, action),
+    )
+    want = reference.compatible_leaves(tree, p.bits, p.real)
+    sizes = np.array([len(w) for w in want])
+    cap = stack_capacity(tree.depth())
+    for bits in (jnp.asarray(p.bits), words):
+        rows, counts = compatible_leaves(ta, bits, real, cap, max_compat)
+        rows, counts = np.asarray(rows), np.asarray(counts)
+        fits = sizes <= max_compat
+        np.testing.assert_array_equal(counts[fits], sizes[fits])  # exact where it fits
+        assert np.all(counts[~fits] > max_compat)  # an overflow is seen, even past the stack
+        for i in np.flatnonzero(fits):
+            assert rows[i, : sizes[i]].tolist() == want[i]
+        frows, fcounts = forest_compatible(
+            jax.tree.map(lambda x: x[None], ta), bits, real, stack_cap=cap, width=max_compat
+        )
+        np.testing.assert_array_equal(np.asarray(fcounts)[0][fits], sizes[fits])
+        assert np.all(np.asarray(fcounts)[0][~fits] > max_compat)
+        # the best compatible leaf, on the stack of the tree's width bound
+        values = jnp.asarray(rng.normal(size=tree.leaf_capacity).astype(np.float32))
+        width = compatible_width(tree.kind, tree.true_child, tree.false_child, tree.n_nodes)
+        assert width >= sizes.max()
+        v, leaf = best_compatible(ta, values, bits, real, walk_stack(tree.depth(), width))
+        vals = np.asarray(values)
+        np.testing.assert_array_equal(np.asarray(v), [vals[w].max() for w in want])
+        assert all(int(l) in w for l, w in zip(np.asarray(leaf), want, strict=True))

@@ -14,8 +14,11 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# the paper-faithful RLJC (and RLVC) beside issue 10's best learner that fits 90 s cold here:
+# a forest of 10 paper trees on bootstraps (rj.fit_bagged); ARGS may override any of these
+TRAIN_ARGS ?= --forest --forest-growth fixed-point --forest-trees 10
 train: $(STAMP)
-	$(BIN)/rljc train $(ARGS)
+	$(BIN)/rljc train $(TRAIN_ARGS) $(ARGS)
 
 # the whole suite in two worker processes, each test module whole in one of them (its module
 # fixtures and its release of compiled kernels stay as in one process), each worker with a

@@ -254,7 +254,6 @@ def compatible_width(kind: np.ndarray, true_child: np.ndarray, false_child: np.n
     return int(w[0])
 
 
-
 # --------------------------------------------------------------------------- the shared test
 PAD_KEY = np.iinfo(np.int32).max  # padding in canonical rows: sorts after every id
 

@@ -133,7 +133,8 @@ def run_learner(task: _Task, cfg: TrainConfig, learner: str, percepts: str, data
 
 def _settings(base: TrainConfig, rounds: int) -> dict:
     d = {k: v for k, v in base.flat().items() if k not in ("n_interactions", "seed", "out",
-                                                          "resume", "compile_cache")}  # fmt: skip
+                                                          "resume", "compile_cache",
+                                                          "forest_workers")}  # fmt: skip
     return {**d, "refine_rounds": rounds}
 
 

@@ -65,6 +65,11 @@ class TrainConfig:
         "its targets) or 'fixed-point' (fit_bagged: rj.fit trees on bootstraps, each to its "
         "own fixed point; the iterations and re-growth settings do not apply)",
     )
+    forest_workers: int = _opt(
+        2,
+        "fixed-point trees fitted at once, in threads (the forest does not depend on it; 2 "
+        "is 1.2x faster than 1 on a 2-core machine)",
+    )
     rounds: int = _opt(0, "closed-loop refinement rounds of the forest (collect, add, refit)")
     round_size: int = _opt(5000, "interactions collected per refinement round")
     round_epsilon: float = _opt(0.2, "epsilon of the refinement rounds' epsilon-greedy policy")
@@ -83,7 +88,7 @@ class TrainConfig:
         if self.rljc.seed != self.seed:  # one seed per run: the engine's follows the run's
             object.__setattr__(self, "rljc", self.rljc.replace(seed=self.seed))
         positive = ("n_interactions", "window", "n_eval_starts", "horizon", "forest_trees",
-                    "forest_iterations", "forest_regrow_every", "round_size",
+                    "forest_iterations", "forest_regrow_every", "forest_workers", "round_size",
                     "extra_trees_trees", "extra_trees_iterations")  # fmt: skip
         for name in positive:
             if getattr(self, name) < 1:
@@ -161,6 +166,7 @@ NON_RESULT_FIELDS = (
     "reference_grid",
     "value_grid",
     "compile_cache",
+    "forest_workers",
 )
 """Fields that do not change the learnt RLJC model (a resumed run may change them)."""
 

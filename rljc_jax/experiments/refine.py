@@ -78,7 +78,7 @@ def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
 
         return rj.fit_bagged(
             data, forest_config(cfg), cfg.forest_trees, bootstrap=cfg.forest_bootstrap,
-            action_low=[0.0], action_high=[360.0], callback=tree_done,
+            action_low=[0.0], action_high=[360.0], callback=tree_done, workers=cfg.forest_workers,
         )  # fmt: skip
 
     def progress(s):

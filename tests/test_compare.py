@@ -102,9 +102,10 @@ def test_report_labels_each_run_with_its_recipe_and_keeps_a_run_once(tmp_path, c
         paths[-1].write_text(json.dumps(d))
     rows, dropped = R.load_runs(paths)
     labels = [r["label"] for r in rows]
-    bagged = "rljc-forest [window=256, growth=fixed-point, trees=30]"  # iterations do not apply
+    # the iterations do not apply to fixed-point trees; their default leaf size (5) is shown
+    bagged = "rljc-forest [window=256, growth=fixed-point, trees=30, min_leaf=5]"
     assert labels == ["rljc-paper", "rljc-forest", "rljc-forest", bagged,
-                      "rljc-forest [growth=fixed-point, trees=30]", "random", bagged,
+                      "rljc-forest [growth=fixed-point, trees=30, min_leaf=5]", "random", bagged,
                       "rljc-forest-refined [window=256]"]  # fmt: skip
     assert (rows[-1]["n"], rows[-1]["seed"], rows[-1]["percepts"]) == (40000, 2, "visual")
     assert len(dropped) == 3 and all("a2.json" in line for line in dropped)  # a.json again
@@ -120,10 +121,13 @@ def test_report_labels_each_run_with_its_recipe_and_keeps_a_run_once(tmp_path, c
     for name in ("score.png", "size.png"):
         assert (out / name).stat().st_size > 0
     assert "skipped" in capsys.readouterr().out
+    # FILE#learner keeps those learners of a file
+    only, _ = R.load_runs([f"{paths[1]}#random,rljc-paper", paths[2]])
+    assert [r["learner"] for r in only] == ["random", "rljc-forest-refined"]
     # bad files: one-line errors
     (tmp_path / "bad.json").write_text("{not json")
     (tmp_path / "other.json").write_text(json.dumps({"x": 1}))
-    for bad in ("bad.json", "other.json", "missing.json"):
+    for bad in ("bad.json", "other.json", "missing.json", "a.json#nobody"):
         assert C.main(["--report", str(tmp_path / bad), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 3 and all(line.startswith("rljc compare: error: --report:") for line in err)
+    assert len(err) == 4 and all(line.startswith("rljc compare: error: --report:") for line in err)

@@ -215,9 +215,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="out/compare", help="output folder")
     p.add_argument("--report", nargs="+", metavar="FILE",
                    help="fit nothing: one table.md, score.png and size.png in --out from "
-                        "these rljc compare results.json / rljc train metrics.json files, "
-                        "each run labelled with its recipe "
-                        "(rljc_jax.experiments.compare_report)")  # fmt: skip
+                        "these rljc compare results.json / rljc train metrics.json files "
+                        "(FILE#learner,learner: only those learners), each run labelled with "
+                        "its recipe (rljc_jax.experiments.compare_report)")  # fmt: skip
     args = p.parse_args(argv)
     if args.report:
         try:

@@ -8,7 +8,8 @@ reads their files (a compare ``results.json``: ``{"settings", "runs"}``; a train
 differs in from the defaults *that matter to its learner* (the forest's settings for the
 forests, the sensor's for visual percepts, ...), so one table row and one plot line is one
 recipe: ``rljc-forest [growth=fixed-point, trees=30, min_leaf=5]``. A run measured twice (the
-same label, percepts, budget and seed in two files) is kept once, from the first file given.
+same label, percepts, budget and seed in two files) is kept once, from the first file given;
+``FILE#learner,learner`` keeps only those learners' runs of a file.
 """
 
 from __future__ import annotations
@@ -66,7 +67,14 @@ def label_of(learner: str, percepts: str, settings: dict) -> str:
     defaults (a setting the file lacks counts as its default)."""
     if learner not in RELEVANT:
         raise ValueError(f"unknown learner {learner!r}; known {sorted(RELEVANT)}")
+    def effective(d):  # the forest's leaf size: None is 2 re-grown, 5 fixed-point
+        d = {**base, **d}
+        if d.get("forest_min_leaf") is None:
+            d["forest_min_leaf"] = 5 if d.get("forest_growth") == "fixed-point" else 2
+        return d
+
     base = defaults()
+    settings, base = effective(settings), effective({})
     keys = _SHARED + (_SENSOR if percepts == "visual" else ()) + RELEVANT[learner]
     if learner in ("random", "reference"):
         keys = ("maze", "n_eval_starts", "horizon", "reference_grid")
@@ -86,10 +94,22 @@ def _read(path: Path) -> dict:
         raise ValueError(f"--report: {path} is not JSON ({e})") from None
 
 
+def _split(spec) -> tuple[Path, set[str] | None]:
+    """``FILE`` or ``FILE#learner,learner``: the file and the learners kept from it."""
+    path, _, names = str(spec).partition("#")
+    keep = {n for n in names.split(",") if n} if names else None
+    unknown = sorted((keep or set()) - set(RELEVANT))
+    if unknown:
+        raise ValueError(f"--report: {spec}: unknown learners {unknown}; known {sorted(RELEVANT)}")
+    return Path(path), keep
+
+
 def load_runs(paths) -> tuple[list[dict], list[str]]:
-    """The labelled runs of every file, first file first; and a line per dropped duplicate."""
+    """The labelled runs of every file (``FILE#learner,...`` keeps those learners only), first
+    file first; and a line per dropped duplicate."""
     rows, seen, dropped = [], set(), []
-    for path in paths:
+    for spec in paths:
+        path, keep = _split(spec)
         d = _read(path)
         if isinstance(d, dict) and "runs" in d:  # rljc compare
             settings, runs = d.get("settings", {}), d["runs"]
@@ -102,6 +122,8 @@ def load_runs(paths) -> tuple[list[dict], list[str]]:
             raise ValueError(f"--report: {path} is neither an rljc compare results.json nor "
                              f"an rljc train metrics.json")  # fmt: skip
         for r in runs:
+            if keep is not None and r.get("learner") not in keep:
+                continue
             try:
                 label = label_of(r["learner"], r["percepts"], settings)
                 key = (label, r["percepts"], int(r["n"]), int(r["seed"]))

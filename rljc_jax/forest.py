@@ -89,8 +89,8 @@ def forest_q(trees: TreeArrays, values, bits, real, action):
 def _compatible_in_order(tree, bits_row, real_row, stack_cap: int, width: int):
     """Compatible leaf ids of one percept in DFS order (true child first, so in one action
     dimension ascending along the action), padded with the leaf capacity; and their count
-    (exact, unless the stack of ``stack_cap`` entries overflowed: it then reads at least
-    ``stack_cap + 1``, so a caller whose ``stack_cap <= width`` sees an overflow).
+    (exact, unless the stack of ``stack_cap`` entries overflowed, which needs more than
+    ``stack_cap`` compatible leaves: it then reads at least ``width + 1``, an overflow).
 
     The same walk as ``tree._fold_compatible``, with the leaf written by a scatter that drops
     non-leaves (no ``cond``: under ``vmap`` a ``cond`` would copy the whole row every step).
@@ -122,7 +122,7 @@ def _compatible_in_order(tree, bits_row, real_row, stack_cap: int, width: int):
         jnp.bool_(False),
     )
     _, _, out, count, lost = jax.lax.while_loop(lambda s: s[1] > 0, body, state)
-    return out, jnp.where(lost, jnp.maximum(count, stack_cap + 1), count)
+    return out, jnp.where(lost, jnp.maximum(count, width + 1), count)
 
 
 @partial(jax.jit, static_argnames=("stack_cap", "width"))

@@ -17,7 +17,16 @@ import numpy as np
 from . import _prep
 from .forest import compatible_width, forest_max, forest_q, line_width
 from .models import _checksum, _load_npz, _save_npz, register_format
-from .tree import ACTION, BIT, REAL, JointTree, TreeArrays, stack_capacity, word_bitmap
+from .tree import (
+    ACTION,
+    BIT,
+    REAL,
+    JointTree,
+    TreeArrays,
+    stack_capacity,
+    tested_vocab,
+    word_bitmap,
+)
 from .types import RLJCConfig
 
 __all__ = ["RLJCForest", "ForestStats", "FOREST_FORMAT"]
@@ -142,7 +151,9 @@ class RLJCForest:
         (``tree.word_bitmap``; traceable)."""
         if bits is None or not self.has_bits or bits.shape[-1] == 0:
             return bits
-        return word_bitmap(bits, max(1, int(self.vocab_size)))
+        # the model's vocabulary, or more where a (hand-made) tree tests a word past it
+        tested = tested_vocab(self.arrays["kind"], self.arrays["index"])
+        return word_bitmap(bits, max(1, int(self.vocab_size), tested))
 
     # --------------------------------------------------------------- queries
     def _percepts(self, obs, name="obs"):

@@ -31,6 +31,7 @@ from .tree import (
     assign_leaves,
     best_compatible,
     compatible_width,
+    tested_vocab,
     walk_stack,
     word_bitmap,
 )
@@ -184,7 +185,9 @@ class RLJCModel(TreeModel):
         (``tree.word_bitmap``; traceable)."""
         if bits is None or not self.has_bits or bits.shape[-1] == 0:
             return bits
-        return word_bitmap(bits, max(1, int(self.vocab_size)))
+        # the model's vocabulary, or more where a (hand-made) tree tests a word past it
+        vocab = max(1, int(self.vocab_size), tested_vocab(self.tree.kind, self.tree.index))
+        return word_bitmap(bits, vocab)
 
     def _greedy(self):
         ta = self.tree.as_arrays()

@@ -49,6 +49,7 @@ __all__ = [
     "word_bitmap",
     "walk_stack",
     "compatible_width",
+    "tested_vocab",
 ]
 
 
@@ -249,8 +250,8 @@ def compatible_width(kind: np.ndarray, true_child: np.ndarray, false_child: np.n
         k = kind[i]
         if k == LEAF:
             continue
-        t, f = true_child[i], false_child[i]
-        w[i] = w[t] + w[f] if k == ACTION else max(w[t], w[f])
+        t, f = true_child[i], false_child[i]  # as the walk: percept tests take one child
+        w[i] = max(w[t], w[f]) if k in (BIT, REAL) else w[t] + w[f]
     return int(w[0])
 
 
@@ -299,6 +300,14 @@ def word_bitmap(bits, vocab_size: int):
     return jnp.zeros((n, n_words), jnp.uint32).at[sample, w >> 5].add(bit.astype(jnp.uint32))
 
 
+def tested_vocab(kind: np.ndarray, index: np.ndarray) -> int:
+    """1 + the largest word id that a tree's BIT tests ask for (0 without any; host): a
+    :func:`word_bitmap` over fewer words would answer those tests wrongly."""
+    kind, index = np.asarray(kind), np.asarray(index)
+    words = index[kind == BIT]
+    return int(words.max()) + 1 if words.size else 0
+
+
 def _word_rows(bits):
     """The walks' form of ``bits``: a :func:`word_bitmap` as it is, id rows made canonical."""
     if bits is None or bits.dtype == jnp.uint32:
@@ -312,9 +321,13 @@ def walk_stack(depth: int, width: int | None = None) -> int:
     a subtree that still holds at least one compatible leaf, so the stack never holds more
     entries than the set has leaves. The walk carries its stack in every step of its loop (under
     ``vmap``, for every percept), so a stack of the width instead of the depth makes it several
-    times faster on deep trees (a 10-tree forest of depth 140 and width 11: about 4x)."""
+    times faster on deep trees (a 10-tree forest of depth 140 and width 11: about 4x). The cut
+    is rounded up to a power of two (it is a static size: fewer compilations)."""
     cap = stack_capacity(depth)
-    return cap if width is None else max(2, min(cap, int(width)))
+    if width is None:
+        return cap
+    # a power of two, so that models of similar width share one compiled walk
+    return max(2, min(cap, 1 << (max(int(width), 1) - 1).bit_length()))
 
 
 def _test(tree: TreeArrays, node, bits_row, real_row, action_row):

@@ -67,6 +67,7 @@ def label_of(learner: str, percepts: str, settings: dict) -> str:
     defaults (a setting the file lacks counts as its default)."""
     if learner not in RELEVANT:
         raise ValueError(f"unknown learner {learner!r}; known {sorted(RELEVANT)}")
+
     def effective(d):  # the forest's leaf size: None is 2 re-grown, 5 fixed-point
         d = {**base, **d}
         if d.get("forest_min_leaf") is None:

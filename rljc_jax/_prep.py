@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tree import PAD_KEY, canonical_bits_host
+from .tree import PAD_KEY, canonical_bits_host, word_bitmap
 from .types import Percepts, Transitions, validate_percepts, validate_transitions
 
 
@@ -112,6 +113,18 @@ class Prepared:
     reward_scale: float
     entry_sample: object = None  # int32[E] the (sample, word) entries of ``bits`` without
     entry_word: object = None  # int32[E]   the padding (rows are about half padding)
+    words: object = None  # uint32[n, ceil(V / 32)] ``bits`` as bitmaps (tree.word_bitmap), for
+    next_words: object = None  # the walks; None where a bitmap row would outgrow an id row
+
+
+def word_bitmaps(bits, next_bits, vocab_size: int):
+    """``(words, next_words)``: the rows as :func:`~rljc_jax.tree.word_bitmap` for the walks
+    (a BIT test is then one load instead of a binary search: the incremental assignment of a
+    visual fit about twice as fast), or ``(None, None)`` without words or where a bitmap row
+    (``ceil(V / 32)`` words) would be wider than an id row (a large vocabulary)."""
+    if bits is None or not bits.shape[1] or -(-vocab_size // 32) > bits.shape[1]:
+        return None, None
+    return word_bitmap(bits, vocab_size), word_bitmap(next_bits, vocab_size)
 
 
 def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transitions]:
@@ -153,7 +166,8 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
         entry_sample=entry_sample,
         entry_word=entry_word,
     )
-    return prep, host
+    words, next_words = word_bitmaps(prep.bits, prep.next_bits, vocab_size)
+    return dataclasses.replace(prep, words=words, next_words=next_words), host
 
 
 def subset(prep: Prepared, host: Transitions, idx: np.ndarray) -> tuple[Prepared, Transitions]:
@@ -174,7 +188,8 @@ def subset(prep: Prepared, host: Transitions, idx: np.ndarray) -> tuple[Prepared
         done=take(prep.done), next_bits=take(prep.next_bits), next_real=take(prep.next_real),
         n=int(idx.shape[0]), vocab_size=prep.vocab_size, real_dim=prep.real_dim,
         reward_scale=float(max(1.0, np.abs(sub.reward).max())),
-        entry_sample=entry_sample, entry_word=entry_word,
+        entry_sample=entry_sample, entry_word=entry_word, words=take(prep.words),
+        next_words=take(prep.next_words),
     )  # fmt: skip
     return out, sub
 

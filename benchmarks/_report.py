@@ -1,10 +1,15 @@
-"""What the benchmarks share: the best-of timer, the machine line and the BENCHMARKS.md entry."""
+"""What the benchmarks share: the best-of timer, the machine line, the BENCHMARKS.md entry and
+the fresh child process a version is timed in."""
 
 from __future__ import annotations
 
 import datetime
+import json
+import os
 import platform
 import resource
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -42,3 +47,18 @@ def publish(name: str, body: str, append: bool = True) -> str:
         with BENCHMARKS.open("a") as f:
             f.write("\n" + section)
     return section
+
+
+def run_child(code: str, argv, pythonpath: str | None, cwd: Path, label: str = "child") -> dict:
+    """Run ``code`` in a fresh Python without the persistent compilation cache, on the package
+    of ``pythonpath`` (a baseline worktree) or the installed checkout; its last stdout line,
+    parsed as JSON."""
+    env = dict(os.environ, RLJC_NO_COMPILE_CACHE="1")
+    env.pop("PYTHONPATH", None)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    cmd = [sys.executable, "-c", code, *map(str, argv)]
+    out = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=3600)
+    if out.returncode:
+        raise RuntimeError(f"{label} failed\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])

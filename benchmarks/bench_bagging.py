@@ -13,7 +13,6 @@ Usage: python benchmarks/bench_bagging.py [--baseline-commit 952d846] [--trees 1
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
@@ -45,15 +44,9 @@ print(json.dumps({"leaves": int(forest.n_leaves), "cold_s": cold, "warm_s": warm
 
 
 def run_child(path: Path, trees: int, workers: str, pythonpath: str | None, cwd: Path) -> dict:
-    env = dict(os.environ, RLJC_NO_COMPILE_CACHE="1")
-    env.pop("PYTHONPATH", None)
-    if pythonpath:
-        env["PYTHONPATH"] = pythonpath
-    cmd = [sys.executable, "-c", CHILD, str(path), str(trees), workers]
-    out = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=3600)
-    if out.returncode:
-        raise RuntimeError(f"child failed\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    from _report import run_child as run
+
+    return run(CHILD, [path, trees, workers], pythonpath, cwd)
 
 
 def main(argv=None) -> None:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import platform
 import subprocess
@@ -158,18 +157,11 @@ def build(name: str, folder: Path) -> Path:
 
 
 def run_child(path: Path, name: str, pythonpath: str | None, folder: Path, once=False) -> dict:
+    from _report import run_child as run
+
     min_leaf, high = SETTINGS[name.split("-")[0]]
-    env = dict(os.environ, RLJC_NO_COMPILE_CACHE="1")
-    env.pop("PYTHONPATH", None)
-    if pythonpath:
-        env["PYTHONPATH"] = pythonpath
-    log = folder / "guard.log"
-    mode = "once" if once else "full"
-    cmd = [sys.executable, "-c", CHILD, str(path), str(min_leaf), str(high), str(log), mode]
-    out = subprocess.run(cmd, env=env, cwd=folder, capture_output=True, text=True, timeout=3600)
-    if out.returncode:
-        raise RuntimeError(f"{name}: child failed\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    argv = [path, min_leaf, high, folder / "guard.log", "once" if once else "full"]
+    return run(CHILD, argv, pythonpath, folder, label=f"{name}: child")
 
 
 def baseline_worktree(commit: str, folder: Path) -> Path:

@@ -16,8 +16,6 @@ Usage: python benchmarks/bench_walk.py [--baseline-commit a31e04c] [--rounds 2] 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -51,15 +49,9 @@ print(json.dumps(out))
 
 
 def run_child(words: Path, tree: Path, forest: Path, pythonpath: str | None, cwd: Path) -> dict:
-    env = dict(os.environ, RLJC_NO_COMPILE_CACHE="1")
-    env.pop("PYTHONPATH", None)
-    if pythonpath:
-        env["PYTHONPATH"] = pythonpath
-    cmd = [sys.executable, "-c", CHILD, str(words), str(tree), str(forest)]
-    out = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=3600)
-    if out.returncode:
-        raise RuntimeError(f"child failed\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    from _report import run_child as run
+
+    return run(CHILD, [words, tree, forest], pythonpath, cwd)
 
 
 def main(argv=None) -> None:

@@ -116,6 +116,15 @@ class Prepared:
     words: object = None  # uint32[n, ceil(V / 32)] ``bits`` as bitmaps (tree.word_bitmap), for
     next_words: object = None  # the walks; None where a bitmap row would outgrow an id row
 
+    @property
+    def walk_bits(self):
+        """``bits`` in the walks' fastest form: the bitmaps where prepared, else the id rows."""
+        return self.bits if self.words is None else self.words
+
+    @property
+    def walk_next_bits(self):
+        return self.next_bits if self.next_words is None else self.next_words
+
 
 def word_bitmaps(bits, next_bits, vocab_size: int):
     """``(words, next_words)``: the rows as :func:`~rljc_jax.tree.word_bitmap` for the walks

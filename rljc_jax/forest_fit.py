@@ -57,7 +57,6 @@ from .tree import (
     refine_leaves,
     split_leaves,
     stack_capacity,
-    word_bitmap,
 )
 from .types import RLJCConfig, Transitions
 
@@ -498,8 +497,6 @@ def fit_forest(
 
     y, y_b = prep.reward, place(prep.reward[idx])
     v_prev, width, history = None, 16, []
-    # the next percepts as bitmaps, once: each growth walks them (a BIT test is then one load)
-    next_bits = None if prep.next_bits is None else word_bitmap(prep.next_bits, prep.vocab_size)
     for k in range(int(iterations)):
         t0 = time.perf_counter()
         regrown = k % int(regrow_every) == 0
@@ -507,7 +504,7 @@ def fit_forest(
             trees, n_nodes, n_leaves, leaf, rounds = grower.grow(
                 y_b, jax.random.fold_in(jax.random.fold_in(key, 2), k)
             )
-            rows, width = _next_rows(trees, next_bits, prep.next_real, rounds + 1, width)
+            rows, width = _next_rows(trees, prep.walk_next_bits, prep.next_real, rounds + 1, width)
             line = line_width(trees, low.shape[0], rounds + 1) if low.shape[0] > 1 else None
             order = row_order(trees, rows) if low.shape[0] == 1 else None  # sorted once
         if shrinkage or pessimism:

@@ -23,9 +23,8 @@ from .tree import (
     REAL,
     JointTree,
     TreeArrays,
+    model_words,
     stack_capacity,
-    tested_vocab,
-    word_bitmap,
 )
 from .types import RLJCConfig
 
@@ -151,9 +150,7 @@ class RLJCForest:
         (``tree.word_bitmap``; traceable)."""
         if bits is None or not self.has_bits or bits.shape[-1] == 0:
             return bits
-        # the model's vocabulary, or more where a (hand-made) tree tests a word past it
-        tested = tested_vocab(self.arrays["kind"], self.arrays["index"])
-        return word_bitmap(bits, max(1, int(self.vocab_size), tested))
+        return model_words(bits, self.vocab_size, self.arrays["kind"], self.arrays["index"])
 
     # --------------------------------------------------------------- queries
     def _percepts(self, obs, name="obs"):

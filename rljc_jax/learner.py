@@ -172,8 +172,8 @@ class Assignment:
         """From scratch; ``width`` is the starting row width (it doubles when too small),
         ``columns: float32[n, c]`` the threshold columns (or None)."""
         ta = tree.as_arrays()
-        leaf = assign_leaves(ta, _words(prep), prep.real, action)
-        rows = full_compatible(tree, _next_words(prep), prep.next_real, max_compat=width)
+        leaf = assign_leaves(ta, prep.walk_bits, prep.real, action)
+        rows = full_compatible(tree, prep.walk_next_bits, prep.next_real, max_compat=width)
         segment = _segments(leaf, cell_action, m)
         orders = None if columns is None else segment_orders(columns, segment)
         overflow = jnp.zeros((), bool)
@@ -192,7 +192,7 @@ class Assignment:
         split_node, new_leaf = jax.device_put((split_node, new_leaf))
         leaf, rows, segment, orders, values, overflow = _refine_step(
             ta, split_node, new_leaf, self.leaf, self.rows, self.segment, self.orders, values,
-            _words(prep), prep.real, action, _next_words(prep), prep.next_real,
+            prep.walk_bits, prep.real, action, prep.walk_next_bits, prep.next_real,
             self.cell_action, m=self.m,
         )  # fmt: skip
         refined = Assignment(
@@ -202,7 +202,7 @@ class Assignment:
 
     def widen(self, prep, tree: JointTree) -> Assignment:
         """The same assignment with rows recomputed wider (after an ``overflow``)."""
-        rows = full_compatible(tree, _next_words(prep), prep.next_real, 2 * self.rows.shape[1])
+        rows = full_compatible(tree, prep.walk_next_bits, prep.next_real, 2 * self.rows.shape[1])
         return dataclasses.replace(self, rows=rows, overflow=jnp.zeros((), bool))
 
 
@@ -247,15 +247,6 @@ def full_compatible(tree: JointTree, bits, real, max_compat: int = 16):
         if top <= max_compat:
             return rows
         max_compat = _bucket(top, max_compat)
-
-
-def _words(prep):
-    """The percepts' words in the walks' fastest form: bitmaps where prepared, else id rows."""
-    return prep.bits if getattr(prep, "words", None) is None else prep.words
-
-
-def _next_words(prep):
-    return prep.next_bits if getattr(prep, "next_words", None) is None else prep.next_words
 
 
 # ------------------------------------------------------------------------ shared pieces

@@ -31,9 +31,8 @@ from .tree import (
     assign_leaves,
     best_compatible,
     compatible_width,
-    tested_vocab,
+    model_words,
     walk_stack,
-    word_bitmap,
 )
 from .types import IterationStats, RLJCConfig
 
@@ -185,9 +184,7 @@ class RLJCModel(TreeModel):
         (``tree.word_bitmap``; traceable)."""
         if bits is None or not self.has_bits or bits.shape[-1] == 0:
             return bits
-        # the model's vocabulary, or more where a (hand-made) tree tests a word past it
-        vocab = max(1, int(self.vocab_size), tested_vocab(self.tree.kind, self.tree.index))
-        return word_bitmap(bits, vocab)
+        return model_words(bits, self.vocab_size, self.tree.kind, self.tree.index)
 
     def _greedy(self):
         ta = self.tree.as_arrays()

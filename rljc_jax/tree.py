@@ -50,6 +50,7 @@ __all__ = [
     "walk_stack",
     "compatible_width",
     "tested_vocab",
+    "model_words",
 ]
 
 
@@ -306,6 +307,13 @@ def tested_vocab(kind: np.ndarray, index: np.ndarray) -> int:
     kind, index = np.asarray(kind), np.asarray(index)
     words = index[kind == BIT]
     return int(words.max()) + 1 if words.size else 0
+
+
+def model_words(bits, vocab_size: int, kind: np.ndarray, index: np.ndarray):
+    """A model's query words as a :func:`word_bitmap` over its vocabulary, widened to every
+    word its tree(s) test (``kind``/``index``, any leading shape; a hand-made tree may test
+    past ``vocab_size``). Traceable in ``bits``."""
+    return word_bitmap(bits, max(1, int(vocab_size), tested_vocab(kind, index)))
 
 
 def _word_rows(bits):

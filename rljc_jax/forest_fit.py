@@ -67,6 +67,26 @@ FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_lea
 bootstraps pays for the variance of each; ``docs/policy_quality.md``)."""
 
 
+def over_trees(f, *args):
+    """``f`` of each tree's slice of ``args`` (leading axis: the trees), stacked: ``vmap`` in
+    batches of :func:`tree_batch` trees, one batch after another (``lax.map``). ``None``
+    arguments stay ``None``."""
+    n_trees = next(x.shape[0] for x in jax.tree_util.tree_leaves(args))
+    batch = tree_batch(n_trees)
+    if batch >= n_trees:
+        return jax.vmap(f)(*args)
+    # batch_size=1 would still vmap each tree alone (the batched scatters): a plain scan
+    return jax.lax.map(lambda a: f(*a), args, batch_size=None if batch == 1 else batch)
+
+
+def tree_batch(n_trees: int) -> int:
+    """Trees per ``vmap`` batch of the growth's kernels (:func:`over_trees`): all of them on an
+    accelerator; one on the CPU, where a batch's scatters (the BIT pass's ``(slot, word)``
+    accumulators, the segment sums) stop fitting in the cache and a ``vmap`` of ten trees
+    runs 2-3x slower than ten trees in turn (``docs/design.md`` §10)."""
+    return 1 if jax.default_backend() == "cpu" else max(int(n_trees), 1)
+
+
 @jax.jit
 def _leaf_means(y, leaf, zeros):
     """Per-tree ``float32[T, Lc]`` mean of ``y`` over each leaf (0 for empty leaves)."""
@@ -126,17 +146,17 @@ def _residuals(y, leaf, lc: int):
 
 
 @partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk"))
-def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, *, num_segments: int,
+def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, open_segments, *, num_segments: int,
               vocab_size: int, chunk: int):  # fmt: skip
     """One BIT pass of every tree (``vmap`` of ``splits._bit_pass_jit``)."""
 
-    def one(y, leaf, e_sample, e_word, acc):
+    def one(y, leaf, e_sample, e_word, acc, open_segments):
         return _bit_pass_jit(
             _residuals(y, leaf, num_segments), leaf, (e_sample, e_word), tau, min_leaf, start,
-            acc, num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
+            acc, open_segments, num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
         )  # fmt: skip
 
-    return jax.vmap(one)(y, leaf, entries[0], entries[1], acc)
+    return over_trees(one, y, leaf, entries[0], entries[1], acc, open_segments)
 
 
 def _choosing(leaf, half, lc: int):
@@ -184,7 +204,7 @@ def _confirm(choice, residual, leaf, held, bits, real, action, alpha, action_alp
     static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni"),
 )
 def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, tau, alpha,
-           min_leaf, max_leaves, action_alpha, half, cuts, *, vocab_size: int,
+           min_leaf, max_leaves, action_alpha, half, cuts, open_segments, *, vocab_size: int,
            percept_splits: bool, action_splits: bool, bonferroni: bool):  # fmt: skip
     """One split round of every tree: residuals, split search (t-test inside), the room cap,
     growth of the flat arrays and the refinement of every sample's leaf and of the kept
@@ -194,17 +214,22 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
     others (:func:`_confirm`); the orders are then sorted afresh each round (``None``).
     ``cuts``: ``None``, or (random cuts) ``float32[T, segments, columns]`` uniform in
     ``[0, 1)``, drawn afresh each round: each threshold column's one candidate per class
-    (``choose_splits``)."""
+    (``choose_splits``). ``open_segments``: ``None``, or (fixed targets, every partition a
+    candidate) each tree's segments to search ``bool[T, segments]``; returned for the next
+    round: the leaves this round made or left room-capped. A segment the round searched and
+    did not split has the same data, so the same refused or absent candidate, in every later
+    round of the growth: searching only the open ones gives the same trees."""
     lc = trees.node_of_leaf.shape[1]
     ns = lc if half is None else lc + 1
 
-    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit, half, cuts):
+    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit, half, cuts, open_segments):
         residual = _residuals(y, leaf, lc)
         choice = choose_splits(
             residual, _choosing(leaf, half, lc), bits, real, action, num_segments=ns,
             vocab_size=vocab_size, tau=tau, alpha=alpha, min_leaf_size=min_leaf,
             percept_splits=percept_splits, action_splits=action_splits, bonferroni=bonferroni,
             bit=bit, orders=orders, action_alpha=action_alpha, cuts=cuts,
+            open_segments=open_segments,
         )  # fmt: skip
         ids = jnp.arange(lc, dtype=jnp.int32)
         cand = choice.accept[:lc] & (ids < nl)
@@ -215,19 +240,23 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
         key = jnp.where(cand, -choice.score[:lc], jnp.inf)
         rank = jnp.zeros((lc,), jnp.int32).at[jnp.argsort(key, stable=True)].set(ids)
         split = cand & (rank < max_leaves - nl)
+        nl_before = nl
         tree, nn, nl, split_node, new_leaf = split_leaves(
             tree, nn, nl, split, choice.kind[:lc], choice.index[:lc], choice.threshold[:lc]
         )
         new = refine_leaves(tree, split_node, new_leaf, leaf, bits, real, action)
         if orders is not None:
             orders = refine_orders(orders, leaf, new, num_segments=lc)
+        if open_segments is not None:  # the split leaves (both children), the capped ones
+            made = cand | ((ids >= nl_before) & (ids < nl))
+            open_segments = jnp.zeros((ns,), bool).at[:lc].set(made)
         n_aliased = count_aliased(
-            _residuals(y, new, lc), _choosing(new, half, lc), ns, tau, min_leaf
+            _residuals(y, new, lc), _choosing(new, half, lc), ns, tau, min_leaf, open_segments
         )
-        return tree, nn, nl, new, orders, jnp.sum(split), n_aliased
+        return tree, nn, nl, new, orders, jnp.sum(split), n_aliased, open_segments
 
-    return jax.vmap(one)(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit,
-                         half, cuts)  # fmt: skip
+    return over_trees(one, trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit,
+                      half, cuts, open_segments)  # fmt: skip
 
 
 def _roots(low, high, n_trees: int, capacity: int) -> TreeArrays:
@@ -302,6 +331,11 @@ class _Grower:
         orders = self.orders0
         n_aliased, rounds = 1, 0
         ns = self.lc if self.half is None else self.lc + 1
+        # fixed targets and every partition a candidate: a round searches only the segments
+        # the last one made (``_round``); random cuts are drawn afresh for every segment
+        open_segments = None
+        if not self.n_columns:
+            open_segments = self.place(jnp.zeros((t, ns), bool).at[:, 0].set(True))
         while True:
             bit = None
             if self.has_words:
@@ -310,16 +344,17 @@ class _Grower:
                 for start in range(0, max(n_aliased, 1), chunk):
                     bit = _bit_pass(
                         y, segments, self.entries, self.tau, self.min_leaf, np.int32(start),
-                        bit, num_segments=ns, vocab_size=self.prep.vocab_size, chunk=chunk,
+                        bit, open_segments, num_segments=ns, vocab_size=self.prep.vocab_size,
+                        chunk=chunk,
                     )  # fmt: skip
             cuts = None
             if self.n_columns:
                 shape = (t, ns, self.n_columns)
                 cuts = self.place(jax.random.uniform(jax.random.fold_in(key, rounds), shape))
-            trees, n_nodes, n_leaves, leaf, orders, made, aliased = _round(
+            trees, n_nodes, n_leaves, leaf, orders, made, aliased, open_segments = _round(
                 trees, n_nodes, n_leaves, leaf, orders, y, self.bits, self.real, self.action,
                 bit, self.tau, self.alpha, self.min_leaf, self.max_leaves, self.action_alpha,
-                self.half, cuts,
+                self.half, cuts, open_segments,
                 vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,
                 action_splits=c.action_splits, bonferroni=c.bonferroni,
             )  # fmt: skip

@@ -328,26 +328,30 @@ def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, mi
     return tuple(a.at[seg_ids].set(o[:chunk], mode="drop") for a, o in zip(acc, out, strict=True))
 
 
-def _aliasing(residual, segment, num_segments, tau, min_leaf):
-    """Segment statistics and the aliasing test (variance above tau, room for two sides)."""
+def _aliasing(residual, segment, num_segments, tau, min_leaf, open_segments=None):
+    """Segment statistics and the aliasing test (variance above tau, room for two sides);
+    ``open_segments bool[num_segments]``, if given, also restricts it to the open ones."""
     count, centred, seg_sum, sse = segment_stats(residual, segment, num_segments)
     variance = sse / jnp.maximum(count, 1.0)
     aliased = (variance > tau) & (count >= 2.0 * min_leaf)
+    if open_segments is not None:
+        aliased = aliased & open_segments
     return count, centred, seg_sum, sse, variance, aliased
 
 
-def count_aliased(residual, segment, num_segments: int, tau, min_leaf_size):
-    """The number of aliased segments (traceable): it sizes the BIT passes of the search."""
+def count_aliased(residual, segment, num_segments: int, tau, min_leaf_size, open_segments=None):
+    """The number of aliased (and open, if ``open_segments`` is given) segments (traceable):
+    it sizes the BIT passes of the search."""
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
-    return jnp.sum(_aliasing(residual, segment, num_segments, tau, min_leaf)[-1])
+    return jnp.sum(_aliasing(residual, segment, num_segments, tau, min_leaf, open_segments)[-1])
 
 
 @partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk"))
-def _bit_pass_jit(residual, segment, entries, tau, min_leaf_size, start, acc, *,
-                  num_segments: int, vocab_size: int, chunk: int):  # fmt: skip
+def _bit_pass_jit(residual, segment, entries, tau, min_leaf_size, start, acc, open_segments=None,
+                  *, num_segments: int, vocab_size: int, chunk: int):  # fmt: skip
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, _, _, aliased = _aliasing(
-        residual, segment, num_segments, tau, min_leaf
+        residual, segment, num_segments, tau, min_leaf, open_segments
     )
     acc = _bit_init(num_segments) if acc is None else acc
     return _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
@@ -406,6 +410,7 @@ def choose_splits(
     orders=None,
     action_alpha=None,
     cuts=None,
+    open_segments=None,
 ) -> SplitChoice:
     """The split search of one outer iteration, residuals to chosen splits (Eq. 19, s. 3.4).
 
@@ -434,10 +439,14 @@ def choose_splits(
         column: random cuts (Extra-Trees' randomization, Geurts et al. 2006): each column's
         only candidate is the partition at the segment's ``lo + cut * (hi - lo)``; the best
         column among those still faces the t-test gate. Default: every partition.
+      open_segments: optional ``bool[num_segments]``: only these segments are searched (the
+        others are treated as not aliased). A growth on fixed targets gives the segments that
+        its last round left unchanged their last round's answer again, so it searches only
+        the new ones (``forest_fit``); ``bit`` must then be scored with the same mask.
     """
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, sse, variance, aliased = _aliasing(
-        residual, segment, num_segments, tau, min_leaf
+        residual, segment, num_segments, tau, min_leaf, open_segments
     )
 
     scores, kinds, indices, thresholds, n_trues, sum_trues = [], [], [], [], [], []

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import CAPACITY, VOCAB, D, random_percepts, step_data
+from helpers import CAPACITY, VOCAB, D, random_data, random_percepts, step_data
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -270,6 +270,27 @@ def test_one_tree_without_bootstrap_is_fqi_with_rljc_regression_trees():
                                       getattr(model.tree, f)[: tree.n_nodes])  # fmt: skip
     np.testing.assert_allclose(forest.values[0, : tree.n_leaves], model.leaf_values, rtol=1e-5,
                                atol=1e-6)  # fmt: skip
+
+
+@settings(max_examples=10, deadline=None)
+@given(seeds, st.sampled_from([4, 256]))
+def test_one_growth_on_fixed_targets_equals_fit_on_words_real_and_actions(seed, max_leaves):
+    """A growth searches only the classes its last round made (``forest_fit._round``); ``rj.fit``
+    on terminal transitions searches every aliased class in every iteration. With visual
+    words, real components, two action components and (``max_leaves=4``) the room cap, the
+    trees agree."""
+    rng = np.random.default_rng(seed)
+    data = random_data(rng, n=200)
+    data = dataclasses.replace(data, done=np.ones(data.n, bool))
+    conf = CONF.replace(min_leaf_size=2, alpha=0.5, max_leaves=max_leaves)
+    box = dict(action_low=[0.0, 0.0], action_high=[1.0, 1.0])
+    forest = rj.fit_forest(data, conf, 1, iterations=1, bootstrap=False, **box)
+    model = rj.fit(data, conf, **box)
+    tree = forest.tree(0)
+    assert tree.n_leaves == model.n_leaves
+    for f in ("kind", "index", "threshold", "true_child", "false_child"):
+        np.testing.assert_array_equal(getattr(tree, f)[: tree.n_nodes],
+                                      getattr(model.tree, f)[: tree.n_nodes])  # fmt: skip
 
 
 def test_kept_structure_between_regrowths_is_fqi_on_that_structure():

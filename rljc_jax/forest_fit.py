@@ -67,24 +67,33 @@ FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_lea
 bootstraps pays for the variance of each; ``docs/policy_quality.md``)."""
 
 
-def over_trees(f, *args):
+def over_trees(f, *args, batch: int):
     """``f`` of each tree's slice of ``args`` (leading axis: the trees), stacked: ``vmap`` in
-    batches of :func:`tree_batch` trees, one batch after another (``lax.map``). ``None``
-    arguments stay ``None``."""
+    batches of ``batch`` trees (:func:`tree_batch`), one batch after another (``lax.map``).
+    ``None`` arguments stay ``None``."""
     n_trees = next(x.shape[0] for x in jax.tree_util.tree_leaves(args))
-    batch = tree_batch(n_trees)
     if batch >= n_trees:
         return jax.vmap(f)(*args)
     # batch_size=1 would still vmap each tree alone (the batched scatters): a plain scan
     return jax.lax.map(lambda a: f(*a), args, batch_size=None if batch == 1 else batch)
 
 
-def tree_batch(n_trees: int) -> int:
-    """Trees per ``vmap`` batch of the growth's kernels (:func:`over_trees`): all of them on an
-    accelerator; one on the CPU, where a batch's scatters (the BIT pass's ``(slot, word)``
-    accumulators, the segment sums) stop fitting in the cache and a ``vmap`` of ten trees
-    runs 2-3x slower than ten trees in turn (``docs/design.md`` §10)."""
-    return 1 if jax.default_backend() == "cpu" else max(int(n_trees), 1)
+SMALL_FOREST = 1 << 13
+"""Below this many (tree, sample) rows a CPU growth ``vmap``s all its trees (:func:`tree_batch`)."""
+
+
+def tree_batch(n_trees: int, n: int, sharded: bool = False) -> int:
+    """Trees per ``vmap`` batch of the growth's kernels (:func:`over_trees`) for ``n_trees``
+    trees of ``n`` samples each. All of them on an accelerator, when the trees are sharded over
+    devices (each device then runs its share at once; a loop over a sharded axis would run it in
+    turn) and for small forests (fewer than :data:`SMALL_FOREST` rows: the loop only adds
+    steps). Otherwise one on the CPU, where a batch's scatters (the BIT pass's ``(slot, word)``
+    accumulators, the segment sums) stop fitting in the cache and a ``vmap`` of ten trees runs
+    2-3x slower than ten trees in turn (``docs/design.md`` §10)."""
+    n_trees = max(int(n_trees), 1)
+    if sharded or jax.default_backend() != "cpu" or n_trees * int(n) < SMALL_FOREST:
+        return n_trees
+    return 1
 
 
 @jax.jit
@@ -145,9 +154,9 @@ def _residuals(y, leaf, lc: int):
     return y - mean[leaf]
 
 
-@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk"))
+@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "batch"))
 def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, open_segments, *, num_segments: int,
-              vocab_size: int, chunk: int):  # fmt: skip
+              vocab_size: int, chunk: int, batch: int):  # fmt: skip
     """One BIT pass of every tree (``vmap`` of ``splits._bit_pass_jit``)."""
 
     def one(y, leaf, e_sample, e_word, acc, open_segments):
@@ -156,7 +165,7 @@ def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, open_segments, *, num
             acc, open_segments, num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
         )  # fmt: skip
 
-    return over_trees(one, y, leaf, entries[0], entries[1], acc, open_segments)
+    return over_trees(one, y, leaf, entries[0], entries[1], acc, open_segments, batch=batch)
 
 
 def _choosing(leaf, half, lc: int):
@@ -201,11 +210,11 @@ def _confirm(choice, residual, leaf, held, bits, real, action, alpha, action_alp
 
 @partial(
     jax.jit,
-    static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni"),
+    static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni", "batch"),
 )
 def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, tau, alpha,
            min_leaf, max_leaves, action_alpha, half, cuts, open_segments, *, vocab_size: int,
-           percept_splits: bool, action_splits: bool, bonferroni: bool):  # fmt: skip
+           percept_splits: bool, action_splits: bool, bonferroni: bool, batch: int):  # fmt: skip
     """One split round of every tree: residuals, split search (t-test inside), the room cap,
     growth of the flat arrays and the refinement of every sample's leaf and of the kept
     threshold orders. Returns the new state, the splits made per tree and the aliased count
@@ -256,7 +265,7 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
         return tree, nn, nl, new, orders, jnp.sum(split), n_aliased, open_segments
 
     return over_trees(one, trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit,
-                      half, cuts, open_segments)  # fmt: skip
+                      half, cuts, open_segments, batch=batch)  # fmt: skip
 
 
 def _roots(low, high, n_trees: int, capacity: int) -> TreeArrays:
@@ -282,9 +291,12 @@ def _take(x, idx):
 class _Grower:
     """The per-tree data of a forest fit and the growth of all trees from the root."""
 
-    def __init__(self, prep, config: RLJCConfig, idx, low, high, place=lambda x: x, half=None,
+    def __init__(self, prep, config: RLJCConfig, idx, low, high, place=None, half=None,
                  random_cuts: bool = False, action_mask=None):  # fmt: skip
-        self.prep, self.config, self.place = prep, config, place
+        self.prep, self.config = prep, config
+        sharded = place is not None  # placed with a sharding of the tree axis
+        self.place = (lambda x: x) if place is None else place
+        place = self.place
         self.bits, self.real = place(_take(prep.bits, idx)), place(_take(prep.real, idx))
         self.action = _take(prep.action, idx)
         if action_mask is not None and self.action is not None:
@@ -292,6 +304,7 @@ class _Grower:
             self.action = jnp.where(jnp.asarray(action_mask)[:, None, :], self.action, 0.0)
         self.action = place(self.action)
         self.n_trees, self.n = idx.shape
+        self.batch = tree_batch(self.n_trees, self.n, sharded=sharded)
         self.half = None if half is None else place(half)  # honest growth: the choosing half
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
@@ -345,7 +358,7 @@ class _Grower:
                     bit = _bit_pass(
                         y, segments, self.entries, self.tau, self.min_leaf, np.int32(start),
                         bit, open_segments, num_segments=ns, vocab_size=self.prep.vocab_size,
-                        chunk=chunk,
+                        chunk=chunk, batch=self.batch,
                     )  # fmt: skip
             cuts = None
             if self.n_columns:
@@ -356,7 +369,7 @@ class _Grower:
                 bit, self.tau, self.alpha, self.min_leaf, self.max_leaves, self.action_alpha,
                 self.half, cuts, open_segments,
                 vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,
-                action_splits=c.action_splits, bonferroni=c.bonferroni,
+                action_splits=c.action_splits, bonferroni=c.bonferroni, batch=self.batch,
             )  # fmt: skip
             made, aliased = np.asarray(jnp.stack([jnp.sum(made), jnp.max(aliased)])).tolist()
             if made == 0:
@@ -524,8 +537,8 @@ def fit_forest(
     if honest:
         chooser = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.5, (int(n_trees), prep.n))
         half = jnp.take_along_axis(chooser, idx, axis=1)
-    grower = _Grower(prep, config, idx, low, high, place, half, random_cuts=cuts == "random",
-                     action_mask=mask)  # fmt: skip
+    grower = _Grower(prep, config, idx, low, high, None if sharding is None else place, half,
+                     random_cuts=cuts == "random", action_mask=mask)  # fmt: skip
     gamma = jnp.float32(config.gamma)
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)

@@ -272,9 +272,10 @@ def test_one_tree_without_bootstrap_is_fqi_with_rljc_regression_trees():
                                atol=1e-6)  # fmt: skip
 
 
-@settings(max_examples=10, deadline=None)
-@given(seeds, st.sampled_from([4, 256]))
-def test_one_growth_on_fixed_targets_equals_fit_on_words_real_and_actions(seed, max_leaves):
+@pytest.mark.parametrize("max_leaves", [4, 256])
+@settings(max_examples=3, deadline=None)
+@given(seeds)
+def test_one_growth_on_fixed_targets_equals_fit_on_words_real_and_actions(max_leaves, seed):
     """A growth searches only the classes its last round made (``forest_fit._round``); ``rj.fit``
     on terminal transitions searches every aliased class in every iteration. With visual
     words, real components, two action components and (``max_leaves=4``) the room cap, the

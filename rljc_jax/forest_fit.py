@@ -257,8 +257,8 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
         if orders is not None:
             orders = refine_orders(orders, leaf, new, num_segments=lc)
         if open_segments is not None:  # the split leaves (both children), the capped ones
-            made = cand | ((ids >= nl_before) & (ids < nl))
-            open_segments = jnp.zeros((ns,), bool).at[:lc].set(made)
+            reopened = cand | ((ids >= nl_before) & (ids < nl))
+            open_segments = jnp.zeros((ns,), bool).at[:lc].set(reopened)
         n_aliased = count_aliased(
             _residuals(y, new, lc), _choosing(new, half, lc), ns, tau, min_leaf, open_segments
         )
@@ -288,15 +288,19 @@ def _take(x, idx):
     return None if x is None else x[idx]
 
 
+def _placer(sharding):
+    """Where a forest fit puts its per-tree arrays: with ``sharding`` (of the tree axis), or
+    left as they are."""
+    return (lambda x: x) if sharding is None else partial(jax.device_put, device=sharding)
+
+
 class _Grower:
     """The per-tree data of a forest fit and the growth of all trees from the root."""
 
-    def __init__(self, prep, config: RLJCConfig, idx, low, high, place=None, half=None,
+    def __init__(self, prep, config: RLJCConfig, idx, low, high, sharding=None, half=None,
                  random_cuts: bool = False, action_mask=None):  # fmt: skip
         self.prep, self.config = prep, config
-        sharded = place is not None  # placed with a sharding of the tree axis
-        self.place = (lambda x: x) if place is None else place
-        place = self.place
+        self.place = place = _placer(sharding)
         self.bits, self.real = place(_take(prep.bits, idx)), place(_take(prep.real, idx))
         self.action = _take(prep.action, idx)
         if action_mask is not None and self.action is not None:
@@ -304,7 +308,7 @@ class _Grower:
             self.action = jnp.where(jnp.asarray(action_mask)[:, None, :], self.action, 0.0)
         self.action = place(self.action)
         self.n_trees, self.n = idx.shape
-        self.batch = tree_batch(self.n_trees, self.n, sharded=sharded)
+        self.batch = tree_batch(self.n_trees, self.n, sharded=sharding is not None)
         self.half = None if half is None else place(half)  # honest growth: the choosing half
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
@@ -515,13 +519,12 @@ def fit_forest(
                     ("regrow_every", regrow_every)):  # fmt: skip
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"fit_forest: {name} must be an int >= 1, got {v!r}")
-    place = lambda x: x  # noqa: E731
+    place = _placer(sharding)
     if sharding is not None:
         devices = len(sharding.device_set)
         if n_trees % devices:
             raise ValueError(f"fit_forest: n_trees ({n_trees}) must be a multiple of the "
                              f"sharding's {devices} devices")  # fmt: skip
-        place = partial(jax.device_put, device=sharding)
     if cuts not in ("best", "random"):
         raise ValueError(f"fit_forest: cuts must be 'best' or 'random', got {cuts!r}")
     for name, v in (("shrinkage", shrinkage), ("pessimism", pessimism)):
@@ -537,8 +540,8 @@ def fit_forest(
     if honest:
         chooser = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.5, (int(n_trees), prep.n))
         half = jnp.take_along_axis(chooser, idx, axis=1)
-    grower = _Grower(prep, config, idx, low, high, None if sharding is None else place, half,
-                     random_cuts=cuts == "random", action_mask=mask)  # fmt: skip
+    grower = _Grower(prep, config, idx, low, high, sharding, half, random_cuts=cuts == "random",
+                     action_mask=mask)  # fmt: skip
     gamma = jnp.float32(config.gamma)
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)

@@ -126,6 +126,21 @@ class Prepared:
         return self.next_bits if self.next_words is None else self.next_words
 
 
+def self_loops(prep: Prepared) -> jax.Array:
+    """``bool[n]``: the interactions whose next percept equals their percept (the same words
+    and the same real components), such as a move a wall blocked."""
+    same = jnp.ones((prep.n,), bool)
+    if prep.bits is not None:
+        a, b = prep.bits, prep.next_bits
+        width = max(a.shape[1], b.shape[1])  # the two were trimmed apart; pad is PAD_KEY
+        a, b = (jnp.pad(x, ((0, 0), (0, width - x.shape[1])), constant_values=PAD_KEY)
+                for x in (a, b))  # fmt: skip
+        same = same & jnp.all(a == b, axis=1)
+    if prep.real is not None:
+        same = same & jnp.all(prep.real == prep.next_real, axis=1)
+    return same
+
+
 def word_bitmaps(bits, next_bits, vocab_size: int):
     """``(words, next_words)``: the rows as :func:`~rljc_jax.tree.word_bitmap` for the walks
     (a BIT test is then one load instead of a binary search: the incremental assignment of a

@@ -440,9 +440,41 @@ def _next_rows(trees, next_bits, next_real, depth: int, width: int):
 
 
 @jax.jit
-def _targets(reward, done, v_next, gamma, idx):
-    y = reward + jnp.where(done, 0.0, gamma * v_next)
-    return y, y[idx]
+def _targets(reward, done, v_next, gamma, idx, stay=None):
+    """FQI targets ``(y float32[n] | float32[T, n], y_b float32[T, m])`` from the forest's
+    max ``v_next float32[n]`` or the trees' own ``float32[T, n]``; ``y_b`` on each tree's
+    sample ``idx int32[T, m]``. ``stay float32[n]``: where not NaN, the target instead."""
+    if v_next.ndim == 1:
+        y = reward + jnp.where(done, 0.0, gamma * v_next)
+        if stay is not None:
+            y = jnp.where(jnp.isnan(stay), y, stay)
+        return y, y[idx]
+    y = reward[None] + jnp.where(done[None], 0.0, gamma * v_next)
+    if stay is not None:
+        y = jnp.where(jnp.isnan(stay)[None], y, stay[None])
+    return y, jnp.take_along_axis(y, idx, axis=1)
+
+
+@jax.jit
+def _tree_orders(trees: TreeArrays, rows):
+    """``int32[T, n, M]``: :func:`row_order` of each tree alone (per-tree targets)."""
+    return jax.vmap(lambda t, r: row_order(jax.tree.map(lambda x: x[None], t), r[None]))(
+        trees, rows
+    )
+
+
+@partial(jax.jit, static_argnames=("line",))
+def _tree_maxes(trees: TreeArrays, values, rows, low, high, order, *, line):
+    """``float32[T, n]``: each tree's own max over the action at the next percepts (its
+    compatible rows ``rows[b]``), :func:`max_over_rows` of a forest of that one tree."""
+
+    def one(t, v, r, o):
+        t = jax.tree.map(lambda x: x[None], t)
+        return max_over_rows(t, v[None], r[None], low, high, line=line, order=o)[0]
+
+    if order is None:
+        return jax.vmap(lambda t, v, r: one(t, v, r, None))(trees, values, rows)
+    return jax.vmap(one)(trees, values, rows, order)
 
 
 def fit_forest(
@@ -459,6 +491,8 @@ def fit_forest(
     pessimism: float = 0.0,
     honest: bool = False,
     cuts: str = "best",
+    targets: str = "joint",
+    self_loops: str = "bootstrap",
     action_columns=None,
     sharding=None,
     verbose: bool = False,
@@ -498,6 +532,20 @@ def fit_forest(
         significant ones"). Visual words (BIT) are scored as ever. A class has one candidate
         per column, so Bonferroni's ``m`` (and ``action_alpha / m``) counts columns and
         words, not partitions.
+      targets: ``"joint"``: every tree's FQI targets are ``r + gamma max_a' mean_b Q_b(s', a')``,
+        the forest's max; ``"per-tree"``: tree ``b``'s are ``r + gamma max_a' Q_b(s', a')``,
+        its own max (each tree its own FQI, as in bagged FQI; the policy is still the max of
+        the mean). A blocked move (``s' = s``) whose percept some trees alias with the far side
+        of a glass wall gets, under joint targets, the aliased trees' optimism in every tree's
+        target, fed back ``1 / (1 - gamma)`` times (``docs/policy_quality.md``, tenth study).
+      self_loops: how an interaction whose next percept equals its percept (a move a wall
+        blocked) is valued: ``"bootstrap"``: like any other, ``r + gamma V(s')``, ``s' = s``;
+        ``"stay"``: as the return of repeating it forever, ``r / (1 - gamma)``, which is what
+        a memoryless deterministic policy gets if it ever takes that action there (the same
+        percept, the same action). With a fully observed state it changes no greedy action
+        wherever ``V(s) >= r / (1 - gamma)``; where the percept aliases the two sides of a
+        glass wall, a blocked move no longer feeds the aliased class's own value back into
+        its target (``docs/policy_quality.md``, tenth study).
       action_columns: the action components the trees may test (a sequence of component
         ids; ``None``: all of them). The others are never tested, so the forest's Q does not
         depend on them (its greedy action puts them at the middle of their range);
@@ -527,6 +575,12 @@ def fit_forest(
                              f"sharding's {devices} devices")  # fmt: skip
     if cuts not in ("best", "random"):
         raise ValueError(f"fit_forest: cuts must be 'best' or 'random', got {cuts!r}")
+    if targets not in ("joint", "per-tree"):
+        raise ValueError(f"fit_forest: targets must be 'joint' or 'per-tree', got {targets!r}")
+    per_tree = targets == "per-tree"
+    if self_loops not in ("bootstrap", "stay"):
+        raise ValueError(f"fit_forest: self_loops must be 'bootstrap' or 'stay', got "
+                         f"{self_loops!r}")  # fmt: skip
     for name, v in (("shrinkage", shrinkage), ("pessimism", pessimism)):
         if not (np.isfinite(v) and v >= 0):
             raise ValueError(f"fit_forest: {name} must be a finite number >= 0, got {v!r}")
@@ -543,6 +597,10 @@ def fit_forest(
     grower = _Grower(prep, config, idx, low, high, sharding, half, random_cuts=cuts == "random",
                      action_mask=mask)  # fmt: skip
     gamma = jnp.float32(config.gamma)
+    stay = None
+    if self_loops == "stay":  # float32[n]: the staying return where s' = s, NaN elsewhere
+        loops = _prep.self_loops(prep) & ~prep.done
+        stay = jnp.where(loops, prep.reward / (1.0 - gamma), jnp.nan)
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
 
@@ -557,12 +615,18 @@ def fit_forest(
             )
             rows, width = _next_rows(trees, prep.walk_next_bits, prep.next_real, rounds + 1, width)
             line = line_width(trees, low.shape[0], rounds + 1) if low.shape[0] > 1 else None
-            order = row_order(trees, rows) if low.shape[0] == 1 else None  # sorted once
+            if low.shape[0] > 1:
+                order = None
+            else:  # sorted once per growth
+                order = _tree_orders(trees, rows) if per_tree else row_order(trees, rows)
         if shrinkage or pessimism:
             values = _leaf_values(trees, y_b, leaf, zeros, kappa, c, depth=rounds + 1)
         else:
             values = _leaf_means(y_b, leaf, zeros)
-        v_next = max_over_rows(trees, values, rows, low_d, high_d, line=line, order=order)[0]
+        if per_tree:  # float32[T, n]: each tree's own max
+            v_next = _tree_maxes(trees, values, rows, low_d, high_d, order, line=line)
+        else:  # float32[n]
+            v_next = max_over_rows(trees, values, rows, low_d, high_d, line=line, order=order)[0]
         change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
         v_prev = v_next
         resvar = float(jnp.mean(jnp.var(y_b - jnp.take_along_axis(values, leaf, axis=1), axis=1)))
@@ -580,14 +644,14 @@ def fit_forest(
         if callback is not None:
             callback(stats)
         if k + 1 < iterations:
-            y, y_b = _targets(prep.reward, prep.done, v_next, gamma, idx)
+            y, y_b = _targets(prep.reward, prep.done, v_next, gamma, idx, stay)
             y_b = place(y_b)
 
     return RLJCForest.from_device(
         trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,
         vocab_size=prep.vocab_size, real_dim=prep.real_dim, has_bits=prep.bits is not None,
         history=history, n_samples=prep.n, bootstrap=bootstrap, honest=bool(honest), cuts=cuts,
-        action_columns=columns,
+        targets=targets, self_loops=self_loops, action_columns=columns,
     )  # fmt: skip
 
 

@@ -66,6 +66,8 @@ class RLJCForest:
     honest: bool = False  # grown honestly (``fit_forest(honest=True)``)
     cuts: str = "best"  # the threshold candidates (``fit_forest(cuts=...)``)
     growth: str = "regrown"  # "regrown": fit_forest; "fixed-point": fit_bagged's rj.fit trees
+    targets: str = "joint"  # FQI targets from the forest's max, or each tree's own ("per-tree")
+    self_loops: str = "bootstrap"  # s' = s valued r + gamma V(s) ("bootstrap") or r / (1 - gamma)
     action_columns: tuple | None = None  # the components the trees could test (None: all)
 
     @classmethod
@@ -223,6 +225,8 @@ class RLJCForest:
             "honest": self.honest,
             "cuts": self.cuts,
             "growth": self.growth,
+            "targets": self.targets,
+            "self_loops": self.self_loops,
             "action_columns": None if self.action_columns is None else list(self.action_columns),
             "checksum": _checksum(arrays),
         }
@@ -249,6 +253,8 @@ def _load(path) -> RLJCForest:
         honest=bool(meta.get("honest", False)),  # files written before the option: False
         cuts=str(meta.get("cuts", "best")),
         growth=str(meta.get("growth", "regrown")),  # files written before fit_bagged: regrown
+        targets=str(meta.get("targets", "joint")),  # files written before the option: joint
+        self_loops=str(meta.get("self_loops", "bootstrap")),
         action_columns=(
             None
             if meta.get("action_columns") is None

@@ -5,10 +5,17 @@ from __future__ import annotations
 import math
 
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 from rljc_jax.envs.maze import paper_maze, random_policy
-from rljc_jax.envs.maze.evaluate import EvalResult, baselines, evaluate, failure_ends
+from rljc_jax.envs.maze.evaluate import (
+    EvalResult,
+    baselines,
+    evaluate,
+    failure_ends,
+    wall_distance,
+)
 from rljc_jax.envs.maze.ground_truth import fine_reference
 
 pytestmark = pytest.mark.slow  # an experiment, a notebook or a full fit per test
@@ -72,3 +79,24 @@ def test_failure_ends_are_evaluates_failures_and_a_constant_heading_ends_blocked
     assert fails["index"].max() < 200 and len(set(fails["index"].tolist())) == len(fails["index"])
     with pytest.raises(ValueError, match="blocked_moves"):
         failure_ends(east, n_starts=10, horizon=5, blocked_moves=6)
+    # a blocked move east ends less than a step (plus the noise) short of a wall or the border
+    assert np.all(fails["wall_distance"][fails["blocked"]] < 0.08)
+
+
+def test_wall_distance_against_a_loop_over_walls():
+    params = paper_maze()
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-0.2, 1.2, (300, 2)).astype(np.float32)
+    want = []
+    for x in p.astype(np.float64):  # the oracle: each wall sampled at 20,001 points
+        best = np.inf
+        border = [[0, 0, 1, 0], [1, 0, 1, 1], [1, 1, 0, 1], [0, 1, 0, 0]]
+        for x0, y0, x1, y1 in np.concatenate([np.asarray(params.walls, np.float64), border]):
+            t = np.linspace(0.0, 1.0, 20001)[:, None]
+            seg = np.array([x0, y0]) + t * np.array([x1 - x0, y1 - y0])
+            best = min(best, np.min(np.linalg.norm(seg - x, axis=1)))
+        want.append(best)
+    np.testing.assert_allclose(wall_distance(params, p), want, atol=1e-4)
+    # known answers: the divider x = 0.46 (y 0..0.46), beside it and past its top
+    np.testing.assert_allclose(wall_distance(params, [[0.45, 0.1], [0.46, 0.5]]), [0.01, 0.04],
+                               atol=1e-6)  # fmt: skip

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import rljc_jax as rj
+from rljc_jax import _prep
 from rljc_jax.forest import (
     compatible_width,
     forest_compatible,
@@ -322,6 +323,79 @@ def test_kept_structure_between_regrowths_is_fqi_on_that_structure():
     assert [h.rounds > 0 for h in forest.history] == [True, False, False]
 
 
+def test_per_tree_targets_are_each_trees_own_fqi_on_its_structure(tmp_path):
+    """``targets="per-tree"``: with the structure kept after the first growth (on the rewards,
+    the same in both modes), tree ``b``'s values are FQI on its own max; the oracle loops over
+    the trees, samples and compatible leaves. The joint targets give other values."""
+    data = step_data()
+    kw = dict(iterations=4, bootstrap=False, regrow_every=4, cuts="random",
+              action_low=[0.0], action_high=[1.0])  # fmt: skip
+    forest = rj.fit_forest(data, CONF, 3, targets="per-tree", **kw)
+    joint = rj.fit_forest(data, CONF, 3, **kw)
+    assert forest.targets == "per-tree" and joint.targets == "joint"
+    for b in range(3):
+        tree = forest.tree(b)
+        assert tree.n_leaves == joint.tree(b).n_leaves  # the same first growth
+        leaf = reference.assign_leaves(tree, None, data.obs.real, data.action)
+        compat = reference.compatible_leaves(tree, None, data.next_obs.real)
+        y = data.reward.astype(np.float64)
+        for k in range(4):
+            means = np.array([y[leaf == i].mean() if np.any(leaf == i) else 0.0
+                              for i in range(tree.n_leaves)])  # fmt: skip
+            if k < 3:
+                v_next = np.array([max(means[i] for i in c) for c in compat])
+                y = data.reward + CONF.gamma * (~data.done) * v_next
+        np.testing.assert_allclose(forest.values[b, : tree.n_leaves], means, rtol=1e-5,
+                                   atol=1e-5)  # fmt: skip
+    assert not np.allclose(forest.values, joint.values, atol=1e-3)
+    forest.save(tmp_path / "f.npz")
+    assert rj.load(tmp_path / "f.npz").targets == "per-tree"
+
+
+def _with_self_loops(data: rj.Transitions, every: int = 4) -> tuple[rj.Transitions, np.ndarray]:
+    """``data`` with every ``every``-th non-terminal interaction made a blocked move: the next
+    percept is the percept (its words in another order, its padding elsewhere), reward 0."""
+    loop = (np.arange(data.n) % every == 0) & ~data.done
+    nxt = rj.Percepts(
+        bits=None if data.obs.bits is None else np.where(
+            loop[:, None], data.obs.bits[:, ::-1], data.next_obs.bits),
+        real=None if data.obs.real is None else np.where(
+            loop[:, None], data.obs.real, data.next_obs.real),
+    )  # fmt: skip
+    reward = np.where(loop, 0.0, data.reward).astype(np.float32)
+    return rj.Transitions(data.obs, data.action, reward, nxt, data.done), loop
+
+
+@settings(max_examples=5, deadline=None)
+@given(st.integers(0, 2**16))
+def test_self_loops_are_the_interactions_whose_next_percept_is_their_percept(seed):
+    data, loop = _with_self_loops(random_data(np.random.default_rng(seed)))
+    prep, _ = _prep.prepare(data)
+    np.testing.assert_array_equal(np.asarray(_prep.self_loops(prep)), loop)
+    words_only = rj.Transitions(rj.Percepts(bits=data.obs.bits), data.action, data.reward,
+                                rj.Percepts(bits=data.next_obs.bits), data.done)  # fmt: skip
+    got = np.asarray(_prep.self_loops(_prep.prepare(words_only)[0]))
+    assert np.all(got[loop])  # the same words (other rows may share them by chance)
+
+
+@pytest.mark.parametrize("targets", ["joint", "per-tree"])
+def test_staying_self_loops_with_no_reward_are_terminal_moves_of_no_reward(targets):
+    """``self_loops="stay"`` values a move with ``s' = s`` as ``r / (1 - gamma)``: with
+    ``r = 0``, exactly a terminal move of reward 0 (same trees, same values); the default
+    bootstraps it, which differs."""
+    data, loop = _with_self_loops(step_data())
+    kw = dict(iterations=6, regrow_every=3, action_low=[0.0], action_high=[1.0],
+              targets=targets)  # fmt: skip
+    stay = rj.fit_forest(data, CONF, 3, self_loops="stay", **kw)
+    terminal = rj.Transitions(data.obs, data.action, data.reward, data.next_obs,
+                              data.done | loop)  # fmt: skip
+    want = rj.fit_forest(terminal, CONF, 3, **kw)
+    np.testing.assert_array_equal(stay.tree_leaves, want.tree_leaves)
+    np.testing.assert_array_equal(stay.values, want.values)
+    assert stay.self_loops == "stay"
+    assert not np.array_equal(rj.fit_forest(data, CONF, 3, **kw).values, stay.values)
+
+
 def _subtree_leaves(tree, node):
     """The leaf ids under ``node`` (a loop: the oracle)."""
     if tree.kind[node] == 0:
@@ -404,6 +478,8 @@ def test_forest_policy_acts_inside_the_box_and_attains_its_value():
         ({"shrinkage": -1.0}, "shrinkage"),
         ({"pessimism": float("nan")}, "pessimism"),
         ({"cuts": "extra"}, "cuts"),
+        ({"targets": "mean"}, "targets"),
+        ({"self_loops": "skip"}, "self_loops"),
     ],
 )
 def test_bad_arguments_are_one_line_errors(kwargs, message):

@@ -237,6 +237,14 @@ def test_cli_help_and_validation():
         TrainConfig(forest_cuts="extra")
     with pytest.raises(ValueError, match="forest_alpha"):
         TrainConfig(forest_alpha=0.0)
+    with pytest.raises(ValueError, match="forest_targets must be"):
+        TrainConfig(forest_targets="mean")
+    with pytest.raises(ValueError, match="their own targets"):
+        TrainConfig(forest_growth="fixed-point", forest_targets="per-tree")
+    with pytest.raises(ValueError, match="forest_self_loops must be"):
+        TrainConfig(forest_self_loops="skip")
+    with pytest.raises(ValueError, match="bootstrap every move"):
+        TrainConfig(forest_growth="fixed-point", forest_self_loops="stay")
 
 
 def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):

@@ -36,7 +36,8 @@ _ENGINE = ("tau", "alpha", "bonferroni", "min_leaf_size", "max_iterations", "max
            "fqi_tol", "fqi_max_iter", "percept_splits", "action_splits",
            "action_alpha")  # fmt: skip
 _FOREST = ("forest_growth", "forest_trees", "forest_iterations", "forest_regrow_every",
-           "forest_cuts", "forest_bootstrap", "forest_alpha", "forest_min_leaf")  # fmt: skip
+           "forest_cuts", "forest_targets", "forest_self_loops", "forest_bootstrap",
+           "forest_alpha", "forest_min_leaf")  # fmt: skip
 _REFINE = ("refine_rounds", "round_epsilon")
 RELEVANT = {
     "rljc-paper": _ENGINE,
@@ -48,7 +49,8 @@ RELEVANT = {
     "reference": (),
 }
 _SHORT = {"forest_growth": "growth", "forest_trees": "trees", "forest_iterations": "iterations",
-          "forest_regrow_every": "regrow_every", "forest_cuts": "cuts",
+          "forest_regrow_every": "regrow_every", "forest_cuts": "cuts", "forest_targets": "targets",
+          "forest_self_loops": "self_loops",
           "forest_bootstrap": "bootstrap", "forest_alpha": "alpha", "forest_min_leaf": "min_leaf",
           "extra_trees_trees": "trees", "extra_trees_iterations": "iterations",
           "refine_rounds": "rounds"}  # fmt: skip
@@ -80,7 +82,9 @@ def label_of(learner: str, percepts: str, settings: dict) -> str:
     if learner in ("random", "reference"):
         keys = ("maze", "n_eval_starts", "horizon", "reference_grid")
     if settings.get("forest_growth", base["forest_growth"]) == "fixed-point":
-        keys = tuple(k for k in keys if k not in ("forest_iterations", "forest_regrow_every"))
+        regrown_only = ("forest_iterations", "forest_regrow_every", "forest_targets",
+                        "forest_self_loops")  # fmt: skip
+        keys = tuple(k for k in keys if k not in regrown_only)
     diff = [f"{_SHORT.get(k, k)}={settings[k]}" for k in keys
             if k in settings and settings[k] != base.get(k)]  # fmt: skip
     return f"{learner} [{', '.join(diff)}]" if diff else learner

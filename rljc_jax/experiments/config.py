@@ -54,6 +54,13 @@ class TrainConfig:
                                     "iterations")  # fmt: skip
     forest_cuts: str = _opt("best", "threshold candidates of the forest's trees: 'best' "
                             "(every partition) or 'random' (Extra-Trees' cuts)")  # fmt: skip
+    forest_targets: str = _opt("joint", "FQI targets of the re-grown forest's trees: "
+                               "'joint' (the forest's max) or 'per-tree' (each tree's own "
+                               "max)")  # fmt: skip
+    forest_self_loops: str = _opt("bootstrap", "how the re-grown forest values a move whose "
+                                  "next percept is its percept (blocked): 'bootstrap' "
+                                  "(r + gamma V(s)) or 'stay' (r / (1 - gamma), repeated "
+                                  "forever)")  # fmt: skip
     forest_bootstrap: bool = _opt(True, "each forest tree learns from a bootstrap of the data "
                                   "(else from all of it)")  # fmt: skip
     forest_alpha: float = _opt(0.5, "t-test level of the forest trees' gate (no Bonferroni)")
@@ -108,6 +115,18 @@ class TrainConfig:
         if self.forest_cuts not in ("best", "random"):
             raise ValueError(f"TrainConfig.forest_cuts must be 'best' or 'random', got "
                              f"{self.forest_cuts!r}")  # fmt: skip
+        if self.forest_targets not in ("joint", "per-tree"):
+            raise ValueError(f"TrainConfig.forest_targets must be 'joint' or 'per-tree', got "
+                             f"{self.forest_targets!r}")  # fmt: skip
+        if self.forest_self_loops not in ("bootstrap", "stay"):
+            raise ValueError(f"TrainConfig.forest_self_loops must be 'bootstrap' or 'stay', "
+                             f"got {self.forest_self_loops!r}")  # fmt: skip
+        if self.forest_growth == "fixed-point" and self.forest_self_loops != "bootstrap":
+            raise ValueError("TrainConfig.forest_self_loops: the fixed-point trees (rj.fit) "
+                             "bootstrap every move")  # fmt: skip
+        if self.forest_growth == "fixed-point" and self.forest_targets != "joint":
+            raise ValueError("TrainConfig.forest_targets: the fixed-point trees (rj.fit) each "
+                             "have their own targets already")  # fmt: skip
         if self.forest_min_leaf is not None and self.forest_min_leaf < 1:
             raise ValueError(f"TrainConfig.forest_min_leaf must be >= 1, got "
                              f"{self.forest_min_leaf}")  # fmt: skip

@@ -87,7 +87,8 @@ def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
     return rj.fit_forest(
         data, forest_config(cfg), cfg.forest_trees, iterations=cfg.forest_iterations,
         regrow_every=cfg.forest_regrow_every, bootstrap=cfg.forest_bootstrap,
-        cuts=cfg.forest_cuts, action_low=[0.0], action_high=[360.0], callback=progress,
+        cuts=cfg.forest_cuts, targets=cfg.forest_targets, self_loops=cfg.forest_self_loops,
+        action_low=[0.0], action_high=[360.0], callback=progress,
     )  # fmt: skip
 
 

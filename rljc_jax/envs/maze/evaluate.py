@@ -59,6 +59,7 @@ __all__ = [
     "policy_agreement",
     "policy_points",
     "failure_ends",
+    "wall_distance",
 ]
 
 
@@ -245,9 +246,11 @@ def failure_ends(
 ) -> dict:
     """The episodes of :func:`evaluate` (same starts, same rollout key) that reach no exit.
 
-    Returns ``{"index": int[f], "end": float32[f, 2], "blocked": bool[f]}``: each failed
-    episode's index among the starts, its last position, and whether it moved less than
-    ``blocked_distance`` over its last ``blocked_moves`` moves.
+    Returns ``{"index": int[f], "end": float32[f, 2], "blocked": bool[f],
+    "wall_distance": float32[f]}``: each failed episode's index among the starts, its last
+    position, whether it moved less than ``blocked_distance`` over its last ``blocked_moves``
+    moves, and the distance from its last position to the nearest wall
+    (:func:`wall_distance`).
     """
     params = paper_maze() if params is None else params
     if not 1 <= blocked_moves <= horizon:
@@ -259,4 +262,20 @@ def failure_ends(
     index = np.flatnonzero(~np.asarray(result.success))
     end = traj[-1, index]
     moved = np.linalg.norm(end - traj[-1 - blocked_moves, index], axis=1)
-    return {"index": index, "end": end, "blocked": moved < blocked_distance}
+    return {"index": index, "end": end, "blocked": moved < blocked_distance,
+            "wall_distance": wall_distance(params, end)}  # fmt: skip
+
+
+_BORDER = np.array([[0, 0, 1, 0], [1, 0, 1, 1], [1, 1, 0, 1], [0, 1, 0, 0]], np.float64)
+
+
+def wall_distance(params: MazeParams, positions) -> np.ndarray:
+    """``float32[m]``: the Euclidean distance from each position ``float32[m, 2]`` to the
+    nearest thing that blocks a move: a wall segment of ``params`` or a side of the unit
+    square."""
+    p = np.asarray(positions, np.float64).reshape(-1, 2)
+    w = np.concatenate([np.asarray(params.walls, np.float64).reshape(-1, 4), _BORDER])  # [W, 4]
+    a, ab = w[:, :2], w[:, 2:] - w[:, :2]  # [W, 2]
+    t = np.einsum("mwk,wk->mw", p[:, None, :] - a[None], ab) / np.sum(ab * ab, axis=1)
+    foot = a[None] + np.clip(t, 0.0, 1.0)[..., None] * ab[None]  # [m, W, 2]
+    return np.min(np.linalg.norm(p[:, None, :] - foot, axis=-1), axis=1).astype(np.float32)

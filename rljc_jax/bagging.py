@@ -161,4 +161,5 @@ def fit_bagged(
         action_high=np.asarray(high, np.float32), vocab_size=prep.vocab_size,
         real_dim=prep.real_dim, has_bits=prep.bits is not None, history=history,
         n_samples=prep.n, bootstrap=bool(bootstrap) and subsample is None, growth="fixed-point",
+        targets="per-tree",  # each rj.fit tree has its own FQI
     )  # fmt: skip

@@ -443,15 +443,16 @@ def _next_rows(trees, next_bits, next_real, depth: int, width: int):
 def _targets(reward, done, v_next, gamma, idx, stay=None):
     """FQI targets ``(y float32[n] | float32[T, n], y_b float32[T, m])`` from the forest's
     max ``v_next float32[n]`` or the trees' own ``float32[T, n]``; ``y_b`` on each tree's
-    sample ``idx int32[T, m]``. ``stay float32[n]``: where not NaN, the target instead."""
+    sample ``idx int32[T, m]``. ``stay bool[n]``: the non-terminal self-loops, whose target
+    is ``r / (1 - gamma)`` instead."""
     if v_next.ndim == 1:
         y = reward + jnp.where(done, 0.0, gamma * v_next)
         if stay is not None:
-            y = jnp.where(jnp.isnan(stay), y, stay)
+            y = jnp.where(stay, reward / (1.0 - gamma), y)
         return y, y[idx]
     y = reward[None] + jnp.where(done[None], 0.0, gamma * v_next)
     if stay is not None:
-        y = jnp.where(jnp.isnan(stay)[None], y, stay[None])
+        y = jnp.where(stay[None], (reward / (1.0 - gamma))[None], y)
     return y, jnp.take_along_axis(y, idx, axis=1)
 
 
@@ -542,10 +543,11 @@ def fit_forest(
         blocked) is valued: ``"bootstrap"``: like any other, ``r + gamma V(s')``, ``s' = s``;
         ``"stay"``: as the return of repeating it forever, ``r / (1 - gamma)``, which is what
         a memoryless deterministic policy gets if it ever takes that action there (the same
-        percept, the same action). With a fully observed state it changes no greedy action
-        wherever ``V(s) >= r / (1 - gamma)``; where the percept aliases the two sides of a
-        glass wall, a blocked move no longer feeds the aliased class's own value back into
-        its target (``docs/policy_quality.md``, tenth study).
+        percept, the same action). With a fully observed state and deterministic moves it
+        changes no greedy action wherever ``V(s) >= r / (1 - gamma)``; where the percept
+        aliases the two sides of a glass wall, a blocked move no longer feeds the aliased
+        class's own value back into its target (``docs/policy_quality.md``, tenth study).
+        With noisy moves a move blocked only some of the time is undervalued.
       action_columns: the action components the trees may test (a sequence of component
         ids; ``None``: all of them). The others are never tested, so the forest's Q does not
         depend on them (its greedy action puts them at the middle of their range);
@@ -598,9 +600,8 @@ def fit_forest(
                      action_mask=mask)  # fmt: skip
     gamma = jnp.float32(config.gamma)
     stay = None
-    if self_loops == "stay":  # float32[n]: the staying return where s' = s, NaN elsewhere
-        loops = _prep.self_loops(prep) & ~prep.done
-        stay = jnp.where(loops, prep.reward / (1.0 - gamma), jnp.nan)
+    if self_loops == "stay":  # bool[n]: the non-terminal moves with s' = s
+        stay = _prep.self_loops(prep) & ~prep.done
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
 

@@ -41,7 +41,8 @@ class ForestStats:
     mean_leaves: float  # leaves per tree
     rounds: int  # split rounds of the growth (the trees' depth); 0: kept, not re-grown
     residual_variance: float  # mean within-leaf variance of the targets
-    value_change: float  # max |V_k - V_{k-1}| at the next percepts (NaN at k = 0)
+    value_change: float  # max |V_k - V_{k-1}| at the next percepts (NaN at k = 0; per-tree
+    # targets: over every tree's own V)
     seconds: float
 
 
@@ -235,6 +236,10 @@ class RLJCForest:
 
 def _load(path) -> RLJCForest:
     arrays, meta = _load_npz(path, FOREST_FORMAT)
+    for key, known in (("targets", ("joint", "per-tree")), ("self_loops", ("bootstrap", "stay"))):
+        if meta.get(key, known[0]) not in known:
+            raise ValueError(f"{path}: corrupt metadata ({key} {meta[key]!r} is not one of "
+                             f"{known})")  # fmt: skip
     return RLJCForest(
         arrays={k: arrays[f"tree_{k}"] for k in JointTree.ARRAY_FIELDS},
         values=arrays["values"],

@@ -2,6 +2,7 @@
 device-side growth against ``JointTree.split``, and ``fit_forest``'s contract."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -350,6 +351,13 @@ def test_per_tree_targets_are_each_trees_own_fqi_on_its_structure(tmp_path):
     assert not np.allclose(forest.values, joint.values, atol=1e-3)
     forest.save(tmp_path / "f.npz")
     assert rj.load(tmp_path / "f.npz").targets == "per-tree"
+    with np.load(tmp_path / "f.npz") as z:  # an unknown setting in the file: a one-line error
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays.pop("__meta__")))
+    np.savez(tmp_path / "g.npz", __meta__=np.array(json.dumps({**meta, "targets": "mean"})),
+             **arrays)  # fmt: skip
+    with pytest.raises(ValueError, match="corrupt metadata .targets 'mean'"):
+        rj.load(tmp_path / "g.npz")
 
 
 def _with_self_loops(data: rj.Transitions, every: int = 4) -> tuple[rj.Transitions, np.ndarray]:
@@ -376,6 +384,49 @@ def test_self_loops_are_the_interactions_whose_next_percept_is_their_percept(see
                                 rj.Percepts(bits=data.next_obs.bits), data.done)  # fmt: skip
     got = np.asarray(_prep.self_loops(_prep.prepare(words_only)[0]))
     assert np.all(got[loop])  # the same words (other rows may share them by chance)
+
+
+def test_self_loops_compare_rows_trimmed_to_other_widths():
+    """The percepts hold at most two words, the next percepts up to four: the two are trimmed
+    to different widths before they are compared."""
+    bits = np.array([[3, 5, -1, -1], [1, -1, -1, -1], [2, -1, -1, -1]], np.int32)
+    nxt = np.array([[5, 3, -1, -1], [1, 2, 3, 4], [-1, 2, -1, -1]], np.int32)
+    data = rj.Transitions(rj.Percepts(bits=bits), np.zeros((3, 1), np.float32),
+                          np.zeros(3, np.float32), rj.Percepts(bits=nxt),
+                          np.zeros(3, bool))  # fmt: skip
+    prep, _ = _prep.prepare(data)
+    assert prep.bits.shape[1] != prep.next_bits.shape[1]
+    np.testing.assert_array_equal(np.asarray(_prep.self_loops(prep)), [True, False, True])
+
+
+def test_staying_self_loops_against_a_loop_over_trees_and_leaves():
+    """``self_loops="stay"`` with rewards on the self-loops and terminal self-loops among them:
+    on a kept structure, each tree's values (per-tree targets) are FQI whose non-terminal
+    self-loops take ``r / (1 - gamma)`` and whose terminal ones take ``r``; the oracle loops."""
+    data, loop = _with_self_loops(step_data())
+    rng = np.random.default_rng(1)
+    reward = np.where(loop, rng.uniform(-0.5, 0.5, data.n), data.reward).astype(np.float32)
+    done = data.done | (loop & (np.arange(data.n) % 8 == 0))  # some self-loops end the episode
+    data = rj.Transitions(data.obs, data.action, reward, data.next_obs, done)
+    forest = rj.fit_forest(data, CONF, 3, iterations=4, bootstrap=False, regrow_every=4,
+                           cuts="random", targets="per-tree", self_loops="stay",
+                           action_low=[0.0], action_high=[1.0])  # fmt: skip
+    stays = loop & ~done
+    assert stays.sum() > 10 and (loop & done).sum() > 5
+    for b in range(3):
+        tree = forest.tree(b)
+        leaf = reference.assign_leaves(tree, None, data.obs.real, data.action)
+        compat = reference.compatible_leaves(tree, None, data.next_obs.real)
+        y = reward.astype(np.float64)
+        for k in range(4):
+            means = np.array([y[leaf == i].mean() if np.any(leaf == i) else 0.0
+                              for i in range(tree.n_leaves)])  # fmt: skip
+            if k < 3:
+                v_next = np.array([max(means[i] for i in c) for c in compat])
+                y = reward + CONF.gamma * (~done) * v_next
+                y[stays] = reward[stays] / (1.0 - CONF.gamma)
+        np.testing.assert_allclose(forest.values[b, : tree.n_leaves], means, rtol=1e-5,
+                                   atol=1e-5)  # fmt: skip
 
 
 @pytest.mark.parametrize("targets", ["joint", "per-tree"])

@@ -192,6 +192,10 @@ def main(argv=None) -> int:
     p.add_argument("--forest-iterations", type=int, default=TrainConfig.forest_iterations)
     p.add_argument("--forest-regrow-every", type=int, default=TrainConfig.forest_regrow_every)
     p.add_argument("--forest-cuts", choices=("best", "random"), default=TrainConfig.forest_cuts)
+    p.add_argument("--forest-targets", choices=("joint", "per-tree"),
+                   default=TrainConfig.forest_targets)  # fmt: skip
+    p.add_argument("--forest-self-loops", choices=("bootstrap", "stay"),
+                   default=TrainConfig.forest_self_loops)  # fmt: skip
     p.add_argument("--forest-bootstrap", action=argparse.BooleanOptionalAction,
                    default=TrainConfig.forest_bootstrap)  # fmt: skip
     p.add_argument("--forest-alpha", type=float, default=TrainConfig.forest_alpha)
@@ -234,7 +238,8 @@ def main(argv=None) -> int:
             forest_regrow_every=args.forest_regrow_every, round_epsilon=args.round_epsilon,
             forest_cuts=args.forest_cuts, forest_bootstrap=args.forest_bootstrap,
             forest_alpha=args.forest_alpha, forest_min_leaf=args.forest_min_leaf,
-            forest_growth=args.forest_growth,
+            forest_growth=args.forest_growth, forest_targets=args.forest_targets,
+            forest_self_loops=args.forest_self_loops,
             extra_trees_trees=args.extra_trees_trees,
             extra_trees_iterations=args.extra_trees_iterations, n_eval_starts=args.n_eval_starts,
             horizon=args.horizon, reference_grid=args.reference_grid, value_grid=args.value_grid,

@@ -60,7 +60,11 @@ from .tree import (
 )
 from .types import RLJCConfig, Transitions
 
-__all__ = ["FOREST_CONFIG", "fit_forest", "grow_on_targets", "progress_line"]
+__all__ = ["CHOICES", "FOREST_CONFIG", "fit_forest", "grow_on_targets", "progress_line"]
+
+CHOICES = {"cuts": ("best", "random"), "targets": ("joint", "per-tree"),
+           "self_loops": ("bootstrap", "stay")}  # fmt: skip
+"""The values of ``fit_forest``'s string options (the first is the default)."""
 
 FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_leaves=16384)
 """The default gate of a forest's trees: small leaves, a loose test (averaging over trees and
@@ -441,27 +445,25 @@ def _next_rows(trees, next_bits, next_real, depth: int, width: int):
 
 @jax.jit
 def _targets(reward, done, v_next, gamma, idx, stay=None):
-    """FQI targets ``(y float32[n] | float32[T, n], y_b float32[T, m])`` from the forest's
-    max ``v_next float32[n]`` or the trees' own ``float32[T, n]``; ``y_b`` on each tree's
-    sample ``idx int32[T, m]``. ``stay bool[n]``: the non-terminal self-loops, whose target
-    is ``r / (1 - gamma)`` instead."""
-    if v_next.ndim == 1:
-        y = reward + jnp.where(done, 0.0, gamma * v_next)
-        if stay is not None:
-            y = jnp.where(stay, reward / (1.0 - gamma), y)
-        return y, y[idx]
-    y = reward[None] + jnp.where(done[None], 0.0, gamma * v_next)
+    """``float32[T, m]``: the FQI targets on each tree's sample ``idx int32[T, m]``, from the
+    forest's max ``v_next float32[n]`` or the trees' own ``float32[T, n]``. ``stay bool[n]``:
+    the non-terminal self-loops, whose target is ``r / (1 - gamma)`` instead."""
+    v = v_next if v_next.ndim == 2 else v_next[None]  # [T or 1, n]
+    y = reward[None] + jnp.where(done[None], 0.0, gamma * v)
     if stay is not None:
         y = jnp.where(stay[None], (reward / (1.0 - gamma))[None], y)
-    return y, jnp.take_along_axis(y, idx, axis=1)
+    return jnp.take_along_axis(jnp.broadcast_to(y, (idx.shape[0], y.shape[1])), idx, axis=1)
+
+
+def _alone(tree: TreeArrays) -> TreeArrays:
+    """One tree's arrays (no tree axis) as a forest of that one tree."""
+    return jax.tree.map(lambda x: x[None], tree)
 
 
 @jax.jit
 def _tree_orders(trees: TreeArrays, rows):
     """``int32[T, n, M]``: :func:`row_order` of each tree alone (per-tree targets)."""
-    return jax.vmap(lambda t, r: row_order(jax.tree.map(lambda x: x[None], t), r[None]))(
-        trees, rows
-    )
+    return jax.vmap(lambda t, r: row_order(_alone(t), r[None]))(trees, rows)
 
 
 @partial(jax.jit, static_argnames=("line",))
@@ -470,12 +472,11 @@ def _tree_maxes(trees: TreeArrays, values, rows, low, high, order, *, line):
     compatible rows ``rows[b]``), :func:`max_over_rows` of a forest of that one tree."""
 
     def one(t, v, r, o):
-        t = jax.tree.map(lambda x: x[None], t)
-        return max_over_rows(t, v[None], r[None], low, high, line=line, order=o)[0]
+        return max_over_rows(_alone(t), v[None], r[None], low, high, line=line, order=o)[0]
 
-    if order is None:
-        return jax.vmap(lambda t, v, r: one(t, v, r, None))(trees, values, rows)
-    return jax.vmap(one)(trees, values, rows, order)
+    return jax.vmap(one, in_axes=(0, 0, 0, None if order is None else 0))(
+        trees, values, rows, order
+    )
 
 
 def fit_forest(
@@ -575,14 +576,11 @@ def fit_forest(
         if n_trees % devices:
             raise ValueError(f"fit_forest: n_trees ({n_trees}) must be a multiple of the "
                              f"sharding's {devices} devices")  # fmt: skip
-    if cuts not in ("best", "random"):
-        raise ValueError(f"fit_forest: cuts must be 'best' or 'random', got {cuts!r}")
-    if targets not in ("joint", "per-tree"):
-        raise ValueError(f"fit_forest: targets must be 'joint' or 'per-tree', got {targets!r}")
+    for name, v in (("cuts", cuts), ("targets", targets), ("self_loops", self_loops)):
+        if v not in CHOICES[name]:
+            a, b = CHOICES[name]
+            raise ValueError(f"fit_forest: {name} must be {a!r} or {b!r}, got {v!r}")
     per_tree = targets == "per-tree"
-    if self_loops not in ("bootstrap", "stay"):
-        raise ValueError(f"fit_forest: self_loops must be 'bootstrap' or 'stay', got "
-                         f"{self_loops!r}")  # fmt: skip
     for name, v in (("shrinkage", shrinkage), ("pessimism", pessimism)):
         if not (np.isfinite(v) and v >= 0):
             raise ValueError(f"fit_forest: {name} must be a finite number >= 0, got {v!r}")
@@ -605,7 +603,7 @@ def fit_forest(
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
 
-    y, y_b = prep.reward, place(prep.reward[idx])
+    y_b = place(prep.reward[idx])
     v_prev, width, history = None, 16, []
     for k in range(int(iterations)):
         t0 = time.perf_counter()
@@ -645,8 +643,7 @@ def fit_forest(
         if callback is not None:
             callback(stats)
         if k + 1 < iterations:
-            y, y_b = _targets(prep.reward, prep.done, v_next, gamma, idx, stay)
-            y_b = place(y_b)
+            y_b = place(_targets(prep.reward, prep.done, v_next, gamma, idx, stay))
 
     return RLJCForest.from_device(
         trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,

@@ -37,7 +37,7 @@ from rljc_jax.experiments import compare_report
 from rljc_jax.experiments import refine as refinement
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.compare_report import LEARNERS, plot, table
-from rljc_jax.experiments.config import TrainConfig
+from rljc_jax.experiments.config import FOREST_CHOICES, TrainConfig
 from rljc_jax.experiments.data_scaling import PERCEPTS, _load, closed_loop_of, datasets
 from rljc_jax.io import check_writable, write_json
 
@@ -191,17 +191,15 @@ def main(argv=None) -> int:
     p.add_argument("--forest-trees", type=int, default=TrainConfig.forest_trees)
     p.add_argument("--forest-iterations", type=int, default=TrainConfig.forest_iterations)
     p.add_argument("--forest-regrow-every", type=int, default=TrainConfig.forest_regrow_every)
-    p.add_argument("--forest-cuts", choices=("best", "random"), default=TrainConfig.forest_cuts)
-    p.add_argument("--forest-targets", choices=("joint", "per-tree"),
-                   default=TrainConfig.forest_targets)  # fmt: skip
-    p.add_argument("--forest-self-loops", choices=("bootstrap", "stay"),
-                   default=TrainConfig.forest_self_loops)  # fmt: skip
+    for name in ("forest_cuts", "forest_targets", "forest_self_loops"):
+        p.add_argument("--" + name.replace("_", "-"), choices=FOREST_CHOICES[name],
+                       default=getattr(TrainConfig, name))  # fmt: skip
     p.add_argument("--forest-bootstrap", action=argparse.BooleanOptionalAction,
                    default=TrainConfig.forest_bootstrap)  # fmt: skip
     p.add_argument("--forest-alpha", type=float, default=TrainConfig.forest_alpha)
     p.add_argument("--forest-min-leaf", type=int, default=TrainConfig.forest_min_leaf,
                    help="default 2 re-grown, 5 fixed-point")  # fmt: skip
-    p.add_argument("--forest-growth", choices=("regrown", "fixed-point"),
+    p.add_argument("--forest-growth", choices=FOREST_CHOICES["forest_growth"],
                    default=TrainConfig.forest_growth)  # fmt: skip
     p.add_argument("--extra-trees-trees", type=int, default=50)
     p.add_argument("--extra-trees-iterations", type=int, default=50)

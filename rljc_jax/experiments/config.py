@@ -18,12 +18,30 @@ from dataclasses import dataclass, field
 
 from rljc_jax import RLJCConfig
 from rljc_jax.envs import MAZES
+from rljc_jax.forest_fit import CHOICES
 
-__all__ = ["TrainConfig", "build_parser", "config_from_args", "NON_RESULT_FIELDS"]
+__all__ = ["FOREST_CHOICES", "TrainConfig", "build_parser", "config_from_args", "NON_RESULT_FIELDS"]
 
 
 def _opt(default, help: str):
     return field(default=default, metadata={"help": help})
+
+
+FOREST_CHOICES = {
+    "forest_cuts": CHOICES["cuts"],
+    "forest_targets": CHOICES["targets"],
+    "forest_self_loops": CHOICES["self_loops"],
+    "forest_growth": ("regrown", "fixed-point"),
+}
+"""The values of the forest's string options (the first is the default; ``rljc compare``
+offers the same)."""
+
+_FIXED_POINT_ONLY = {
+    "forest_cuts": "take the best cuts only",
+    "forest_targets": "each have their own targets already",
+    "forest_self_loops": "bootstrap every move",
+}
+"""The options the fixed-point trees take at their default only, and why."""
 
 
 @dataclass(frozen=True)
@@ -112,30 +130,17 @@ class TrainConfig:
         if not 0.0 <= self.round_epsilon <= 1.0:
             raise ValueError(f"TrainConfig.round_epsilon must be in [0, 1], got "
                              f"{self.round_epsilon}")  # fmt: skip
-        if self.forest_cuts not in ("best", "random"):
-            raise ValueError(f"TrainConfig.forest_cuts must be 'best' or 'random', got "
-                             f"{self.forest_cuts!r}")  # fmt: skip
-        if self.forest_targets not in ("joint", "per-tree"):
-            raise ValueError(f"TrainConfig.forest_targets must be 'joint' or 'per-tree', got "
-                             f"{self.forest_targets!r}")  # fmt: skip
-        if self.forest_self_loops not in ("bootstrap", "stay"):
-            raise ValueError(f"TrainConfig.forest_self_loops must be 'bootstrap' or 'stay', "
-                             f"got {self.forest_self_loops!r}")  # fmt: skip
-        if self.forest_growth == "fixed-point" and self.forest_self_loops != "bootstrap":
-            raise ValueError("TrainConfig.forest_self_loops: the fixed-point trees (rj.fit) "
-                             "bootstrap every move")  # fmt: skip
-        if self.forest_growth == "fixed-point" and self.forest_targets != "joint":
-            raise ValueError("TrainConfig.forest_targets: the fixed-point trees (rj.fit) each "
-                             "have their own targets already")  # fmt: skip
+        for name, (a, b) in FOREST_CHOICES.items():
+            if getattr(self, name) not in (a, b):
+                raise ValueError(f"TrainConfig.{name} must be {a!r} or {b!r}, got "
+                                 f"{getattr(self, name)!r}")  # fmt: skip
+        if self.forest_growth == "fixed-point":  # rj.fit trees: the options' defaults only
+            for name, why in _FIXED_POINT_ONLY.items():
+                if getattr(self, name) != FOREST_CHOICES[name][0]:
+                    raise ValueError(f"TrainConfig.{name}: the fixed-point trees (rj.fit) {why}")
         if self.forest_min_leaf is not None and self.forest_min_leaf < 1:
             raise ValueError(f"TrainConfig.forest_min_leaf must be >= 1, got "
                              f"{self.forest_min_leaf}")  # fmt: skip
-        if self.forest_growth not in ("regrown", "fixed-point"):
-            raise ValueError(f"TrainConfig.forest_growth must be 'regrown' or 'fixed-point', "
-                             f"got {self.forest_growth!r}")  # fmt: skip
-        if self.forest_growth == "fixed-point" and self.forest_cuts != "best":
-            raise ValueError("TrainConfig.forest_cuts: the fixed-point trees (rj.fit) take "
-                             "the best cuts only")  # fmt: skip
         if not 0.0 < self.forest_alpha < 1.0:
             raise ValueError(f"TrainConfig.forest_alpha must lie in (0, 1), got "
                              f"{self.forest_alpha}")  # fmt: skip

@@ -15,8 +15,9 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # the paper-faithful RLJC (and RLVC) beside issue 10's best learner that fits 90 s cold here:
-# a forest of 10 paper trees on bootstraps (rj.fit_bagged); ARGS may override any of these
-TRAIN_ARGS ?= --forest --forest-growth fixed-point --forest-trees 10
+# a forest of 10 paper trees on bootstraps (rj.fit_bagged), blocked moves valued as staying;
+# ARGS may override any of these
+TRAIN_ARGS ?= --forest --forest-growth fixed-point --forest-trees 10 --forest-self-loops stay
 train: $(STAMP)
 	$(BIN)/rljc train $(TRAIN_ARGS) $(ARGS)
 

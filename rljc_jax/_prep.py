@@ -141,6 +141,26 @@ def self_loops(prep: Prepared) -> jax.Array:
     return same
 
 
+def staying(prep: Prepared, host: Transitions, gamma: float) -> tuple[Prepared, Transitions]:
+    """The database with its non-terminal self-loops (:func:`self_loops`) made terminal with
+    the reward ``r / (1 - gamma)``: the return of repeating the move forever. For a learner
+    whose FQI is its own (``rj.fit``, each bagged tree), their target is then that return,
+    as ``fit_forest(self_loops="stay")`` gives it."""
+    stay = np.asarray(self_loops(prep) & ~prep.done)
+    # on the host: the same float32 division as a database given with these rewards (XLA may
+    # turn the division into a product by the reciprocal, an ulp away)
+    reward = np.where(stay, np.asarray(host.reward) / (1.0 - gamma), host.reward)
+    host = dataclasses.replace(
+        host, reward=reward.astype(np.float32), done=np.asarray(host.done) | stay
+    )
+    place = lambda x, like: jax.device_put(x, like.sharding)  # noqa: E731 (keeps a sharding)
+    prep = dataclasses.replace(
+        prep, reward=place(host.reward, prep.reward), done=place(host.done, prep.done),
+        reward_scale=float(max(1.0, np.abs(host.reward).max())),
+    )  # fmt: skip
+    return prep, host
+
+
 def word_bitmaps(bits, next_bits, vocab_size: int):
     """``(words, next_words)``: the rows as :func:`~rljc_jax.tree.word_bitmap` for the walks
     (a BIT test is then one load instead of a binary search: the incremental assignment of a

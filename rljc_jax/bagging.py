@@ -67,6 +67,7 @@ def fit_bagged(
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
     workers: int | None = None,
+    self_loops: str = "bootstrap",
 ) -> RLJCForest:
     """Bagged joint trees: ``n_trees`` fits of :func:`rljc_jax.fit`, each on its own bootstrap
     of ``data`` (the bootstraps of :func:`rljc_jax.fit_forest` for the same seed), averaged.
@@ -91,6 +92,11 @@ def fit_bagged(
         machine is 1.23x faster warm, ``benchmarks/bench_bagging.py``). The fits are
         independent and each is deterministic, so the forest does not depend on it; the first
         tree is fitted alone (it compiles the kernels).
+      self_loops: as for :func:`rljc_jax.fit_forest`: ``"bootstrap"`` (default) values a move
+        whose next percept equals its percept like any other; ``"stay"`` gives it the target
+        ``r / (1 - gamma)`` in every tree's FQI (the move made terminal with that reward,
+        :func:`rljc_jax._prep.staying`), so a blocked move no longer feeds its class's own value
+        back into its target (``docs/policy_quality.md``, eleventh study).
     Returns:
       an :class:`~rljc_jax.forest_model.RLJCForest` (``growth == "fixed-point"``).
     """
@@ -100,6 +106,9 @@ def fit_bagged(
     if isinstance(n_trees, bool) or not isinstance(n_trees, (int, np.integer)) or n_trees < 1:
         raise ValueError(f"fit_bagged: n_trees must be an int >= 1, got {n_trees!r}")
     workers = _check_workers(workers)
+    if self_loops not in ("bootstrap", "stay"):  # "repeat" needs the forest's own FQI
+        raise ValueError(f"fit_bagged: self_loops must be 'bootstrap' or 'stay', got "
+                         f"{self_loops!r}")  # fmt: skip
     if subsample is not None and (
         isinstance(subsample, bool) or not isinstance(subsample, (int, float))
         or not 0.0 < subsample <= 1.0
@@ -107,6 +116,8 @@ def fit_bagged(
         raise ValueError(f"fit_bagged: subsample must be a fraction in (0, 1], got {subsample!r}")
     prep, host = _prep.prepare(data, discrete=False)  # validates the database once
     low, high = _prep.check_action_bounds(host.action, action_low, action_high)
+    if self_loops == "stay":  # the bounds from the moves as given
+        prep, host = _prep.staying(prep, host, config.gamma)
     key = jax.random.key(config.seed)
     if subsample is None:
         idx = np.asarray(_samples(key, int(n_trees), prep.n, bootstrap))
@@ -162,4 +173,5 @@ def fit_bagged(
         real_dim=prep.real_dim, has_bits=prep.bits is not None, history=history,
         n_samples=prep.n, bootstrap=bool(bootstrap) and subsample is None, growth="fixed-point",
         targets="per-tree",  # each rj.fit tree has its own FQI
+        self_loops=self_loops,
     )  # fmt: skip

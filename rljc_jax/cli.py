@@ -6,7 +6,9 @@
 - ``scaling-actions``: RLJC against neural fitted Q, a batch actor-critic and FQI + Extra-Trees
   as the action's dimensionality grows (``--family cube``, ``maze`` or ``chain``);
 - ``compare``: every learner of the maze (paper RLJC, forest, refined forest, FQI+Extra-Trees,
-  RLVC) on the same data and evaluation.
+  RLVC) on the same data and evaluation;
+- ``refit-final``: a finished refined ``train`` run's last forest fitted again with more trees
+  (its ``--final-trees`` twin, without collecting again).
 
 Each command's options: ``rljc COMMAND --help``.
 """
@@ -23,6 +25,7 @@ COMMANDS = {
     "data-scaling": "rljc_jax.experiments.data_scaling",
     "scaling-actions": "rljc_jax.experiments.scaling_actions",
     "compare": "rljc_jax.experiments.compare",
+    "refit-final": "rljc_jax.experiments.refit_final",
 }
 
 

@@ -63,7 +63,7 @@ from .types import RLJCConfig, Transitions
 __all__ = ["CHOICES", "FOREST_CONFIG", "fit_forest", "grow_on_targets", "progress_line"]
 
 CHOICES = {"cuts": ("best", "random"), "targets": ("joint", "per-tree"),
-           "self_loops": ("bootstrap", "stay")}  # fmt: skip
+           "self_loops": ("bootstrap", "stay", "repeat")}  # fmt: skip
 """The values of ``fit_forest``'s string options (the first is the default)."""
 
 FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_leaves=16384)
@@ -444,15 +444,19 @@ def _next_rows(trees, next_bits, next_real, depth: int, width: int):
 
 
 @jax.jit
-def _targets(reward, done, v_next, gamma, idx, stay=None):
+def _targets(reward, done, v_next, gamma, idx, stay=None, own=None):
     """``float32[T, m]``: the FQI targets on each tree's sample ``idx int32[T, m]``, from the
     forest's max ``v_next float32[n]`` or the trees' own ``float32[T, n]``. ``stay bool[n]``:
-    the non-terminal self-loops, whose target is ``r / (1 - gamma)`` instead."""
+    the non-terminal self-loops, whose target is ``r / (1 - gamma)`` instead, or, given
+    ``own float32[T, m]`` (each sample's own leaf value in its tree), ``r + gamma own``."""
     v = v_next if v_next.ndim == 2 else v_next[None]  # [T or 1, n]
     y = reward[None] + jnp.where(done[None], 0.0, gamma * v)
-    if stay is not None:
+    if stay is not None and own is None:
         y = jnp.where(stay[None], (reward / (1.0 - gamma))[None], y)
-    return jnp.take_along_axis(jnp.broadcast_to(y, (idx.shape[0], y.shape[1])), idx, axis=1)
+    y = jnp.take_along_axis(jnp.broadcast_to(y, (idx.shape[0], y.shape[1])), idx, axis=1)
+    if own is not None:  # the move repeated: its own class's value, tree by tree
+        y = jnp.where(stay[idx], reward[idx] + gamma * own, y)
+    return y
 
 
 def _alone(tree: TreeArrays) -> TreeArrays:
@@ -548,7 +552,12 @@ def fit_forest(
         changes no greedy action wherever ``V(s) >= r / (1 - gamma)``; where the percept
         aliases the two sides of a glass wall, a blocked move no longer feeds the aliased
         class's own value back into its target (``docs/policy_quality.md``, tenth study).
-        With noisy moves a move blocked only some of the time is undervalued.
+        With noisy moves a move blocked only some of the time is undervalued. ``"repeat"``:
+        as the move repeated, ``r + gamma Q_b(s, a)``, its own class's value in each tree
+        ``b`` (what a memoryless policy gets from taking it again at the same percept): a
+        move that is always blocked still converges to ``r / (1 - gamma)``, and one blocked a
+        fraction ``p`` of the time to ``(1 - p) gamma V' / (1 - p gamma)``, its value under
+        noise (``docs/policy_quality.md``, eleventh study).
       action_columns: the action components the trees may test (a sequence of component
         ids; ``None``: all of them). The others are never tested, so the forest's Q does not
         depend on them (its greedy action puts them at the middle of their range);
@@ -578,8 +587,7 @@ def fit_forest(
                              f"sharding's {devices} devices")  # fmt: skip
     for name, v in (("cuts", cuts), ("targets", targets), ("self_loops", self_loops)):
         if v not in CHOICES[name]:
-            a, b = CHOICES[name]
-            raise ValueError(f"fit_forest: {name} must be {a!r} or {b!r}, got {v!r}")
+            raise ValueError(f"fit_forest: {name} must be one of {CHOICES[name]}, got {v!r}")
     per_tree = targets == "per-tree"
     for name, v in (("shrinkage", shrinkage), ("pessimism", pessimism)):
         if not (np.isfinite(v) and v >= 0):
@@ -598,7 +606,7 @@ def fit_forest(
                      action_mask=mask)  # fmt: skip
     gamma = jnp.float32(config.gamma)
     stay = None
-    if self_loops == "stay":  # bool[n]: the non-terminal moves with s' = s
+    if self_loops in ("stay", "repeat"):  # bool[n]: the non-terminal moves with s' = s
         stay = _prep.self_loops(prep) & ~prep.done
     low_d, high_d = jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
@@ -643,7 +651,10 @@ def fit_forest(
         if callback is not None:
             callback(stats)
         if k + 1 < iterations:
-            y_b = place(_targets(prep.reward, prep.done, v_next, gamma, idx, stay))
+            own = None
+            if self_loops == "repeat":  # float32[T, m]: each sample's own leaf value
+                own = jnp.take_along_axis(values, leaf, axis=1)
+            y_b = place(_targets(prep.reward, prep.done, v_next, gamma, idx, stay, own))
 
     return RLJCForest.from_device(
         trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,

@@ -236,7 +236,8 @@ class RLJCForest:
 
 def _load(path) -> RLJCForest:
     arrays, meta = _load_npz(path, FOREST_FORMAT)
-    for key, known in (("targets", ("joint", "per-tree")), ("self_loops", ("bootstrap", "stay"))):
+    known_values = {"targets": ("joint", "per-tree"), "self_loops": ("bootstrap", "stay", "repeat")}
+    for key, known in known_values.items():
         if meta.get(key, known[0]) not in known:
             raise ValueError(f"{path}: corrupt metadata ({key} {meta[key]!r} is not one of "
                              f"{known})")  # fmt: skip

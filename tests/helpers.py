@@ -49,3 +49,17 @@ def step_data(seed=0, n=400) -> Transitions:
     reward = ((nxt[:, 0] > 0.8) & (action[:, 0] > 0.5)).astype(np.float32)
     done = reward > 0
     return Transitions(Percepts(real=real), action, reward, Percepts(real=nxt), done)
+
+
+def with_self_loops(data: Transitions, every: int = 4) -> tuple[Transitions, np.ndarray]:
+    """``data`` with every ``every``-th non-terminal interaction made a blocked move: the next
+    percept is the percept (its words in another order, its padding elsewhere), reward 0."""
+    loop = (np.arange(data.n) % every == 0) & ~data.done
+    nxt = Percepts(
+        bits=None if data.obs.bits is None else np.where(
+            loop[:, None], data.obs.bits[:, ::-1], data.next_obs.bits),
+        real=None if data.obs.real is None else np.where(
+            loop[:, None], data.obs.real, data.next_obs.real),
+    )  # fmt: skip
+    reward = np.where(loop, 0.0, data.reward).astype(np.float32)
+    return Transitions(data.obs, data.action, reward, nxt, data.done), loop

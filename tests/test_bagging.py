@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 import pytest
-from helpers import step_data
+from helpers import step_data, with_self_loops
 
 import rljc_jax as rj
 from rljc_jax.forest_fit import _samples
@@ -160,3 +160,38 @@ def test_subsamples_hold_each_interaction_at_most_once():
     for b in range(2):
         model = rj.fit(data.take(idx[b]), CONF, action_low=[0.0], action_high=[1.0])
         np.testing.assert_array_equal(forest.values[b, : model.n_leaves], model.leaf_values)
+
+
+def test_staying_self_loops_are_terminal_moves_of_the_stay_return(tmp_path):
+    """``self_loops="stay"``: each tree is ``rj.fit`` on its bootstrap of the database whose
+    non-terminal self-loops are terminal with the reward ``r / (1 - gamma)``; terminal
+    self-loops keep ``r``; the setting is saved with the forest."""
+    data, loop = with_self_loops(step_data())
+    rng = np.random.default_rng(2)
+    reward = np.where(loop, rng.uniform(-0.5, 0.5, data.n), data.reward).astype(np.float32)
+    done = data.done | (loop & (np.arange(data.n) % 8 == 0))
+    data = rj.Transitions(data.obs, data.action, reward, data.next_obs, done)
+    stays = loop & ~done
+    assert stays.sum() > 10 and (loop & done).sum() > 5
+    made = rj.Transitions(data.obs, data.action,
+                          np.where(stays, reward / (1.0 - CONF.gamma), reward).astype(np.float32),
+                          data.next_obs, done | stays)  # fmt: skip
+    forest = rj.fit_bagged(data, CONF, 2, self_loops="stay", action_low=[0.0], action_high=[1.0])
+    assert forest.self_loops == "stay"
+    idx = np.asarray(_samples(jax.random.key(CONF.seed), 2, data.n, True))
+    for b in range(2):
+        model = rj.fit(made.take(idx[b]), CONF, action_low=[0.0], action_high=[1.0])
+        tree = forest.tree(b)
+        assert tree.n_leaves == model.n_leaves
+        np.testing.assert_array_equal(tree.threshold[: tree.n_nodes],
+                                      model.tree.threshold[: tree.n_nodes])  # fmt: skip
+        np.testing.assert_allclose(forest.values[b, : tree.n_leaves], model.leaf_values,
+                                   rtol=1e-6, atol=1e-6)  # fmt: skip
+    plain = rj.fit_bagged(data, CONF, 2, action_low=[0.0], action_high=[1.0])
+    assert plain.self_loops == "bootstrap"
+    assert not np.allclose(plain.values, forest.values)
+    forest.save(tmp_path / "f.npz")
+    assert rj.load(tmp_path / "f.npz").self_loops == "stay"
+    for bad in ("skip", "repeat"):  # "repeat" needs the re-grown forest's joint FQI
+        with pytest.raises(ValueError, match="self_loops must be 'bootstrap' or 'stay'"):
+            rj.fit_bagged(data, CONF, 2, self_loops=bad)

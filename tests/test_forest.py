@@ -8,7 +8,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import CAPACITY, VOCAB, D, random_data, random_percepts, step_data
+from helpers import (
+    CAPACITY,
+    VOCAB,
+    D,
+    random_data,
+    random_percepts,
+    step_data,
+    with_self_loops,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -360,24 +368,10 @@ def test_per_tree_targets_are_each_trees_own_fqi_on_its_structure(tmp_path):
         rj.load(tmp_path / "g.npz")
 
 
-def _with_self_loops(data: rj.Transitions, every: int = 4) -> tuple[rj.Transitions, np.ndarray]:
-    """``data`` with every ``every``-th non-terminal interaction made a blocked move: the next
-    percept is the percept (its words in another order, its padding elsewhere), reward 0."""
-    loop = (np.arange(data.n) % every == 0) & ~data.done
-    nxt = rj.Percepts(
-        bits=None if data.obs.bits is None else np.where(
-            loop[:, None], data.obs.bits[:, ::-1], data.next_obs.bits),
-        real=None if data.obs.real is None else np.where(
-            loop[:, None], data.obs.real, data.next_obs.real),
-    )  # fmt: skip
-    reward = np.where(loop, 0.0, data.reward).astype(np.float32)
-    return rj.Transitions(data.obs, data.action, reward, nxt, data.done), loop
-
-
 @settings(max_examples=5, deadline=None)
 @given(st.integers(0, 2**16))
 def test_self_loops_are_the_interactions_whose_next_percept_is_their_percept(seed):
-    data, loop = _with_self_loops(random_data(np.random.default_rng(seed)))
+    data, loop = with_self_loops(random_data(np.random.default_rng(seed)))
     prep, _ = _prep.prepare(data)
     np.testing.assert_array_equal(np.asarray(_prep.self_loops(prep)), loop)
     words_only = rj.Transitions(rj.Percepts(bits=data.obs.bits), data.action, data.reward,
@@ -399,18 +393,21 @@ def test_self_loops_compare_rows_trimmed_to_other_widths():
     np.testing.assert_array_equal(np.asarray(_prep.self_loops(prep)), [True, False, True])
 
 
-def test_staying_self_loops_against_a_loop_over_trees_and_leaves():
-    """``self_loops="stay"`` with rewards on the self-loops and terminal self-loops among them:
-    on a kept structure, each tree's values (per-tree targets) are FQI whose non-terminal
-    self-loops take ``r / (1 - gamma)`` and whose terminal ones take ``r``; the oracle loops."""
-    data, loop = _with_self_loops(step_data())
+@pytest.mark.parametrize("self_loops", ["stay", "repeat"])
+def test_staying_self_loops_against_a_loop_over_trees_and_leaves(self_loops):
+    """``self_loops="stay"`` / ``"repeat"`` with rewards on the self-loops and terminal
+    self-loops among them: on a kept structure, each tree's values (per-tree targets) are FQI
+    whose non-terminal self-loops take ``r / (1 - gamma)`` (stay) or ``r + gamma`` their own
+    leaf's value (repeat) and whose terminal ones take ``r``; the oracle loops."""
+    data, loop = with_self_loops(step_data())
     rng = np.random.default_rng(1)
     reward = np.where(loop, rng.uniform(-0.5, 0.5, data.n), data.reward).astype(np.float32)
     done = data.done | (loop & (np.arange(data.n) % 8 == 0))  # some self-loops end the episode
     data = rj.Transitions(data.obs, data.action, reward, data.next_obs, done)
     forest = rj.fit_forest(data, CONF, 3, iterations=4, bootstrap=False, regrow_every=4,
-                           cuts="random", targets="per-tree", self_loops="stay",
+                           cuts="random", targets="per-tree", self_loops=self_loops,
                            action_low=[0.0], action_high=[1.0])  # fmt: skip
+    assert forest.self_loops == self_loops
     stays = loop & ~done
     assert stays.sum() > 10 and (loop & done).sum() > 5
     for b in range(3):
@@ -424,7 +421,10 @@ def test_staying_self_loops_against_a_loop_over_trees_and_leaves():
             if k < 3:
                 v_next = np.array([max(means[i] for i in c) for c in compat])
                 y = reward + CONF.gamma * (~done) * v_next
-                y[stays] = reward[stays] / (1.0 - CONF.gamma)
+                if self_loops == "stay":
+                    y[stays] = reward[stays] / (1.0 - CONF.gamma)
+                else:
+                    y[stays] = reward[stays] + CONF.gamma * means[leaf[stays]]
         np.testing.assert_allclose(forest.values[b, : tree.n_leaves], means, rtol=1e-5,
                                    atol=1e-5)  # fmt: skip
 
@@ -434,7 +434,7 @@ def test_staying_self_loops_with_no_reward_are_terminal_moves_of_no_reward(targe
     """``self_loops="stay"`` values a move with ``s' = s`` as ``r / (1 - gamma)``: with
     ``r = 0``, exactly a terminal move of reward 0 (same trees, same values); the default
     bootstraps it, which differs."""
-    data, loop = _with_self_loops(step_data())
+    data, loop = with_self_loops(step_data())
     kw = dict(iterations=6, regrow_every=3, action_low=[0.0], action_high=[1.0],
               targets=targets)  # fmt: skip
     stay = rj.fit_forest(data, CONF, 3, self_loops="stay", **kw)

@@ -31,6 +31,7 @@ TINY = [
     "--extra-trees-trees", "4",
     "--extra-trees-iterations", "2",
 ]  # fmt: skip
+FINAL = ["--final-trees", "4"]  # the last round's forest: 4 trees (the full run's)
 PAPER_ONLY = ["--no-forest", "--no-extra-trees", "--rounds", "0"]
 LEARNERS = ["rljc-paper", "rlvc", "rljc-forest", "rljc-forest-refined", "fqi-extra-trees"]
 FILES = [
@@ -81,7 +82,7 @@ def _train(out: Path, *extra: str, env_extra: dict | None = None) -> subprocess.
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("train") / "full"
-    proc = _train(out)
+    proc = _train(out, *FINAL)
     assert proc.returncode == 0, proc.stderr
     return out, proc
 
@@ -155,6 +156,8 @@ def test_learners_and_rounds(full_run):
     model = rj.load(out / "forest_model.npz")
     assert isinstance(model, rj.RLJCForest) and model.n_leaves == refined["leaves"]
     assert model.n_samples == 2300
+    assert model.n_trees == 4  # --final-trees: the last round's forest; the others have 3
+    assert forest["leaves"] < refined["leaves"]
 
 
 def test_model_loads(full_run):
@@ -176,21 +179,21 @@ def test_interrupt_then_resume_equals_uninterrupted(full_run, tmp_path):
     from the last checkpoint, and the end result equals the uninterrupted run."""
     full, _ = full_run
     out = tmp_path / "resumed"
-    stopped = _train(out, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER": "1"})
+    stopped = _train(out, *FINAL, env_extra={"RLJC_TRAIN_INTERRUPT_AFTER": "1"})
     assert stopped.returncode == 130, stopped.stderr
     assert "interrupted" in stopped.stderr and "--resume" in stopped.stderr
     state = json.loads((out / "state.json").read_text())
     assert state["iteration"] == 1 and not state["complete"]
     assert not (out / "metrics.json").exists()
 
-    second = _train(out, "--resume", env_extra={"RLJC_TRAIN_INTERRUPT_AFTER_ROUND": "1"})
+    second = _train(out, *FINAL, "--resume", env_extra={"RLJC_TRAIN_INTERRUPT_AFTER_ROUND": "1"})
     assert second.returncode == 130, second.stderr
     assert "resuming from" in second.stdout
     assert "iter    1 |" not in second.stdout  # iterations 0 and 1 are not redone
     rounds = json.loads((out / "rounds.json").read_text())
     assert [r["round"] for r in rounds["rounds"]] == [1]
 
-    resumed = _train(out, "--resume")
+    resumed = _train(out, *FINAL, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     assert "resuming the forest after round 1 (1900 interactions)" in resumed.stdout
     assert "round 1:" not in resumed.stdout and "round 2: 2300 interactions" in resumed.stdout
@@ -211,8 +214,11 @@ def test_paper_only_run(tmp_path):
 
 def test_resume_refuses_other_settings(full_run):
     out, _ = full_run
-    proc = _train(out, "--resume", "--alpha", "0.01")
+    proc = _train(out, *FINAL, "--resume", "--alpha", "0.01")
     assert proc.returncode != 0
+    # the final forest (--final-trees) collects no more rounds
+    more = _train(out, *FINAL, "--resume", "--rounds", "3")
+    assert more.returncode == 2 and "final one" in more.stderr, more.stderr
     assert "other settings" in proc.stderr
 
 
@@ -243,8 +249,13 @@ def test_cli_help_and_validation():
         TrainConfig(forest_growth="fixed-point", forest_targets="per-tree")
     with pytest.raises(ValueError, match="forest_self_loops must be"):
         TrainConfig(forest_self_loops="skip")
-    with pytest.raises(ValueError, match="bootstrap every move"):
-        TrainConfig(forest_growth="fixed-point", forest_self_loops="stay")
+    TrainConfig(forest_growth="fixed-point", forest_self_loops="stay")  # both growths take it
+    with pytest.raises(ValueError, match="final_trees must be >= 1"):
+        TrainConfig(forest=True, rounds=1, final_trees=0)
+    with pytest.raises(ValueError, match="needs --rounds"):
+        TrainConfig(forest=True, final_trees=20)
+    with pytest.raises(ValueError, match="'repeat' needs the re-grown"):
+        TrainConfig(forest_growth="fixed-point", forest_self_loops="repeat")
 
 
 def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):
@@ -257,3 +268,27 @@ def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):
     check_resume_settings(TrainConfig(), tmp_path)  # the default: same run
     with pytest.raises(SystemExit, match="bonferroni"):
         check_resume_settings(TrainConfig().replace(bonferroni=False), tmp_path)
+
+
+def test_refit_final_equals_the_runs_own_last_round(full_run, tmp_path):
+    """``rljc refit-final`` rebuilds a finished run's database and fits its last forest again:
+    with the run's own ``--final-trees`` it reproduces the run's last round exactly."""
+    import numpy as np
+
+    import rljc_jax as rj
+
+    full, _ = full_run
+    env = dict(os.environ, RLJC_CACHE_DIR=str(_SHARED["dir"]))
+    cmd = [sys.executable, "-m", "rljc_jax.cli", "refit-final", str(full), "--final-trees", "4",
+           "--out", str(tmp_path / "refit")]  # fmt: skip
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    a = json.loads((full / "metrics.json").read_text())
+    b = json.loads((tmp_path / "refit" / "metrics.json").read_text())
+    assert b.pop("refit_from") == str(full) and b["config"]["final_trees"] == 4
+    assert _comparable(a) == _comparable(b)
+    one, two = rj.load(full / "forest_model.npz"), rj.load(tmp_path / "refit" / "forest_model.npz")
+    np.testing.assert_array_equal(one.values, two.values)
+    bad = subprocess.run([*cmd[:4], str(tmp_path), *cmd[5:]], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert bad.returncode == 2 and "not a finished refined run" in bad.stderr

@@ -38,7 +38,7 @@ _ENGINE = ("tau", "alpha", "bonferroni", "min_leaf_size", "max_iterations", "max
 _FOREST = ("forest_growth", "forest_trees", "forest_iterations", "forest_regrow_every",
            "forest_cuts", "forest_targets", "forest_self_loops", "forest_bootstrap",
            "forest_alpha", "forest_min_leaf")  # fmt: skip
-_REFINE = ("refine_rounds", "round_epsilon")
+_REFINE = ("refine_rounds", "round_epsilon", "final_trees")
 RELEVANT = {
     "rljc-paper": _ENGINE,
     "rlvc": _ENGINE,
@@ -82,8 +82,7 @@ def label_of(learner: str, percepts: str, settings: dict) -> str:
     if learner in ("random", "reference"):
         keys = ("maze", "n_eval_starts", "horizon", "reference_grid")
     if settings.get("forest_growth", base["forest_growth"]) == "fixed-point":
-        regrown_only = ("forest_iterations", "forest_regrow_every", "forest_targets",
-                        "forest_self_loops")  # fmt: skip
+        regrown_only = ("forest_iterations", "forest_regrow_every", "forest_targets")
         keys = tuple(k for k in keys if k not in regrown_only)
     diff = [f"{_SHORT.get(k, k)}={settings[k]}" for k in keys
             if k in settings and settings[k] != base.get(k)]  # fmt: skip

@@ -39,7 +39,6 @@ offers the same)."""
 _FIXED_POINT_ONLY = {
     "forest_cuts": "take the best cuts only",
     "forest_targets": "each have their own targets already",
-    "forest_self_loops": "bootstrap every move",
 }
 """The options the fixed-point trees take at their default only, and why."""
 
@@ -75,10 +74,11 @@ class TrainConfig:
     forest_targets: str = _opt("joint", "FQI targets of the re-grown forest's trees: "
                                "'joint' (the forest's max) or 'per-tree' (each tree's own "
                                "max)")  # fmt: skip
-    forest_self_loops: str = _opt("bootstrap", "how the re-grown forest values a move whose "
+    forest_self_loops: str = _opt("bootstrap", "how the forest (either growth) values a move whose "
                                   "next percept is its percept (blocked): 'bootstrap' "
-                                  "(r + gamma V(s)) or 'stay' (r / (1 - gamma), repeated "
-                                  "forever)")  # fmt: skip
+                                  "(r + gamma V(s)), 'stay' (r / (1 - gamma), repeated "
+                                  "forever) or 'repeat' (r + gamma Q(s, a), re-grown "
+                                  "forest only)")  # fmt: skip
     forest_bootstrap: bool = _opt(True, "each forest tree learns from a bootstrap of the data "
                                   "(else from all of it)")  # fmt: skip
     forest_alpha: float = _opt(0.5, "t-test level of the forest trees' gate (no Bonferroni)")
@@ -98,6 +98,9 @@ class TrainConfig:
     rounds: int = _opt(0, "closed-loop refinement rounds of the forest (collect, add, refit)")
     round_size: int = _opt(5000, "interactions collected per refinement round")
     round_epsilon: float = _opt(0.2, "epsilon of the refinement rounds' epsilon-greedy policy")
+    final_trees: int | None = _opt(None, "trees of the last round's forest, the one the run "
+                                   "returns (default: --forest-trees; the earlier rounds "
+                                   "collect with --forest-trees)")  # fmt: skip
     extra_trees: bool = _opt(False, "also fit FQI+Extra-Trees (needs the baselines extra)")
     extra_trees_trees: int = _opt(50, "trees of FQI+Extra-Trees")
     extra_trees_iterations: int = _opt(50, "FQI iterations of FQI+Extra-Trees")
@@ -130,14 +133,24 @@ class TrainConfig:
         if not 0.0 <= self.round_epsilon <= 1.0:
             raise ValueError(f"TrainConfig.round_epsilon must be in [0, 1], got "
                              f"{self.round_epsilon}")  # fmt: skip
-        for name, (a, b) in FOREST_CHOICES.items():
-            if getattr(self, name) not in (a, b):
-                raise ValueError(f"TrainConfig.{name} must be {a!r} or {b!r}, got "
+        for name, values in FOREST_CHOICES.items():
+            if getattr(self, name) not in values:
+                raise ValueError(f"TrainConfig.{name} must be one of {values}, got "
                                  f"{getattr(self, name)!r}")  # fmt: skip
         if self.forest_growth == "fixed-point":  # rj.fit trees: the options' defaults only
             for name, why in _FIXED_POINT_ONLY.items():
                 if getattr(self, name) != FOREST_CHOICES[name][0]:
                     raise ValueError(f"TrainConfig.{name}: the fixed-point trees (rj.fit) {why}")
+            if self.forest_self_loops == "repeat":
+                raise ValueError("TrainConfig.forest_self_loops: 'repeat' needs the re-grown "
+                                 "forest's FQI (the fixed-point trees take 'bootstrap' or "
+                                 "'stay')")  # fmt: skip
+        if self.final_trees is not None:
+            if self.final_trees < 1:
+                raise ValueError(f"TrainConfig.final_trees must be >= 1, got {self.final_trees}")
+            if not self.rounds:
+                raise ValueError("TrainConfig.final_trees sizes the last round's forest: it "
+                                 "needs --rounds (else use --forest-trees)")  # fmt: skip
         if self.forest_min_leaf is not None and self.forest_min_leaf < 1:
             raise ValueError(f"TrainConfig.forest_min_leaf must be >= 1, got "
                              f"{self.forest_min_leaf}")  # fmt: skip
@@ -161,6 +174,15 @@ class TrainConfig:
         if engine:
             changes["rljc"] = changes.get("rljc", self.rljc).replace(**engine)
         return dataclasses.replace(self, **changes)
+
+    @classmethod
+    def from_flat(cls, flat: dict) -> TrainConfig:
+        """The settings of a :meth:`flat` dict (``metrics.json``'s ``config``); a key it lacks
+        (an older file) keeps its default."""
+        names = {f.name for f in dataclasses.fields(cls)} - {"rljc"}
+        run = {k: v for k, v in flat.items() if k in names}
+        engine = {k: v for k, v in flat.items() if k in ENGINE_FIELDS}
+        return cls(**run, rljc=RLJCConfig(**engine, seed=run.get("seed", cls.seed)))
 
     def result_fields(self) -> dict:
         """The fields that determine the results (a resumed run must match them), flat: the

@@ -30,6 +30,7 @@ from rljc_jax.io import write_json, write_npz
 __all__ = [
     "learner_entry",
     "forest_config",
+    "final_round",
     "fit_forest",
     "forest_stage",
     "concat_transitions",
@@ -66,6 +67,11 @@ def forest_config(cfg) -> rj.RLJCConfig:
     return base.replace(seed=cfg.seed, gamma=cfg.gamma, alpha=cfg.forest_alpha, **leaf)
 
 
+def final_round(cfg):
+    """The run's settings for its last round's forest: ``final_trees`` trees where set."""
+    return cfg if cfg.final_trees is None else cfg.replace(forest_trees=cfg.final_trees)
+
+
 def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
     """``rj.fit_forest`` (or, ``forest_growth == "fixed-point"``, ``rj.fit_bagged``) with the
     run's settings; one progress line per FQI iteration (per tree)."""
@@ -79,6 +85,7 @@ def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
         return rj.fit_bagged(
             data, forest_config(cfg), cfg.forest_trees, bootstrap=cfg.forest_bootstrap,
             action_low=[0.0], action_high=[360.0], callback=tree_done, workers=cfg.forest_workers,
+            self_loops=cfg.forest_self_loops,
         )  # fmt: skip
 
     def progress(s):
@@ -164,6 +171,10 @@ def forest_stage(cfg, params, sense, data, folder: Path, scorer, sensed, policy_
         if len(state["rounds"]) > cfg.rounds:
             raise ValueError(f"--resume: the checkpoint holds {len(state['rounds'])} rounds, "
                              f"more than --rounds {cfg.rounds}")  # fmt: skip
+        if len(state["rounds"]) < cfg.rounds and forest.n_trees != cfg.forest_trees:
+            raise ValueError(f"--resume: the checkpoint's forest is its run's final one "
+                             f"({forest.n_trees} trees, --final-trees); it collects no more "
+                             f"rounds (start again in another --out)")  # fmt: skip
         if saved:
             for k in MOVES:
                 moves[k].append(saved[k])
@@ -180,7 +191,8 @@ def forest_stage(cfg, params, sense, data, folder: Path, scorer, sensed, policy_
             moves[k].append(v)
         data = concat_transitions(data, sensed(*new))
         t1 = time.perf_counter()
-        forest = fit_forest(cfg, data, label=f"round {r}")
+        forest = fit_forest(final_round(cfg) if r == cfg.rounds else cfg, data,
+                            label=f"round {r}")  # fmt: skip
         fit_seconds = time.perf_counter() - t1
         scores = scorer(forest)
         entry = {"round": r, "interactions": data.n, "exits_collected": int(new[4].sum()),

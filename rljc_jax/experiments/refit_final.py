@@ -1,0 +1,116 @@
+"""``rljc refit-final``: a finished refined run's last forest, fitted again with more trees.
+
+``rljc train --rounds R --final-trees N`` collects every round with forests of
+``--forest-trees`` trees and fits only the last round's forest (the one it returns) with ``N``.
+The rounds before the last are then exactly those of the same run without ``--final-trees``,
+and so is the last round's collection (by the forest of round ``R - 1``). So for a finished run
+this command gives the result of its ``--final-trees N`` twin without collecting again: it
+rebuilds the run's database (its random interactions and the moves saved in
+``rounds_data.npz``), fits the last round's forest with ``N`` trees and scores it as ``rljc
+train`` does. It writes, into ``--out``, ``forest_model.npz`` and ``metrics.json``: the run's,
+with the last round, the ``rljc-forest-refined`` entry and ``config.final_trees`` replaced,
+and ``refit_from`` naming the run. ``tests/test_train.py`` checks it against ``rljc train
+--final-trees`` itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rljc_jax.envs import get_maze
+from rljc_jax.envs.maze.ground_truth import fine_reference
+from rljc_jax.experiments import refine as refinement
+from rljc_jax.experiments import train as T
+from rljc_jax.experiments.config import TrainConfig
+from rljc_jax.io import check_writable, write_json
+
+__all__ = ["refit_final", "main"]
+
+
+def _run_config(metrics: dict, final_trees: int) -> TrainConfig:
+    flat = dict(metrics["config"])
+    cfg = TrainConfig.from_flat(flat)
+    if not cfg.forest or not cfg.rounds:
+        raise ValueError("the run has no refinement rounds (rljc train --forest --rounds R)")
+    return cfg.replace(final_trees=int(final_trees), resume=False)
+
+
+def refit_final(run: Path, final_trees: int, out: Path) -> dict:
+    """Fit ``run``'s last forest again with ``final_trees`` trees; returns the metrics."""
+    run = Path(run)
+    try:
+        metrics = json.loads((run / "metrics.json").read_text())
+        saved = np.load(run / refinement.ROUNDS_DATA)
+        moves = [saved[k] for k in refinement.MOVES]
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"{run}: not a finished refined run ({e})") from None
+    cfg = _run_config(metrics, final_trees)
+    if len(metrics.get("rounds") or []) != cfg.rounds:
+        raise ValueError(f"{run}: the run did not finish its {cfg.rounds} rounds")
+    folder = check_writable(out)
+    params = get_maze(cfg.maze)
+    _, _, sense = T.build_sensor(cfg)
+    data, _ = T.collect(cfg, params, sense)
+    data = refinement.concat_transitions(data, T.sensed_transitions(sense, *moves))
+    print(f"rljc refit-final: {run}, {data.n} interactions, the last round's forest with "
+          f"{final_trees} trees", flush=True)  # fmt: skip
+    t0 = time.perf_counter()
+    forest = refinement.fit_forest(refinement.final_round(cfg), data,
+                                   label=f"round {cfg.rounds}")  # fmt: skip
+    fit_seconds = time.perf_counter() - t0
+    forest.save(folder / "forest_model.npz")
+    positions, is_exit = T.value_grid(cfg, params)
+    ref = fine_reference(params, grid=cfg.reference_grid, gamma=cfg.gamma)
+    reference_map = np.asarray(ref.value_at(positions)).reshape(is_exit.shape)
+    scores = T.score_model(cfg, params, sense, forest, positions, reference_map, is_exit)
+    metrics = with_last_round(metrics, cfg, forest, scores, fit_seconds)
+    metrics["refit_from"] = str(run)
+    write_json(folder / "metrics.json", metrics)
+    print(f"round {cfg.rounds}: score {scores['normalized_score']:.3f}, success "
+          f"{scores['success_rate']:.3f}, value corr. {scores['value_correlation']:.3f}, "
+          f"{forest.n_leaves} leaves ({fit_seconds:.1f} s); wrote {folder / 'metrics.json'}",
+          flush=True)  # fmt: skip
+    return metrics
+
+
+def with_last_round(
+    metrics: dict, cfg: TrainConfig, forest, scores: dict, fit_seconds: float
+) -> dict:
+    """``metrics`` (a run's) with its last round, its ``rljc-forest-refined`` entry and its
+    config replaced by ``forest``'s (fitted in ``fit_seconds``, scored ``scores``)."""
+    metrics = json.loads(json.dumps(metrics))  # a deep copy
+    last = metrics["rounds"][-1]
+    extra = fit_seconds - last["fit_seconds"]
+    last.update(scores, leaves=forest.n_leaves, fit_seconds=round(fit_seconds, 3))
+    last["seconds"] = round(last["seconds"] + extra, 3)
+    learners = metrics["learners"]
+    for i, e in enumerate(learners):
+        if e["name"] == "rljc-forest-refined":
+            learners[i] = refinement.learner_entry(e["name"], last["interactions"], last,
+                                                   e["seconds"] + extra, forest)  # fmt: skip
+    metrics["config"] = cfg.flat()
+    return metrics
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="rljc refit-final", description=__doc__.split("\n\n")[0])
+    p.add_argument("run", type=Path, help="output folder of a finished rljc train --rounds run")
+    p.add_argument("--final-trees", type=int, required=True, help="trees of the last forest")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    args = p.parse_args(argv)
+    try:
+        refit_final(args.run, args.final_trees, args.out)
+    except ValueError as e:
+        print(f"rljc refit-final: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

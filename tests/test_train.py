@@ -289,6 +289,7 @@ def test_refit_final_equals_the_runs_own_last_round(full_run, tmp_path):
     assert _comparable(a) == _comparable(b)
     one, two = rj.load(full / "forest_model.npz"), rj.load(tmp_path / "refit" / "forest_model.npz")
     np.testing.assert_array_equal(one.values, two.values)
-    bad = subprocess.run([*cmd[:4], str(tmp_path), *cmd[5:]], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=60)  # fmt: skip
-    assert bad.returncode == 2 and "not a finished refined run" in bad.stderr
+    from rljc_jax.experiments import refit_final
+
+    with pytest.raises(ValueError, match="not a finished refined run"):
+        refit_final.refit_final(tmp_path, 4, tmp_path / "other")

@@ -31,6 +31,7 @@ __all__ = [
     "learner_entry",
     "forest_config",
     "final_round",
+    "check_resume_rounds",
     "fit_forest",
     "forest_stage",
     "concat_transitions",
@@ -142,6 +143,19 @@ def _load_rounds(folder: Path):
     return forest, moves, state
 
 
+def check_resume_rounds(cfg, folder: Path) -> None:
+    """Refuse, before any work, to collect more rounds with a run's final forest (one of
+    ``--final-trees`` trees, where they differ from ``--forest-trees``)."""
+    state_path, ckpt = folder / ROUNDS_STATE, folder / FOREST_CHECKPOINT
+    if not (cfg.forest and state_path.exists() and ckpt.exists()):
+        return
+    done = len(json.loads(state_path.read_text())["rounds"])
+    if done < cfg.rounds and done and rj.load(ckpt).n_trees != cfg.forest_trees:
+        raise ValueError("--resume: the checkpoint's forest is its run's final one "
+                         "(--final-trees); it collects no more rounds (start again in another "
+                         "--out)")  # fmt: skip
+
+
 def _checkpoint(folder: Path, cfg, forest, moves, state) -> None:
     forest.save(folder / FOREST_CHECKPOINT)
     if moves["reward"]:
@@ -171,10 +185,6 @@ def forest_stage(cfg, params, sense, data, folder: Path, scorer, sensed, policy_
         if len(state["rounds"]) > cfg.rounds:
             raise ValueError(f"--resume: the checkpoint holds {len(state['rounds'])} rounds, "
                              f"more than --rounds {cfg.rounds}")  # fmt: skip
-        if len(state["rounds"]) < cfg.rounds and forest.n_trees != cfg.forest_trees:
-            raise ValueError(f"--resume: the checkpoint's forest is its run's final one "
-                             f"({forest.n_trees} trees, --final-trees); it collects no more "
-                             f"rounds (start again in another --out)")  # fmt: skip
         if saved:
             for k in MOVES:
                 moves[k].append(saved[k])

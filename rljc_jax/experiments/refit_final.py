@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rljc_jax.cache import enable_compilation_cache
 from rljc_jax.envs import get_maze
 from rljc_jax.envs.maze.ground_truth import fine_reference
 from rljc_jax.experiments import refine as refinement
@@ -54,6 +55,8 @@ def refit_final(run: Path, final_trees: int, out: Path) -> dict:
     if len(metrics.get("rounds") or []) != cfg.rounds:
         raise ValueError(f"{run}: the run did not finish its {cfg.rounds} rounds")
     folder = check_writable(out)
+    if cfg.compile_cache:
+        enable_compilation_cache()
     params = get_maze(cfg.maze)
     _, _, sense = T.build_sensor(cfg)
     data, _ = T.collect(cfg, params, sense)

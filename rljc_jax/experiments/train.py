@@ -385,6 +385,7 @@ def run(cfg: TrainConfig) -> dict:
     folder = check_writable(cfg.out)
     if cfg.resume:
         check_resume_settings(cfg, folder)  # fail fast, before any work
+        refinement.check_resume_rounds(cfg, folder)
     timer = Timer()
     params = get_maze(cfg.maze)
     print(f"rljc train: {cfg.n_interactions} interactions, maze {cfg.maze!r}, seed {cfg.seed}, "

@@ -34,7 +34,6 @@ import rljc_jax as rj
 from rljc_jax.cache import enable_compilation_cache, release_compiled
 from rljc_jax.envs import get_maze
 from rljc_jax.envs.maze import collect_random
-from rljc_jax.envs.maze.ground_truth import fine_reference
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.io import write_json
@@ -86,9 +85,7 @@ def run_one(cfg: TrainConfig, data: rj.Transitions, percepts: str, sense, params
     model = rj.fit(data, cfg.rljc_config(), action_low=[0.0], action_high=[360.0])
     seconds = time.perf_counter() - t
     policy, values = closed_loop_of(model, percepts, sense)
-    positions, is_exit = T.value_grid(cfg, params)
-    ref = fine_reference(params, grid=cfg.reference_grid, gamma=cfg.gamma)
-    reference_map = np.asarray(ref.value_at(positions)).reshape(is_exit.shape)
+    positions, is_exit, _, reference_map = T.reference_values(cfg, params)
     scores, _ = T.score(cfg, params, policy, values(positions, cfg.value_grid), reference_map,
                         is_exit)  # fmt: skip
     return Result(

@@ -25,7 +25,6 @@ import numpy as np
 
 from rljc_jax.cache import enable_compilation_cache
 from rljc_jax.envs import get_maze
-from rljc_jax.envs.maze.ground_truth import fine_reference
 from rljc_jax.experiments import refine as refinement
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
@@ -35,8 +34,7 @@ __all__ = ["refit_final", "main"]
 
 
 def _run_config(metrics: dict, final_trees: int) -> TrainConfig:
-    flat = dict(metrics["config"])
-    cfg = TrainConfig.from_flat(flat)
+    cfg = TrainConfig.from_flat(metrics["config"])
     if not cfg.forest or not cfg.rounds:
         raise ValueError("the run has no refinement rounds (rljc train --forest --rounds R)")
     return cfg.replace(final_trees=int(final_trees), resume=False)
@@ -68,9 +66,7 @@ def refit_final(run: Path, final_trees: int, out: Path) -> dict:
                                    label=f"round {cfg.rounds}")  # fmt: skip
     fit_seconds = time.perf_counter() - t0
     forest.save(folder / "forest_model.npz")
-    positions, is_exit = T.value_grid(cfg, params)
-    ref = fine_reference(params, grid=cfg.reference_grid, gamma=cfg.gamma)
-    reference_map = np.asarray(ref.value_at(positions)).reshape(is_exit.shape)
+    positions, is_exit, _, reference_map = T.reference_values(cfg, params)
     scores = T.score_model(cfg, params, sense, forest, positions, reference_map, is_exit)
     metrics = with_last_round(metrics, cfg, forest, scores, fit_seconds)
     metrics["refit_from"] = str(run)

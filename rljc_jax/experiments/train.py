@@ -304,6 +304,14 @@ def value_grid(cfg: TrainConfig, params):
     return positions, np.asarray(grid_value_iteration(params, g).is_exit)
 
 
+def reference_values(cfg: TrainConfig, params):
+    """``(positions, is_exit, ref, reference_map)``: the value grid (:func:`value_grid`), the
+    fine reference and its ``f32[g, g]`` V there, against which a learnt map is correlated."""
+    positions, is_exit = value_grid(cfg, params)
+    ref = fine_reference(params, grid=cfg.reference_grid, gamma=cfg.gamma)
+    return positions, is_exit, ref, np.asarray(ref.value_at(positions)).reshape(is_exit.shape)
+
+
 def learnt_values(value_fn, sense, positions, g: int) -> np.ndarray:
     """``f32[g, g]`` V of the learnt model at the grid positions, seen through the sensor."""
     return np.asarray(jax.jit(value_fn)(sense(positions).bits, None)).reshape(g, g)
@@ -411,9 +419,7 @@ def run(cfg: TrainConfig) -> dict:
           f"({learning_seconds:.2f} s)", flush=True)  # fmt: skip
 
     with timer("evaluation"):
-        positions, is_exit = value_grid(cfg, params)
-        ref = fine_reference(params, grid=cfg.reference_grid, gamma=cfg.gamma)
-        reference_map = np.asarray(ref.value_at(positions)).reshape(is_exit.shape)
+        positions, is_exit, ref, reference_map = reference_values(cfg, params)
         rljc_map = learnt_values(model.value_fn(), sense, positions, cfg.value_grid)
         policy = closed_loop(model.policy_fn(), sense, rljc_heading)
         rljc_scores, result = score(cfg, params, policy, rljc_map, reference_map, is_exit)

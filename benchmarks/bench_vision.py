@@ -22,6 +22,7 @@ import cv2
 import jax
 import numpy as np
 
+from rljc_jax.tree import word_bitmap
 from rljc_jax.vision import (
     build_vocabulary,
     crop_window,
@@ -60,6 +61,13 @@ def main(argv=None):
     jax.block_until_ready(sense(pos).bits)
     t_compile = time.perf_counter() - t3
     t_sense = _best(lambda: jax.block_until_ready(sense(pos).bits))
+    # what a closed loop needs: the percepts as word bitmaps, from the rows or directly
+    n_words = -(-vocab.size // 32)
+    via_rows = jax.jit(lambda p: word_bitmap(sense(p).bits, n_words * 32))
+    jax.block_until_ready(via_rows(pos))
+    jax.block_until_ready(sense.words(pos))
+    t_rows_words = _best(lambda: jax.block_until_ready(via_rows(pos)))
+    t_words = _best(lambda: jax.block_until_ready(sense.words(pos)))
     rpos = np.random.default_rng(0).uniform(0, 1, (args.real, 2)).astype(np.float32)
     t4 = time.perf_counter()
     percepts_from_images(crop_window(tapestry, rpos, sense.window), vocab)
@@ -73,6 +81,16 @@ def main(argv=None):
         ("vocabulary from cache", f"{t_cached:.3f} s", f"{vocab.size} distinct features"),
         ("sense: compile + first call", f"{t_compile:.3f} s", f"K = {sense.k_max}"),
         (f"sense, {args.positions} positions", f"{t_sense:.3f} s", "target < 0.5 s, best of 5"),
+        (
+            f"sense + word_bitmap, {args.positions} positions",
+            f"{t_rows_words:.3f} s",
+            "bitmaps from the id rows, best of 5",
+        ),
+        (
+            f"sense.words, {args.positions} positions",
+            f"{t_words:.3f} s",
+            f"the same bitmaps directly: {t_rows_words / t_words:.1f}x faster",
+        ),
         (f"real path, {args.real} positions", f"{t_real:.3f} s", "crop + SIFT + match"),
         (
             f"real path, {args.positions} positions",

@@ -47,6 +47,7 @@ __all__ = [
     "best_compatible",
     "decision_path",
     "word_bitmap",
+    "bitmap_rows",
     "walk_stack",
     "compatible_width",
     "tested_vocab",
@@ -301,6 +302,18 @@ def word_bitmap(bits, vocab_size: int):
     return jnp.zeros((n, n_words), jnp.uint32).at[sample, w >> 5].add(bit.astype(jnp.uint32))
 
 
+def bitmap_rows(words) -> np.ndarray:
+    """The inverse of :func:`word_bitmap` on the host: ``uint32[n, W]`` bitmaps -> id rows
+    ``int32[n, k]``, ascending, ``-1`` padded (``k`` the most ids of a row, at least 1)."""
+    words = np.ascontiguousarray(np.asarray(words, np.uint32))
+    flags = np.unpackbits(words.astype("<u4").view(np.uint8), axis=1, bitorder="little")
+    counts = flags.sum(axis=1, dtype=np.int64)
+    rows = np.full((words.shape[0], max(1, int(counts.max(initial=0)))), -1, np.int32)
+    r, ids = np.nonzero(flags)
+    rows[r, np.arange(r.size) - np.repeat(np.cumsum(counts) - counts, counts)] = ids
+    return rows
+
+
 def tested_vocab(kind: np.ndarray, index: np.ndarray) -> int:
     """1 + the largest word id that a tree's BIT tests ask for (0 without any; host): a
     :func:`word_bitmap` over fewer words would answer those tests wrongly."""
@@ -312,7 +325,11 @@ def tested_vocab(kind: np.ndarray, index: np.ndarray) -> int:
 def model_words(bits, vocab_size: int, kind: np.ndarray, index: np.ndarray):
     """A model's query words as a :func:`word_bitmap` over its vocabulary, widened to every
     word its tree(s) test (``kind``/``index``, any leading shape; a hand-made tree may test
-    past ``vocab_size``). Traceable in ``bits``."""
+    past ``vocab_size``). Traceable in ``bits``. A bitmap already (``uint32``, e.g. the
+    sensor's ``sense.words``) is returned as it is: a test of a word past its width reads
+    absent, as the dropped ids of :func:`word_bitmap` do."""
+    if bits.dtype == jnp.uint32:
+        return bits
     return word_bitmap(bits, max(1, int(vocab_size), tested_vocab(kind, index)))
 
 

@@ -3,13 +3,14 @@
 import dataclasses
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import random_data
 
 import rljc_jax
 from rljc_jax import Percepts, RLJCConfig, Transitions, fit, fit_rlvc, load
-from rljc_jax.tree import assign_leaves
+from rljc_jax.tree import assign_leaves, model_words, word_bitmap
 
 
 def small_data(seed=0, n=300):
@@ -113,6 +114,20 @@ def test_queries_validate_their_input():
         )
     with pytest.raises(ValueError, match="obs.real has 3 components"):
         model.act(Percepts(bits=np.zeros((2, 3), np.int32), real=np.zeros((2, 3), np.float32)))
+
+
+def test_jittable_queries_take_word_bitmaps_as_the_id_rows():
+    """A closed loop feeds the models the sensor's word bitmaps (``sense.words``), as wide as
+    the vocabulary, not the model's: the same answers as the id rows."""
+    d = small_data()
+    words = word_bitmap(jnp.asarray(d.obs.bits), 64)  # wider than the model's 20 words
+    model = fit(d, None, [0], [1])
+    for fn in (model.policy_fn(), model.value_fn()):
+        want = np.asarray(jax.jit(fn)(jnp.asarray(d.obs.bits), jnp.asarray(d.obs.real)))
+        got = np.asarray(jax.jit(fn)(words, jnp.asarray(d.obs.real)))
+        np.testing.assert_array_equal(got, want)
+    # the forests' queries make their words the same way (tree.model_words): as they are
+    assert model_words(words, 20, model.tree.kind, model.tree.index) is words
 
 
 def test_same_seed_and_data_give_a_bit_identical_model():

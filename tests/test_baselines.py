@@ -14,6 +14,7 @@ pytest.importorskip("sklearn", reason='the baselines extra: pip install -e ".[ba
 
 from rljc_jax.baselines import candidate_actions, fit_extra_trees  # noqa: E402
 from rljc_jax.baselines.extra_trees import percept_features  # noqa: E402
+from rljc_jax.tree import word_bitmap  # noqa: E402
 
 
 def test_candidate_actions():
@@ -84,8 +85,14 @@ def test_visual_words_as_inputs():
                           next_obs=rj.Percepts(bits=bits), done=np.ones(n, bool))  # fmt: skip
     model = fit_extra_trees(data, iterations=1, n_trees=10, action_low=[0.0], action_high=[1.0],
                             n_jobs=1)  # fmt: skip
-    act = model.act(rj.Percepts(bits=np.array([[5, 2, -1], [2, -1, -1]], np.int32)))[:, 0]
+    rows = np.array([[5, 2, -1], [2, -1, -1]], np.int32)
+    act = model.act(rj.Percepts(bits=rows))[:, 0]
     assert act[0] > 0.5 > act[1]
+    # the jittable forms take the word bitmaps of a closed loop (sense.words) as well
+    words = word_bitmap(jnp.asarray(rows), 64)
+    for fn, want in ((model.policy_fn(), model.act(rj.Percepts(bits=rows))),
+                     (model.value_fn(), model.value(rj.Percepts(bits=rows)))):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(jax.jit(fn)(words, None)), want)
 
 
 def test_errors():

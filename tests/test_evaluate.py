@@ -11,6 +11,7 @@ import pytest
 from rljc_jax.envs.maze import paper_maze, random_policy
 from rljc_jax.envs.maze.evaluate import (
     EvalResult,
+    ReferenceSettings,
     baselines,
     evaluate,
     failure_ends,
@@ -48,16 +49,16 @@ def test_reference_scores_one_and_random_zero():
 
 
 def test_baselines_are_cached_per_setting():
-    params = paper_maze()
-    r = evaluate(east, params=params, n_starts=200, horizon=50, seed=3)
-    cached = baselines(params, 200, 50, 3)
-    assert baselines(paper_maze(), 200, 50, 3) is cached  # equal parameters: no rerun
+    params, coarse = paper_maze(), ReferenceSettings(grid=30)  # coarse: a quick solve
+    r = evaluate(east, params=params, n_starts=200, horizon=50, seed=3, reference=coarse)
+    cached = baselines(params, 200, 50, 3, reference=coarse)
+    assert baselines(paper_maze(), 200, 50, 3, reference=coarse) is cached  # no rerun
     assert math.isfinite(r.score)
     # any parameter that changes the numbers gives a new entry, never the stale one
     for other in (
-        baselines(params, 200, 60, 3),
-        baselines(params, 200, 50, 4),
-        baselines(paper_maze(noise=0.02), 200, 50, 3),
+        baselines(params, 200, 60, 3, reference=coarse),
+        baselines(params, 200, 50, 4, reference=coarse),
+        baselines(paper_maze(noise=0.02), 200, 50, 3, reference=coarse),
     ):
         assert other is not cached
         assert other[0].J != cached[0].J

@@ -135,7 +135,7 @@ def _value_iteration(leaf, action, next_leaf, reward, done, n_leaves, n_actions,
         (None, 4096),  # the default capacity: every iteration refines the assignment
         # a tiny capacity: it doubles while growing (the assignment is recomputed); slow: a
         # compilation of every kernel per capacity
-        pytest.param(4, 4096, marks=pytest.mark.slow),
+        pytest.param(16, 4096, marks=pytest.mark.slow),
         (None, 3),  # room for 2 splits: best scores first
     ],
 )
@@ -147,6 +147,7 @@ def test_incremental_rlvc_equals_recomputation(capacity, max_leaves):
     tree, r, count, iterations = _reference(data, M, config, start)
 
     assert model.n_leaves > 3 or max_leaves == 3
+    assert capacity is None or model.tree.capacity > capacity  # it doubled, some times
     assert model.n_leaves == tree.n_leaves
     assert len(model.history) == iterations
     n_nodes, n_leaves = tree.n_nodes, tree.n_leaves

@@ -57,7 +57,8 @@ SCORES = [
     "value_correlation",
     "policy_agreement",
 ]
-STAGES = ["tapestry_sift", "collection", "learning", "evaluation", "rlvc", "figures", "total"]
+STAGES = ["tapestry_sift", "collection", "ground_truth", "ground_truth_wait", "learning",
+          "evaluation", "rlvc", "figures", "total"]  # fmt: skip
 
 
 _SHARED: dict = {}  # the module's one cache folder (vocabulary, compiled kernels)

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rljc_jax.tree import bitmap_rows, word_bitmap
 from rljc_jax.types import Percepts
 from rljc_jax.vision import (
     crop_window,
@@ -70,6 +71,13 @@ def test_matches_oracle_including_edges(vocab, sense):
     # single position and vmapped forms agree; counts agree
     assert np.array_equal(np.asarray(sense.single(jnp.asarray(pos[5]))), got[5])
     assert np.array_equal(np.asarray(sense.count(pos)), (got >= 0).sum(1))
+    # the bitmap form holds the same ids (vocabulary-wide), and is what word_bitmap makes
+    words = np.asarray(sense.words(pos))
+    assert words.dtype == np.uint32 and words.shape == (pos.shape[0], -(-vocab.size // 32))
+    assert np.array_equal(words, np.asarray(word_bitmap(got, vocab.size)))
+    back = bitmap_rows(words)
+    for g, b in zip(got, back, strict=True):
+        assert np.array_equal(g[g >= 0], b[b >= 0])
 
 
 def test_determinism_and_no_retrace(vocab, sense):

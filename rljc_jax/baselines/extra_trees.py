@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _prep
+from ..tree import bitmap_rows
 from ..types import Percepts, Transitions, validate_percepts, validate_transitions
 
 __all__ = ["ExtraTreesFQI", "candidate_actions", "fit_extra_trees", "percept_features"]
@@ -162,8 +163,11 @@ class ExtraTreesFQI:
 
     def _callback(self, fn, shape_of):
         def host(bits, real):
+            bits = np.asarray(bits)
+            if bits.dtype == np.uint32:  # a word bitmap (tree.word_bitmap, sense.words)
+                bits = bitmap_rows(bits)
             obs = Percepts(
-                bits=None if not self.has_bits else np.asarray(bits),
+                bits=None if not self.has_bits else bits,
                 real=None if not self.real_dim else np.asarray(real),
             )
             return np.asarray(fn(obs), np.float32)

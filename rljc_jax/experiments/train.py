@@ -12,12 +12,15 @@ Pipeline (each stage timed, seconds in ``metrics.json``):
    per outer iteration; the model and a small JSON run state are checkpointed after every
    iteration (``checkpoint.npz``, ``state.json``), so ``--resume`` continues an interrupted run
    to the same result (the data is recomputed: collection is deterministic under the seed).
-4. **evaluation**: the closed-loop policy ``sense`` composed with ``model.policy_fn()`` (heading =
+4. **ground_truth** (in a thread beside stages 1 and 2; ``ground_truth_wait``: what stage 2's end
+   waited for it): the fine continuous reference, its value map and the random and reference
+   policies' episodes, which every score below is measured against.
+5. **evaluation**: the closed-loop policy ``sense`` composed with ``model.policy_fn()`` (heading =
    ``action[:, 0]``) inside ``jit``, scored by ``rljc_jax.envs.maze.evaluate.evaluate`` against
    the uniform random policy and the fine continuous reference; ``value_correlation`` = Pearson
    correlation of RLJC's V (Eq. 15, on the sensor's percepts at a grid of cell centres, exit
    cells excluded) with the fine reference's V at the same positions.
-5. **rlvc**: ``fit_rlvc`` on the 4-action dataset (action ``i`` = heading ``90 i``: right, up,
+6. **rlvc**: ``fit_rlvc`` on the 4-action dataset (action ``i`` = heading ``90 i``: right, up,
    left, down), scored the same way.
 
 Outputs in ``--out``: ``metrics.json``, ``policy.png``, ``values.png``, ``growth.png``,
@@ -39,6 +42,7 @@ import signal
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -55,6 +59,7 @@ from rljc_jax.envs import (
 )
 from rljc_jax.envs.maze.evaluate import (
     ReferenceSettings,
+    baselines,
     evaluate,
     policy_agreement,
     policy_points,
@@ -280,11 +285,12 @@ def learn(cfg: TrainConfig, data: rj.Transitions, folder: Path):
 
 # --------------------------------------------------------------------------------- evaluation
 def closed_loop(policy_fn, sense, to_heading):
-    """``positions f32[m,2] -> headings f32[m]``: sensor, then the learnt policy, in one jit."""
+    """``positions f32[m,2] -> headings f32[m]``: sensor, then the learnt policy, in one jit
+    (the percepts as word bitmaps, ``sense.words``: what the models' walks read)."""
 
     @jax.jit
     def policy(positions):
-        return to_heading(policy_fn(sense(positions).bits, None))
+        return to_heading(policy_fn(sense.words(positions), None))
 
     return policy
 
@@ -312,9 +318,19 @@ def reference_values(cfg: TrainConfig, params):
     return positions, is_exit, ref, np.asarray(ref.value_at(positions)).reshape(is_exit.shape)
 
 
+def scoring_ground(cfg: TrainConfig, params):
+    """``(reference_values(cfg, params), seconds)``, with the random and reference episodes of
+    the evaluation computed too (``evaluate.baselines``, cached for every later score)."""
+    t = time.perf_counter()
+    values = reference_values(cfg, params)
+    baselines(params, cfg.n_eval_starts, cfg.horizon, cfg.seed, cfg.gamma,
+              ReferenceSettings(grid=cfg.reference_grid))  # fmt: skip
+    return values, time.perf_counter() - t
+
+
 def learnt_values(value_fn, sense, positions, g: int) -> np.ndarray:
     """``f32[g, g]`` V of the learnt model at the grid positions, seen through the sensor."""
-    return np.asarray(jax.jit(value_fn)(sense(positions).bits, None)).reshape(g, g)
+    return np.asarray(jax.jit(value_fn)(sense.words(positions), None)).reshape(g, g)
 
 
 def pearson(a: np.ndarray, b: np.ndarray) -> float:
@@ -399,16 +415,22 @@ def run(cfg: TrainConfig) -> dict:
     print(f"rljc train: {cfg.n_interactions} interactions, maze {cfg.maze!r}, seed {cfg.seed}, "
           f"out {folder}", flush=True)  # fmt: skip
 
-    with timer("tapestry_sift"):
-        tapestry, vocab, sense = build_sensor(cfg)
-    print(f"vocabulary: {vocab.n_keypoints} interest points, {vocab.size} distinct visual "
-          f"features; sensor K = {sense.k_max}  ({timer.seconds['tapestry_sift']:.2f} s)",
-          flush=True)  # fmt: skip
-
-    with timer("collection"):
-        data, discrete = collect(cfg, params, sense)
-    print(f"collected 2 x {data.n} interactions, {int(data.done.sum())} exits "
-          f"({timer.seconds['collection']:.2f} s)", flush=True)  # fmt: skip
+    # the scores' ground truth depends on the maze only: it is computed beside the sensor and
+    # the collection, in a thread of its own, and waited for before any learning is timed
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        ground = pool.submit(scoring_ground, cfg, params)
+        with timer("tapestry_sift"):
+            tapestry, vocab, sense = build_sensor(cfg)
+        print(f"vocabulary: {vocab.n_keypoints} interest points, {vocab.size} distinct visual "
+              f"features; sensor K = {sense.k_max}  ({timer.seconds['tapestry_sift']:.2f} s)",
+              flush=True)  # fmt: skip
+        with timer("collection"):
+            data, discrete = collect(cfg, params, sense)
+        print(f"collected 2 x {data.n} interactions, {int(data.done.sum())} exits "
+              f"({timer.seconds['collection']:.2f} s)", flush=True)  # fmt: skip
+        with timer("ground_truth_wait"):
+            truth, timer.seconds["ground_truth"] = ground.result()
+    positions, is_exit, ref, reference_map = truth
 
     model, learning_seconds = learn(cfg, data, folder)
     timer.seconds["learning"] = learning_seconds
@@ -419,7 +441,6 @@ def run(cfg: TrainConfig) -> dict:
           f"({learning_seconds:.2f} s)", flush=True)  # fmt: skip
 
     with timer("evaluation"):
-        positions, is_exit, ref, reference_map = reference_values(cfg, params)
         rljc_map = learnt_values(model.value_fn(), sense, positions, cfg.value_grid)
         policy = closed_loop(model.policy_fn(), sense, rljc_heading)
         rljc_scores, result = score(cfg, params, policy, rljc_map, reference_map, is_exit)

@@ -141,6 +141,18 @@ def self_loops(prep: Prepared) -> jax.Array:
     return same
 
 
+def place_like(x, given):
+    """``x`` on the devices of ``given``: with its sharding where ``given`` is spread over
+    several (a database given sharded), else uncommitted on the default device, as a NumPy
+    input is. Every array of a one-device fit is then uncommitted: a jitted kernel's cache key
+    holds its inputs' commitment, so a mix of committed and uncommitted inputs, which flips as
+    the outputs of earlier kernels come in, compiles every kernel of the loop twice
+    (``rj.fit_bagged`` with blocked moves staying did: 9 s of a cold 10-tree visual forest)."""
+    if isinstance(given, jax.Array) and len(given.sharding.device_set) > 1:
+        return jax.device_put(x, given.sharding)
+    return jnp.asarray(x)
+
+
 def staying(prep: Prepared, host: Transitions, gamma: float) -> tuple[Prepared, Transitions]:
     """The database with its non-terminal self-loops (:func:`self_loops`) made terminal with
     the reward ``r / (1 - gamma)``: the return of repeating the move forever. For a learner
@@ -153,9 +165,8 @@ def staying(prep: Prepared, host: Transitions, gamma: float) -> tuple[Prepared, 
     host = dataclasses.replace(
         host, reward=reward.astype(np.float32), done=np.asarray(host.done) | stay
     )
-    place = lambda x, like: jax.device_put(x, like.sharding)  # noqa: E731 (keeps a sharding)
     prep = dataclasses.replace(
-        prep, reward=place(host.reward, prep.reward), done=place(host.done, prep.done),
+        prep, reward=place_like(host.reward, prep.reward), done=place_like(host.done, prep.done),
         reward_scale=float(max(1.0, np.abs(host.reward).max())),
     )  # fmt: skip
     return prep, host
@@ -185,11 +196,7 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
     bits, next_bits = _trim(canonical_bits_host(bits)), _trim(canonical_bits_host(next_bits))
 
     def dev(x, given):
-        if x is None:
-            return None
-        if isinstance(given, jax.Array):
-            return jax.device_put(x, given.sharding)
-        return jnp.asarray(x)
+        return None if x is None else place_like(x, given)
 
     obs, next_obs = data.obs, data.next_obs
     entry_sample = entry_word = None

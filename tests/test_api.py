@@ -221,6 +221,20 @@ def test_a_whole_fit_compiles_each_kernel_a_bounded_number_of_times():
     assert choose_splits._cache_size() == size
 
 
+def test_a_one_device_database_is_uncommitted_whatever_its_inputs():
+    """A jitted kernel's cache key holds its inputs' commitment: committed and uncommitted
+    arrays mixed in one fit compile every kernel of the loop twice (the bagged trees with
+    blocked moves staying did), so a database on one device is uncommitted throughout."""
+    from rljc_jax import _prep
+
+    d = small_data()
+    given = dataclasses.replace(d, reward=jax.device_put(d.reward, jax.devices()[0]))
+    assert given.reward.committed
+    prep, host = _prep.staying(*_prep.prepare(given), 0.9)
+    arrays = [v for v in vars(prep).values() if isinstance(v, jax.Array)]
+    assert len(arrays) > 5 and not any(a.committed for a in arrays)
+
+
 def test_entry_lists_keep_their_length_within_a_fill_step():
     """Two databases of one shape whose fills differ but stay in the same sixteenth of
     ``n * k`` give entry lists of the same length: a fit on either compiles the same kernels."""

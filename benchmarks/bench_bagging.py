@@ -7,7 +7,8 @@ one warm fit in the same process. Rows alternate so that the shared machine's lo
 version alike; compare the ratios. The forests must be equal (leaves and a checksum of the
 values), whatever the version and the number of worker threads.
 
-Usage: python benchmarks/bench_bagging.py [--baseline-commit 952d846] [--trees 10] [--no-append]
+Usage: python benchmarks/bench_bagging.py [--baseline-commit 952d846] [--trees 10]
+       [--self-loops stay] [--no-append]
 """
 
 from __future__ import annotations
@@ -27,11 +28,13 @@ CHILD = r"""
 import hashlib, inspect, json, resource, sys, time
 import numpy as np
 import rljc_jax as rj
-path, trees, workers = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+path, trees, workers, loops = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4]
 z = np.load(path)
 P = lambda p: rj.Percepts(bits=z[p + "bits"])
 data = rj.Transitions(P("obs_"), z["action"], z["reward"], P("next_"), z["done"])
 kw = {} if workers == "-" else {"workers": int(workers)}
+if loops != "bootstrap":
+    kw["self_loops"] = loops
 fit = lambda: rj.fit_bagged(data, rj.BAGGED_CONFIG, trees, action_low=[0.0],
                             action_high=[360.0], **kw)
 t = time.perf_counter(); forest = fit(); cold = time.perf_counter() - t
@@ -43,16 +46,19 @@ print(json.dumps({"leaves": int(forest.n_leaves), "cold_s": cold, "warm_s": warm
 """
 
 
-def run_child(path: Path, trees: int, workers: str, pythonpath: str | None, cwd: Path) -> dict:
+def run_child(path: Path, trees: int, workers: str, loops: str, pythonpath: str | None,
+              cwd: Path) -> dict:  # fmt: skip
     from _report import run_child as run
 
-    return run(CHILD, [path, trees, workers], pythonpath, cwd)
+    return run(CHILD, [path, trees, workers, loops], pythonpath, cwd)
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--baseline-commit", default="952d846", help="the code to compare against")
     ap.add_argument("--trees", type=int, default=10)
+    ap.add_argument("--self-loops", default="bootstrap", choices=["bootstrap", "stay"],
+                    help="fit_bagged(self_loops=...); 'stay': a baseline that has it")  # fmt: skip
     ap.add_argument("--no-append", action="store_true")
     args = ap.parse_args(argv)
 
@@ -69,7 +75,7 @@ def main(argv=None) -> None:
         rows = []
         try:
             for label, pythonpath, workers in runs:
-                r = run_child(path, args.trees, workers, pythonpath, folder)
+                r = run_child(path, args.trees, workers, args.self_loops, pythonpath, folder)
                 print(label, r, flush=True)
                 rows.append((label, r))
         finally:
@@ -80,9 +86,10 @@ def main(argv=None) -> None:
         f"Machine: {platform.platform()}, {os.cpu_count()} CPUs, backend "
         f"{jax.default_backend()}; python {platform.python_version()}, jax {jax.__version__}. "
         f"Maze, visual words, 10000 random interactions (seed 0), `rj.fit_bagged`, "
-        f"`rj.BAGGED_CONFIG`, {args.trees} trees; baseline: commit {args.baseline_commit} (a git "
-        f"worktree), each row a fresh process without the persistent compilation cache: cold = "
-        f"the first fit, warm = a second fit in the same process.",
+        f"`rj.BAGGED_CONFIG`, {args.trees} trees, self_loops={args.self_loops!r}; baseline: "
+        f"commit {args.baseline_commit} (a git worktree), each row a fresh process without the "
+        f"persistent compilation cache: cold = the first fit, warm = a second fit in the same "
+        f"process.",
         "",
         "| version | leaves | values checksum | cold fit (s) | warm fit (s) | cold speed-up | "
         "warm speed-up | peak RSS (GB) |",

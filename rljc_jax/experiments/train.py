@@ -307,7 +307,8 @@ def value_grid(cfg: TrainConfig, params):
     """Cell centres ``f32[g*g, 2]`` and the exit mask ``bool[g, g]`` of the value grid."""
     g = cfg.value_grid
     positions = grid_centres(g).reshape(-1, 2)
-    return positions, np.asarray(grid_value_iteration(params, g).is_exit)
+    # the figures' call (same static arguments: one compilation)
+    return positions, np.asarray(grid_value_iteration(params, g, gamma=cfg.gamma).is_exit)
 
 
 def reference_values(cfg: TrainConfig, params):

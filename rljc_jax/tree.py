@@ -305,8 +305,8 @@ def word_bitmap(bits, vocab_size: int):
 def bitmap_rows(words) -> np.ndarray:
     """The inverse of :func:`word_bitmap` on the host: ``uint32[n, W]`` bitmaps -> id rows
     ``int32[n, k]``, ascending, ``-1`` padded (``k`` the most ids of a row, at least 1)."""
-    words = np.ascontiguousarray(np.asarray(words, np.uint32))
-    flags = np.unpackbits(words.astype("<u4").view(np.uint8), axis=1, bitorder="little")
+    words = np.ascontiguousarray(words, "<u4")  # little-endian: bit b of word w is id 32 w + b
+    flags = np.unpackbits(words.view(np.uint8), axis=1, bitorder="little")
     counts = flags.sum(axis=1, dtype=np.int64)
     rows = np.full((words.shape[0], max(1, int(counts.max(initial=0)))), -1, np.int32)
     r, ids = np.nonzero(flags)

@@ -163,11 +163,12 @@ class ExtraTreesFQI:
 
     def _callback(self, fn, shape_of):
         def host(bits, real):
-            bits = np.asarray(bits)
-            if bits.dtype == np.uint32:  # a word bitmap (tree.word_bitmap, sense.words)
-                bits = bitmap_rows(bits)
+            if self.has_bits:
+                bits = np.asarray(bits)
+                if bits.dtype == np.uint32:  # a word bitmap (tree.word_bitmap, sense.words)
+                    bits = bitmap_rows(bits)
             obs = Percepts(
-                bits=None if not self.has_bits else bits,
+                bits=bits if self.has_bits else None,
                 real=None if not self.real_dim else np.asarray(real),
             )
             return np.asarray(fn(obs), np.float32)

@@ -31,7 +31,7 @@ import numpy as np
 import rljc_jax as rj
 from rljc_jax.cache import enable_compilation_cache, release_compiled
 from rljc_jax.envs import collect_discrete, collect_policy, get_maze
-from rljc_jax.envs.maze.evaluate import ReferenceSettings, baselines
+from rljc_jax.envs.maze.evaluate import baselines
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS, fine_reference
 from rljc_jax.experiments import compare_report
 from rljc_jax.experiments import refine as refinement
@@ -104,7 +104,7 @@ def run_learner(task: _Task, cfg: TrainConfig, learner: str, percepts: str, data
     seed = cfg.seed
     if learner in ("random", "reference"):  # the evaluation's own baselines (cached)
         rnd, ref = baselines(task.params, cfg.n_eval_starts, cfg.horizon, seed, cfg.gamma,
-                             ReferenceSettings(grid=cfg.reference_grid))  # fmt: skip
+                             cfg.reference)  # fmt: skip
         stats = rnd if learner == "random" else ref
         scores = {"normalized_score": 0.0 if learner == "random" else 1.0,
                   "success_rate": stats.success_rate, "mean_return": stats.J}  # fmt: skip

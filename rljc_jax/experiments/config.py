@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from rljc_jax import RLJCConfig
 from rljc_jax.envs import MAZES
+from rljc_jax.envs.maze.evaluate import ReferenceSettings
 from rljc_jax.forest_fit import CHOICES
 
 __all__ = ["FOREST_CHOICES", "TrainConfig", "build_parser", "config_from_args", "NON_RESULT_FIELDS"]
@@ -163,6 +164,12 @@ class TrainConfig:
     @property
     def gamma(self) -> float:
         return self.rljc.gamma
+
+    @property
+    def reference(self) -> ReferenceSettings:
+        """The fine reference of every score of the run (one value: the evaluation's cached
+        baselines are found again by it)."""
+        return ReferenceSettings(grid=self.reference_grid)
 
     def rljc_config(self) -> RLJCConfig:
         """The engine's hyper-parameters for this run."""

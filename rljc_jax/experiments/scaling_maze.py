@@ -36,7 +36,7 @@ from rljc_jax.envs.maze import (
     collect_random_actions,
     get_maze,
 )
-from rljc_jax.envs.maze.evaluate import ReferenceSettings, evaluate
+from rljc_jax.envs.maze.evaluate import evaluate
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
@@ -141,7 +141,7 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
         policy = jax.jit(lambda pos: to_action(pf(None, pos)))
     ev = evaluate(policy, get_maze(_BASE.maze), n_starts=settings["n_eval_starts"],
                   horizon=settings["horizon"], seed=seed, gamma=_BASE.gamma,
-                  reference=ReferenceSettings(grid=_BASE.reference_grid))  # fmt: skip
+                  reference=_BASE.reference)  # fmt: skip
     per = action_tests(model, a)
     total = sum(per) if per is not None else 0
     return {

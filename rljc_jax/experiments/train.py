@@ -58,7 +58,6 @@ from rljc_jax.envs import (
     get_maze,
 )
 from rljc_jax.envs.maze.evaluate import (
-    ReferenceSettings,
     baselines,
     evaluate,
     policy_agreement,
@@ -324,8 +323,7 @@ def scoring_ground(cfg: TrainConfig, params):
     the evaluation computed too (``evaluate.baselines``, cached for every later score)."""
     t = time.perf_counter()
     values = reference_values(cfg, params)
-    baselines(params, cfg.n_eval_starts, cfg.horizon, cfg.seed, cfg.gamma,
-              ReferenceSettings(grid=cfg.reference_grid))  # fmt: skip
+    baselines(params, cfg.n_eval_starts, cfg.horizon, cfg.seed, cfg.gamma, cfg.reference)
     return values, time.perf_counter() - t
 
 
@@ -351,7 +349,7 @@ def score(cfg: TrainConfig, params, policy, value_map, reference_map, is_exit) -
         horizon=cfg.horizon,
         seed=cfg.seed,
         gamma=cfg.gamma,
-        reference=ReferenceSettings(grid=cfg.reference_grid),
+        reference=cfg.reference,
     )
     keep = ~is_exit
     return {
@@ -361,7 +359,7 @@ def score(cfg: TrainConfig, params, policy, value_map, reference_map, is_exit) -
         "steps_to_exit": _finite(result.mean_steps),
         "value_correlation": _finite(pearson(value_map[keep], reference_map[keep])),
         "policy_agreement": policy_agreement(
-            policy, params, gamma=cfg.gamma, reference=ReferenceSettings(grid=cfg.reference_grid)
+            policy, params, gamma=cfg.gamma, reference=cfg.reference
         ),
     }, result
 

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tree import PAD_KEY, canonical_bits_host, word_bitmap
+from .tree import PAD_KEY, canonical_bits_host, word_bitmap_host
 from .types import Percepts, Transitions, validate_percepts, validate_transitions
 
 
@@ -49,7 +49,7 @@ def _entries(bits: np.ndarray, multiple: int = 1):
     pad = cap - sample.size
     word = np.concatenate([bits[sample, column], np.full(pad, -1)]).astype(np.int32)
     sample = np.concatenate([sample, np.zeros(pad, np.int64)]).astype(np.int32)
-    return jnp.asarray(sample), jnp.asarray(word)
+    return jax.device_put((sample, word))
 
 
 def _place_entries(bits: np.ndarray, given):
@@ -150,7 +150,7 @@ def place_like(x, given):
     (``rj.fit_bagged`` with blocked moves staying did: 9 s of a cold 10-tree visual forest)."""
     if isinstance(given, jax.Array) and len(given.sharding.device_set) > 1:
         return jax.device_put(x, given.sharding)
-    return jnp.asarray(x)
+    return jax.device_put(x) if isinstance(x, np.ndarray) else jnp.asarray(x)
 
 
 def staying(prep: Prepared, host: Transitions, gamma: float) -> tuple[Prepared, Transitions]:
@@ -173,13 +173,14 @@ def staying(prep: Prepared, host: Transitions, gamma: float) -> tuple[Prepared, 
 
 
 def word_bitmaps(bits, next_bits, vocab_size: int):
-    """``(words, next_words)``: the rows as :func:`~rljc_jax.tree.word_bitmap` for the walks
-    (a BIT test is then one load instead of a binary search: the incremental assignment of a
-    visual fit about twice as fast), or ``(None, None)`` without words or where a bitmap row
-    (``ceil(V / 32)`` words) would be wider than an id row (a large vocabulary)."""
+    """``(words, next_words)``: canonical host rows as :func:`~rljc_jax.tree.word_bitmap`
+    makes them (``tree.word_bitmap_host``), for the walks (a BIT test is then one load
+    instead of a binary search: the incremental assignment of a visual fit about twice as
+    fast), or ``(None, None)`` without words or where a bitmap row (``ceil(V / 32)`` words)
+    would be wider than an id row (a large vocabulary)."""
     if bits is None or not bits.shape[1] or -(-vocab_size // 32) > bits.shape[1]:
         return None, None
-    return word_bitmap(bits, vocab_size), word_bitmap(next_bits, vocab_size)
+    return word_bitmap_host(bits, vocab_size), word_bitmap_host(next_bits, vocab_size)
 
 
 def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transitions]:
@@ -217,7 +218,8 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
         entry_sample=entry_sample,
         entry_word=entry_word,
     )
-    words, next_words = word_bitmaps(prep.bits, prep.next_bits, vocab_size)
+    words, next_words = word_bitmaps(bits, next_bits, vocab_size)
+    words, next_words = dev(words, obs.bits), dev(next_words, next_obs.bits)
     return dataclasses.replace(prep, words=words, next_words=next_words), host
 
 

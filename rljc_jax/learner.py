@@ -31,7 +31,7 @@ import numpy as np
 
 from .splits import (
     SplitChoice,
-    bit_candidates,
+    bit_search,
     choose_splits,
     fit_chunk,
     refine_orders,
@@ -86,7 +86,6 @@ class Evaluation:
     fqi_iterations: int
     fqi_delta: float
     n_groups: int
-    n_aliased_segments: int
     extra: dict = dataclasses.field(default_factory=dict)  # learner-specific device arrays
 
 
@@ -95,9 +94,7 @@ class Learner(Protocol):
 
     tree: JointTree
 
-    def evaluate(self, values: jax.Array) -> Evaluation: ...
-
-    def search(self, evaluation: Evaluation) -> SplitChoice: ...
+    def step(self, values: jax.Array) -> tuple[Evaluation, dict]: ...
 
     def decide(self, choice: dict, room: int) -> tuple[list[Decision], int]: ...
 
@@ -171,12 +168,17 @@ class Assignment:
     def compute(cls, prep, tree: JointTree, action, width: int, columns, m=1, cell_action=None):
         """From scratch; ``width`` is the starting row width (it doubles when too small),
         ``columns: float32[n, c]`` the threshold columns (or None)."""
-        ta = tree.as_arrays()
-        leaf = assign_leaves(ta, prep.walk_bits, prep.real, action)
-        rows = full_compatible(tree, prep.walk_next_bits, prep.next_real, max_compat=width)
+        if tree.n_leaves == 1:  # the root: one leaf, every compatible set {0} (no walk)
+            rows = np.full((prep.n, width), tree.leaf_capacity, np.int32)
+            rows[:, 0] = 0
+            leaf, rows = jax.device_put((np.zeros(prep.n, np.int32), rows))
+        else:
+            ta = tree.as_arrays()
+            leaf = assign_leaves(ta, prep.walk_bits, prep.real, action)
+            rows = full_compatible(tree, prep.walk_next_bits, prep.next_real, max_compat=width)
         segment = _segments(leaf, cell_action, m)
         orders = None if columns is None else segment_orders(columns, segment)
-        overflow = jnp.zeros((), bool)
+        overflow = jax.device_put(np.zeros((), bool))
         return cls(leaf, rows, segment, orders, overflow, tree.leaf_capacity, m, cell_action)
 
     def refine(self, prep, tree: JointTree, action, columns, split_node, new_leaf, values):
@@ -251,46 +253,47 @@ def full_compatible(tree: JointTree, bits, real, max_compat: int = 16):
 
 # ------------------------------------------------------------------------ shared pieces
 def search_segments(
-    prep, config: RLJCConfig, scalars: Scalars, evaluation: Evaluation, action, orders,
-    percept_splits: bool | None = None, action_splits: bool | None = None,
+    prep, config: RLJCConfig, scalars: Scalars, residual, segment, num_segments: int, action,
+    orders, extra, percept_splits: bool | None = None, action_splits: bool | None = None,
 ):  # fmt: skip
-    """The split search of ``evaluation``'s residual segments, on the device: the BIT passes
-    (``splits.bit_candidates``, ``splits.fit_chunk`` aliased segments per pass: one compiled
-    pass per fit, usually one or two calls of it) then ``choose_splits`` (the rest, t-test
-    included). Nothing is read back in between. The switches default to the config's."""
+    """The split search of the residuals' segments as one jitted call, dispatched (nothing
+    read): the BIT passes (``splits.bit_search``, ``splits.fit_chunk`` aliased segments a pass,
+    their number counted on the device) then ``choose_splits`` (the rest, t-test included).
+    Returns the host's fields of the choice (``CHOICE_FIELDS``) and ``extra: float32[k]`` (the
+    evaluation's scalars) packed into one array for :func:`read_choice`: one transfer per
+    iteration. The switches default to the config's."""
     percept_splits = config.percept_splits if percept_splits is None else percept_splits
     action_splits = config.action_splits if action_splits is None else action_splits
-    bit = None
-    if percept_splits and prep.entry_word is not None and prep.vocab_size > 0:
-        bit = bit_candidates(
-            evaluation.residual,
-            evaluation.segment,
-            (prep.entry_sample, prep.entry_word),
-            num_segments=evaluation.num_segments,
-            vocab_size=prep.vocab_size,
-            tau=scalars.tau,
-            min_leaf_size=scalars.min_leaf_size,
-            n_aliased=evaluation.n_aliased_segments,
-            chunk=fit_chunk(prep.vocab_size, evaluation.num_segments),
-        )
-    return choose_splits(
-        evaluation.residual,
-        evaluation.segment,
-        prep.bits,
-        prep.real,
-        action,
-        num_segments=evaluation.num_segments,
-        vocab_size=prep.vocab_size,
-        tau=scalars.tau,
-        alpha=scalars.alpha,
-        min_leaf_size=scalars.min_leaf_size,
-        percept_splits=percept_splits,
-        action_splits=action_splits,
+    has_bits = percept_splits and prep.entry_word is not None and prep.vocab_size > 0
+    return _search(
+        residual, segment, (prep.entry_sample, prep.entry_word) if has_bits else None,
+        prep.bits, prep.real, action, orders, scalars.tau, scalars.alpha,
+        scalars.min_leaf_size, scalars.action_alpha, extra,
+        num_segments=num_segments, vocab_size=prep.vocab_size,
+        chunk=fit_chunk(prep.vocab_size, num_segments) if has_bits else 0,
+        percept_splits=percept_splits, action_splits=action_splits,
         bonferroni=config.bonferroni,
-        bit=bit,
-        orders=orders,
-        action_alpha=scalars.action_alpha,
-    )
+    )  # fmt: skip
+
+
+@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "percept_splits",
+                                   "action_splits", "bonferroni"))  # fmt: skip
+def _search(residual, segment, entries, bits, real, action, orders, tau, alpha, min_leaf_size,
+            action_alpha, extra, *, num_segments: int, vocab_size: int, chunk: int,
+            percept_splits: bool, action_splits: bool, bonferroni: bool):  # fmt: skip
+    bit = None
+    if chunk:
+        bit = bit_search(
+            residual, segment, entries, num_segments=num_segments, vocab_size=vocab_size,
+            tau=tau, min_leaf_size=min_leaf_size, chunk=chunk,
+        )  # fmt: skip
+    choice = choose_splits(
+        residual, segment, bits, real, action, num_segments=num_segments,
+        vocab_size=vocab_size, tau=tau, alpha=alpha, min_leaf_size=min_leaf_size,
+        percept_splits=percept_splits, action_splits=action_splits, bonferroni=bonferroni,
+        bit=bit, orders=orders, action_alpha=action_alpha,
+    )  # fmt: skip
+    return jnp.concatenate([_pack(choice).reshape(-1), extra.astype(jnp.float32)])
 
 
 def stacked_columns(real, action, percept_splits: bool, action_splits: bool):
@@ -303,22 +306,24 @@ CHOICE_FIELDS = ("count", "variance", "aliased", "accept", "kind", "index", "thr
 """The fields of a SplitChoice the host reads."""
 
 
-@jax.jit
 def _pack(choice: SplitChoice):
     """The host's fields of a choice as one ``float32[8, S]`` array: one transfer, not eight
     (every value is exact in float32: ids and counts stay far below 2^24)."""
     return jnp.stack([getattr(choice, f).astype(jnp.float32) for f in CHOICE_FIELDS])
 
 
-def read_choice(choice: SplitChoice) -> dict:
-    """The host copy of a choice's ``CHOICE_FIELDS`` (one device -> host transfer)."""
-    packed = np.asarray(_pack(choice))
-    out = dict(zip(CHOICE_FIELDS, packed, strict=True))
+def read_choice(packed: jax.Array, num_segments: int) -> tuple[dict, np.ndarray]:
+    """The host copy of a packed search (:func:`search_segments`, one device -> host
+    transfer): the choice's ``CHOICE_FIELDS`` and the extra scalars packed with them."""
+    packed = np.asarray(packed)
+    size = len(CHOICE_FIELDS) * num_segments
+    fields = packed[:size].reshape(len(CHOICE_FIELDS), num_segments)
+    out = dict(zip(CHOICE_FIELDS, fields, strict=True))
     for f in ("kind", "index"):
         out[f] = out[f].astype(np.int32)
     for f in ("aliased", "accept"):
         out[f] = out[f] > 0
-    return out
+    return out, packed[size:]
 
 
 def select_best(score: np.ndarray, candidates: np.ndarray, room: int) -> np.ndarray:
@@ -374,18 +379,14 @@ def run(
     values only when a model is handed out (the callback, the result).
     """
     tree = learner.tree
-    values = jnp.asarray(values)
+    values = jax.device_put(np.asarray(values))
     while True:
         k = len(history)
         t0 = time.perf_counter()
         times = {}
-        evaluation = learner.evaluate(values)  # ends with one transfer of its scalars
-        t1 = time.perf_counter()
-        times["evaluate"] = t1 - t0
-        choice = learner.search(evaluation)
-        host = read_choice(choice)
+        evaluation, host = learner.step(values)  # one transfer: the choice and the scalars
         t2 = time.perf_counter()
-        times["split"] = t2 - t1
+        times["step"] = t2 - t0
         n_leaves = tree.n_leaves
         decisions, n_aliased = learner.decide(host, config.max_leaves - n_leaves)
         if k >= config.max_iterations:

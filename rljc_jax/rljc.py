@@ -31,13 +31,13 @@ from .learner import (
     Evaluation,
     Scalars,
     initial_capacity,
+    read_choice,
     run,
     search_segments,
     select_best,
     stacked_columns,
 )
 from .models import RLJCModel
-from .splits import SplitChoice, count_aliased
 from .tree import JointTree
 from .types import RLJCConfig, Transitions
 
@@ -76,14 +76,16 @@ def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int, exact: 
 
 
 @partial(jax.jit, static_argnames=("n_groups_cap", "n_pairs_cap"))
-def _solve(problem, group, leaf, reward, done, r0, gamma, tol, max_iter, tau, min_leaf, *,
+def _solve(problem, group, leaf, reward, done, r0, gamma, tol, max_iter, sizes, *,
            n_groups_cap: int, n_pairs_cap: int):  # fmt: skip
-    """Eq. (16) to convergence, then Eq. (17); with the scalars the host reads."""
+    """Eq. (16) to convergence, then Eq. (17); with the scalars the host reads, ``float32[6]``:
+    the fold's ``sizes`` (they say whether this cap was the right one), the FQI sweeps and
+    the last change."""
     problem = trim_problem(problem, n_groups_cap, n_pairs_cap)
     r, sweeps, delta = fqi(problem, r0, gamma, tol, max_iter)
     res = residuals(r, leaf, group, problem.group_leaves, reward, done, gamma)
-    n_aliased = count_aliased(res, leaf, problem.count.shape[0], tau, min_leaf)
-    return r, res, jnp.stack([sweeps.astype(jnp.float32), delta, n_aliased.astype(jnp.float32)])
+    scalars = jnp.stack([sweeps.astype(jnp.float32), delta])
+    return r, res, jnp.concatenate([sizes.astype(jnp.float32), scalars])
 
 
 class RLJCLearner:
@@ -98,46 +100,87 @@ class RLJCLearner:
             prep.real, prep.action, config.percept_splits, config.action_splits
         )
         self.assignment = Assignment.compute(prep, tree, prep.action, 8, self.columns)
+        self.cap = fqi_cap(0, prep.n)  # the FQI size of the last step (see ``step``)
+
+    def _fold(self, exact: bool):
+        a = self.assignment
+        return _fold(
+            a.rows, a.overflow, self.hash_key, a.leaf, self.prep.reward, self.prep.done,
+            n_leaves_cap=self.tree.leaf_capacity, exact=exact,
+        )  # fmt: skip
+
+    def _solve(self, fold, values, cap: int):
+        group, problem, sizes = fold
+        prep, c, a = self.prep, self.scalars, self.assignment
+        return _solve(
+            problem, group, a.leaf, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
+            c.fqi_max_iter, sizes, n_groups_cap=cap, n_pairs_cap=cap,
+        )  # fmt: skip
+
+    def _evaluation(self, r, res, n_groups, sweeps, delta) -> Evaluation:
+        return Evaluation(
+            values=r,
+            residual=res,
+            segment=self.assignment.segment,
+            num_segments=self.tree.leaf_capacity,
+            fqi_iterations=int(sweeps),
+            fqi_delta=float(delta),
+            n_groups=int(n_groups),
+        )
 
     def evaluate(self, values) -> Evaluation:
-        prep, c = self.prep, self.scalars
+        """FQI to convergence and the residuals on the current tree, on its own (the fold's
+        sizes read first, then the solve's scalars)."""
         exact = False
         while True:
-            a = self.assignment
-            group, problem, sizes = _fold(
-                a.rows, a.overflow, self.hash_key, a.leaf, prep.reward, prep.done,
-                n_leaves_cap=self.tree.leaf_capacity, exact=exact,
-            )  # fmt: skip
-            n_groups, n_pairs, overflow, collision = np.asarray(sizes).tolist()
+            fold = self._fold(exact)
+            n_groups, n_pairs, overflow, collision = np.asarray(fold[2]).tolist()
             if overflow:  # rare: a compatible set outgrew M
-                self.assignment = a.widen(prep, self.tree)
+                self.assignment = self.assignment.widen(self.prep, self.tree)
             elif collision:  # rarer: two different sets share a 32-bit hash
                 exact = True
             else:
                 break
-        n_groups, n_pairs = int(n_groups), int(n_pairs)
-        cap = fqi_cap(max(n_groups, n_pairs), a.rows.shape[0])
-        r, res, scalars = _solve(
-            problem, group, a.leaf, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
-            c.fqi_max_iter, c.tau, c.min_leaf_size, n_groups_cap=cap, n_pairs_cap=cap,
-        )  # fmt: skip
-        sweeps, delta, n_aliased = np.asarray(scalars).tolist()
-        return Evaluation(
-            values=r,
-            residual=res,
-            segment=a.segment,
-            num_segments=self.tree.leaf_capacity,
-            fqi_iterations=int(sweeps),
-            fqi_delta=float(delta),
-            n_groups=n_groups,
-            n_aliased_segments=int(n_aliased),
-        )
+        cap = fqi_cap(max(n_groups, n_pairs), self.assignment.rows.shape[0])
+        r, res, scalars = self._solve(fold, values, cap)
+        sweeps, delta = np.asarray(scalars)[4:].tolist()
+        return self._evaluation(r, res, n_groups, sweeps, delta)
 
-    def search(self, evaluation: Evaluation) -> SplitChoice:
-        return search_segments(
-            self.prep, self.config, self.scalars, evaluation, self.prep.action,
-            self.assignment.orders,
-        )  # fmt: skip
+    def step(self, values):
+        """``evaluate`` then the split search, dispatched together and read in one transfer.
+
+        The solve's static FQI size is the last iteration's (``self.cap``): the fold's live
+        group and pair counts never decrease as the tree grows, so it is almost always the
+        size they call for. The transfer brings those counts back with the choice; when they
+        call for another size (a few times per fit), or the fold met an overflow or a hash
+        collision, the work is done again as ``evaluate`` would have done it: the same result.
+        """
+        n = self.assignment.rows.shape[0]
+        exact, cap = False, self.cap
+        while True:
+            fold = self._fold(exact)
+            while True:
+                r, res, scalars = self._solve(fold, values, cap)
+                packed = search_segments(
+                    self.prep, self.config, self.scalars, res, self.assignment.segment,
+                    self.tree.leaf_capacity, self.prep.action, self.assignment.orders, scalars,
+                )  # fmt: skip
+                host, extra = read_choice(packed, self.tree.leaf_capacity)
+                n_groups, n_pairs, overflow, collision, sweeps, delta = extra.tolist()
+                if overflow or collision:
+                    break
+                need = fqi_cap(int(max(n_groups, n_pairs)), n)
+                if need == cap:
+                    break
+                cap = need
+            if overflow:  # rare: a compatible set outgrew M
+                self.assignment = self.assignment.widen(self.prep, self.tree)
+            elif collision:  # rarer: two different sets share a 32-bit hash
+                exact = True
+            else:
+                break
+        self.cap = cap
+        return self._evaluation(r, res, n_groups, sweeps, delta), host
 
     def decide(self, choice: dict, room: int):
         n = self.tree.n_leaves

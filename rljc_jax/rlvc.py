@@ -22,13 +22,13 @@ from .learner import (
     Evaluation,
     Scalars,
     initial_capacity,
+    read_choice,
     run,
     search_segments,
     select_best,
     stacked_columns,
 )
 from .models import RLVCModel
-from .splits import SplitChoice, count_aliased
 from .tree import BIT, REAL, JointTree
 from .types import RLJCConfig, Transitions
 
@@ -77,17 +77,15 @@ def rlvc_fqi(
 
 
 @partial(jax.jit, static_argnames=("n_actions", "n_leaves_cap"))
-def _evaluate(leaf, action, rows, reward, done, r0, gamma, tol, max_iter, tau, min_leaf,
-              *, n_actions: int, n_leaves_cap: int):  # fmt: skip
-    """``rlvc_fqi`` and the number of aliased ``(class, action)`` segments (Eq. 9); ``rows``
-    the next percepts' one compatible leaf, ``int32[n, 1]``."""
+def _evaluate(leaf, action, rows, reward, done, r0, gamma, tol, max_iter, *, n_actions: int,
+              n_leaves_cap: int):  # fmt: skip
+    """``rlvc_fqi`` with its scalars as one ``float32[2]`` (sweeps, last change); ``rows`` the
+    next percepts' one compatible leaf, ``int32[n, 1]``."""
     r, sweeps, delta, res, count = rlvc_fqi(
         leaf, action, rows[:, 0], reward, done, r0, gamma, tol, max_iter,
         n_actions=n_actions, n_leaves_cap=n_leaves_cap,
     )  # fmt: skip
-    cell = leaf * n_actions + action  # the (class, action) segment, Eq. (9)
-    n_aliased = count_aliased(res, cell, n_leaves_cap * n_actions, tau, min_leaf)
-    scalars = jnp.stack([sweeps.astype(jnp.float32), delta, n_aliased.astype(jnp.float32)])
+    scalars = jnp.stack([sweeps.astype(jnp.float32), delta])
     return r, res, count, scalars
 
 
@@ -103,32 +101,42 @@ class RLVCLearner:
             prep, tree, None, 1, self.columns, m=n_actions, cell_action=action
         )
 
-    def evaluate(self, values) -> Evaluation:
+    def _dispatch(self, values):
         # a percept-only tree has one compatible leaf per percept: its rows never overflow
         prep, c, a = self.prep, self.scalars, self.assignment
-        r, res, count, scalars = _evaluate(
+        return _evaluate(
             a.leaf, self.action, a.rows, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
-            c.fqi_max_iter, c.tau, c.min_leaf_size,
-            n_actions=self.n_actions, n_leaves_cap=self.tree.leaf_capacity,
+            c.fqi_max_iter, n_actions=self.n_actions, n_leaves_cap=self.tree.leaf_capacity,
         )  # fmt: skip
-        sweeps, delta, n_aliased = np.asarray(scalars).tolist()  # one transfer
+
+    def _evaluation(self, r, res, count, sweeps, delta) -> Evaluation:
         return Evaluation(
             values=r,
             residual=res,
-            segment=a.segment,
+            segment=self.assignment.segment,
             num_segments=self.tree.leaf_capacity * self.n_actions,
             fqi_iterations=int(sweeps),
             fqi_delta=float(delta),
             n_groups=self.tree.n_leaves,
-            n_aliased_segments=int(n_aliased),
             extra={"count": count},
         )
 
-    def search(self, evaluation: Evaluation) -> SplitChoice:
-        return search_segments(
-            self.prep, self.config, self.scalars, evaluation, None, self.assignment.orders,
-            percept_splits=True, action_splits=False,
+    def evaluate(self, values) -> Evaluation:
+        r, res, count, scalars = self._dispatch(values)
+        sweeps, delta = np.asarray(scalars).tolist()  # one transfer
+        return self._evaluation(r, res, count, sweeps, delta)
+
+    def step(self, values):
+        """``evaluate`` then the split search, read in one transfer."""
+        r, res, count, scalars = self._dispatch(values)
+        segments = self.tree.leaf_capacity * self.n_actions
+        packed = search_segments(
+            self.prep, self.config, self.scalars, res, self.assignment.segment, segments, None,
+            self.assignment.orders, scalars, percept_splits=True, action_splits=False,
         )  # fmt: skip
+        host, extra = read_choice(packed, segments)
+        sweeps, delta = extra.tolist()
+        return self._evaluation(r, res, count, sweeps, delta), host
 
     def decide(self, choice: dict, room: int):
         """Per class: the accepted (class, action) segment with the largest score."""
@@ -204,5 +212,5 @@ def fit_rlvc(
     )
     values = np.zeros((tree.leaf_capacity, n_actions), np.float32)
     values[0] = float(np.mean(host.reward))
-    learner = RLVCLearner(prep, config, tree, jnp.asarray(host.action), n_actions)
+    learner = RLVCLearner(prep, config, tree, jax.device_put(host.action), n_actions)
     return run(learner, values, [], config, callback=callback, verbose=verbose)

@@ -44,6 +44,7 @@ __all__ = [
     "chunk_for",
     "fit_chunk",
     "bit_candidates",
+    "bit_search",
     "count_aliased",
     "max_chunk",
     "bit_entries",
@@ -378,6 +379,28 @@ def bit_candidates(
             num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
         )  # fmt: skip
     return acc
+
+
+def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int, tau,
+               min_leaf_size, chunk: int, open_segments=None):  # fmt: skip
+    """:func:`bit_candidates` as one traceable program: the passes (``chunk`` aliased segments
+    each) run in a ``lax.while_loop`` whose trip count the device computes, so the host needs
+    no count of the aliased segments. Equal to :func:`bit_candidates` (no pass when no segment
+    is aliased: the first pass of :func:`bit_candidates` then changes nothing)."""
+    min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
+    count, centred, seg_sum, _, _, aliased = _aliasing(
+        residual, segment, num_segments, tau, min_leaf, open_segments
+    )
+    n_aliased = jnp.sum(aliased.astype(jnp.int32))
+
+    def body(state):
+        start, acc = state
+        acc = _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
+                        chunk, start, acc)  # fmt: skip
+        return start + chunk, acc
+
+    start = jnp.zeros((), jnp.int32)
+    return jax.lax.while_loop(lambda s: s[0] < n_aliased, body, (start, _bit_init(num_segments)))[1]
 
 
 @partial(

@@ -210,8 +210,9 @@ class JointTree:
         return int(np.isin(self.kind[: self.n_nodes], list(kinds)).sum())
 
     def as_arrays(self) -> TreeArrays:
-        """The device view (nine uploads; faster on the CPU than one ``device_put`` of nine)."""
-        return TreeArrays(*(jnp.asarray(getattr(self, k)) for k in self.ARRAY_FIELDS))
+        """The device view: one ``device_put`` of the nine arrays (uncommitted, as NumPy
+        inputs are; ``jnp.asarray`` would compile a staging program for every new shape)."""
+        return TreeArrays(*jax.device_put(tuple(getattr(self, k) for k in self.ARRAY_FIELDS)))
 
     def describe(self) -> str:
         """Human-readable tree (for notebooks and debugging)."""
@@ -300,6 +301,21 @@ def word_bitmap(bits, vocab_size: int):
     sample = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], (n, k))
     # distinct bits of one word: their sum is their OR
     return jnp.zeros((n, n_words), jnp.uint32).at[sample, w >> 5].add(bit.astype(jnp.uint32))
+
+
+def word_bitmap_host(rows: np.ndarray, vocab_size: int) -> np.ndarray:
+    """NumPy twin of :func:`word_bitmap` for canonical rows (:func:`canonical_bits_host`):
+    the same bitmaps, with no program to compile (a fit's database is prepared on the host)."""
+    n_words = max(1, -(-int(vocab_size) // 32))
+    n, k = rows.shape
+    repeat = np.zeros((n, k), bool)
+    repeat[:, 1:] = rows[:, 1:] == rows[:, :-1]
+    sample, column = np.nonzero((rows >= 0) & (rows < vocab_size) & ~repeat)
+    ids = rows[sample, column].astype(np.int64)
+    # distinct bits of one word: their sum is their OR, exact in float64 (below 2^32)
+    flat = sample.astype(np.int64) * n_words + (ids >> 5)
+    sums = np.bincount(flat, weights=np.left_shift(1, ids & 31), minlength=n * n_words)
+    return sums.astype(np.uint32).reshape(n, n_words)
 
 
 def bitmap_rows(words) -> np.ndarray:

@@ -212,13 +212,15 @@ def test_kernels_do_not_retrace_at_the_same_capacity():
 
 
 def test_a_whole_fit_compiles_each_kernel_a_bounded_number_of_times():
-    from rljc_jax.splits import choose_splits
+    from rljc_jax import learner, rljc
 
-    d = small_data(2, n=400)
-    fit(d, None, [0], [1])
-    size = choose_splits._cache_size()
+    kernels = (learner._search, learner._refine_step, rljc._fold, rljc._solve)
+    before = learner._search._cache_size()
+    fit(small_data(2, n=400), None, [0], [1])
+    sizes = [k._cache_size() for k in kernels]
+    assert sizes[0] - before <= 1  # one split search program per fit (BIT passes on device)
     fit(small_data(3, n=400), None, [0], [1])  # same shapes: nothing new to compile
-    assert choose_splits._cache_size() == size
+    assert [k._cache_size() for k in kernels] == sizes
 
 
 def test_a_one_device_database_is_uncommitted_whatever_its_inputs():

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from helpers import A, random_data, random_percepts, random_tree
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -239,7 +240,7 @@ def test_sparse_entries_give_the_dense_rows_choice(seed, n_splits, min_leaf):
 def test_chunked_bit_passes_and_kept_orders_give_the_one_pass_choice(seed, n_splits, chunk):
     """The fit scores BIT candidates a chunk of aliased segments per pass, and threshold
     candidates from orders it keeps up to date; both must give the one-pass choice."""
-    from rljc_jax.splits import bit_candidates, segment_orders
+    from rljc_jax.splits import bit_candidates, bit_search, segment_orders
 
     rng = np.random.default_rng(seed)
     tree = random_tree(rng, n_splits)
@@ -254,12 +255,51 @@ def test_chunked_bit_passes_and_kept_orders_give_the_one_pass_choice(seed, n_spl
     one = choose_splits(res, seg, prep.bits, prep.real, prep.action, alpha=0.05, **kwargs)
     n_aliased = int(np.sum(np.asarray(one.aliased)))
     bit = bit_candidates(res, seg, entries, n_aliased=n_aliased, chunk=chunk, **kwargs)
+    on_device = jax.jit(bit_search, static_argnames=("num_segments", "vocab_size", "chunk"))(
+        res, seg, entries, chunk=chunk, **kwargs
+    )  # the passes counted by the device: the host's passes exactly
+    for got, want in zip(on_device, bit, strict=True):
+        np.testing.assert_array_equal(got, want)
     columns = jnp.concatenate([prep.real, prep.action], axis=1)
     orders = segment_orders(columns, seg)
     chunked = choose_splits(res, seg, prep.bits, prep.real, prep.action, alpha=0.05, bit=bit,
                             orders=orders, **kwargs)  # fmt: skip
     for name in ("accept", "kind", "index", "threshold", "n_candidates", "n_true", "p_value"):
         np.testing.assert_array_equal(getattr(chunked, name), getattr(one, name), err_msg=name)
+
+
+@pytest.mark.parametrize("guess", ["too small", "too large"])
+def test_a_step_with_a_wrong_fqi_size_guess_gives_the_exact_evaluation_and_choice(guess):
+    """``RLJCLearner.step`` solves at the last iteration's FQI size and checks it against the
+    fold's counts in its one transfer; a wrong guess is redone at the right size: the values,
+    residuals and choice equal those of ``evaluate`` (which reads the counts first) and a
+    separate search."""
+    from rljc_jax.learner import read_choice, search_segments
+    from rljc_jax.rljc import fqi_cap
+
+    rng = np.random.default_rng(5)
+    tree = random_tree(rng, 6)
+    data = random_data(rng, n=3000)
+    config = RLJCConfig(gamma=0.9, min_leaf_size=2)
+    prep, _ = prepare(data)
+    r0 = np.zeros(tree.leaf_capacity, np.float32)
+    learner = RLJCLearner(prep, config, tree, tree.full_low, tree.full_high)
+    want = learner.evaluate(r0)
+    packed = search_segments(prep, config, learner.scalars, want.residual, want.segment,
+                             tree.leaf_capacity, prep.action, learner.assignment.orders,
+                             jnp.zeros((0,), jnp.float32))  # fmt: skip
+    want_choice, _ = read_choice(packed, tree.leaf_capacity)
+    right = learner.cap  # the first step's guess: the smallest size, right for this tree
+    learner.cap = 2 if guess == "too small" else prep.n  # below the live groups / a size up
+    assert want.n_groups > 2 and fqi_cap(want.n_groups, prep.n) < prep.n
+    got, choice = learner.step(r0)
+    np.testing.assert_array_equal(got.values, want.values)
+    np.testing.assert_array_equal(got.residual, want.residual)
+    assert (got.fqi_iterations, got.fqi_delta, got.n_groups) == (
+        want.fqi_iterations, want.fqi_delta, want.n_groups)  # fmt: skip
+    for name, value in want_choice.items():
+        np.testing.assert_array_equal(choice[name], value, err_msg=name)
+    assert learner.cap == right
 
 
 def test_threshold_partition_survives_float32_rounding():
@@ -497,3 +537,23 @@ def test_a_hand_made_model_testing_a_word_past_its_vocabulary_walks_it_right():
         m = rj.RLJCModel(t, vals, rj.RLJCConfig(), low, high, vocab, 0, True)
         np.testing.assert_array_equal(m.value(obs), [1.0, 0.0])
         np.testing.assert_array_equal(m.best_leaf(obs), [0, 1])
+
+
+def test_host_bitmaps_and_the_root_shortcut_equal_the_kernels():
+    """``tree.word_bitmap_host`` (a fit's database is prepared on the host) gives the
+    device's ``word_bitmap`` of canonical rows, repeats, padding and ids outside the
+    vocabulary included; and ``Assignment.compute`` on a root tree (no walk: every sample in
+    leaf 0, every compatible set {0}) gives what the walks give."""
+    from rljc_jax.tree import JointTree, canonical_bits_host, word_bitmap, word_bitmap_host
+
+    rng = np.random.default_rng(3)
+    ids = rng.integers(-1, 90, (200, 12)).astype(np.int32)  # -1 padding, repeats, >= 70
+    rows = canonical_bits_host(ids)
+    np.testing.assert_array_equal(word_bitmap_host(rows, 70), np.asarray(word_bitmap(ids, 70)))
+    data = random_data(rng)
+    prep, _ = prepare(data)
+    tree = JointTree.root(np.zeros(A, np.float32), np.ones(A, np.float32), capacity=64)
+    a = Assignment.compute(prep, tree, prep.action, 4, None)
+    ta = tree.as_arrays()
+    np.testing.assert_array_equal(a.leaf, assign_leaves(ta, prep.bits, prep.real, prep.action))
+    np.testing.assert_array_equal(a.rows, full_compatible(tree, prep.next_bits, prep.next_real, 4))

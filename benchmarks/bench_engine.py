@@ -13,7 +13,8 @@ warm fits (the best is reported). Rows alternate baseline / checkout so that the
 machine's load hits both alike; compare the ratios, not the seconds. The child also counts,
 during one warm fit, the host <-> device transfers: device -> host reads (arrays materialized
 on the host: ``int()``, ``float()``, ``np.asarray``, ``device_get``) and host -> device copies
-(from JAX's transfer-guard log), per outer iteration.
+(from JAX's transfer-guard log, plus explicit ``jax.device_put`` of host arrays), per outer
+iteration.
 
 ``--million`` also fits 1M position interactions with this checkout (time, peak memory).
 Prints the tables and appends them to BENCHMARKS.md. Usage:
@@ -92,6 +93,12 @@ def counting(f, per_leaf=False):
 saved_np = np.asarray, np.array, jax.device_get
 np.asarray, np.array = counting(np.asarray), counting(np.array)
 jax.device_get = counting(jax.device_get, per_leaf=True)
+# explicit uploads (jax.device_put of host arrays) are not in the transfer guard's log
+puts, saved_put = [0], jax.device_put
+def put(x, *a, **k):
+    puts[0] += sum(isinstance(v, (np.ndarray, np.generic)) for v in jax.tree_util.tree_leaves(x))
+    return saved_put(x, *a, **k)
+jax.device_put = put
 methods = ("__int__", "__float__", "__bool__", "__index__", "item", "tolist")
 saved_m = {m: getattr(_array.ArrayImpl, m) for m in methods}
 for m in methods:
@@ -102,9 +109,10 @@ with jax.transfer_guard_host_to_device("log"):
     counted_model = fit()
 os.dup2(saved, 2); os.close(log)
 np.asarray, np.array, jax.device_get = saved_np
+jax.device_put = saved_put
 for m in methods:
     setattr(_array.ArrayImpl, m, saved_m[m])
-uploads = open(sys.argv[4]).read().count("host-to-device transfer")
+uploads = open(sys.argv[4]).read().count("host-to-device transfer") + puts[0]
 iters = len(counted_model.history)
 print(json.dumps({
     "leaves": model.n_leaves, "iterations": len(model.history),
@@ -272,8 +280,8 @@ def main(argv=None) -> None:
         "worktree), run in the same session, each fit in a fresh process without the "
         "persistent compilation cache; warm = best of two fits after the cold one; compile = "
         "cold - warm (compilation and tracing). Reads: arrays materialized on the host; "
-        "uploads: host-to-device copies (transfer-guard log); both per outer iteration of a "
-        "warm fit.\n\n"
+        "uploads: host-to-device copies (transfer-guard log and explicit device_put); both "
+        "per outer iteration of a warm fit.\n\n"
     )
     text = header + "\n".join(lines) + "\n" + "".join(f"\n{n}\n" for n in notes)
     print(text)

@@ -33,6 +33,7 @@ from .splits import (
     SplitChoice,
     bit_search,
     choose_splits,
+    entry_blocks,
     fit_chunk,
     refine_orders,
     segment_orders,
@@ -265,27 +266,31 @@ def search_segments(
     percept_splits = config.percept_splits if percept_splits is None else percept_splits
     action_splits = config.action_splits if action_splits is None else action_splits
     has_bits = percept_splits and prep.entry_word is not None and prep.vocab_size > 0
+    blocks = 1  # the scatter in cache-sized blocks: on the CPU, entries on one device
+    if has_bits and jax.default_backend() == "cpu":
+        if len(prep.entry_sample.sharding.device_set) == 1:
+            blocks = entry_blocks(prep.entry_sample.shape[0])
     return _search(
         residual, segment, (prep.entry_sample, prep.entry_word) if has_bits else None,
         prep.bits, prep.real, action, orders, scalars.tau, scalars.alpha,
         scalars.min_leaf_size, scalars.action_alpha, extra,
         num_segments=num_segments, vocab_size=prep.vocab_size,
-        chunk=fit_chunk(prep.vocab_size, num_segments) if has_bits else 0,
+        chunk=fit_chunk(prep.vocab_size, num_segments) if has_bits else 0, blocks=blocks,
         percept_splits=percept_splits, action_splits=action_splits,
         bonferroni=config.bonferroni,
     )  # fmt: skip
 
 
-@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "percept_splits",
-                                   "action_splits", "bonferroni"))  # fmt: skip
+@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "blocks",
+                                   "percept_splits", "action_splits", "bonferroni"))  # fmt: skip
 def _search(residual, segment, entries, bits, real, action, orders, tau, alpha, min_leaf_size,
-            action_alpha, extra, *, num_segments: int, vocab_size: int, chunk: int,
+            action_alpha, extra, *, num_segments: int, vocab_size: int, chunk: int, blocks: int,
             percept_splits: bool, action_splits: bool, bonferroni: bool):  # fmt: skip
     bit = None
     if chunk:
         bit = bit_search(
             residual, segment, entries, num_segments=num_segments, vocab_size=vocab_size,
-            tau=tau, min_leaf_size=min_leaf_size, chunk=chunk,
+            tau=tau, min_leaf_size=min_leaf_size, chunk=chunk, blocks=blocks,
         )  # fmt: skip
     choice = choose_splits(
         residual, segment, bits, real, action, num_segments=num_segments,

@@ -45,6 +45,7 @@ __all__ = [
     "fit_chunk",
     "bit_candidates",
     "bit_search",
+    "entry_blocks",
     "count_aliased",
     "max_chunk",
     "bit_entries",
@@ -101,21 +102,57 @@ def bit_entries(bits):
     return sample, bits.reshape(-1)
 
 
+ENTRY_BLOCK = 1 << 18  # entries per block of a BIT pass's scatter on the CPU (see below)
+
+
+def entry_blocks(n_entries: int) -> int:
+    """The blocks a BIT pass on the CPU splits its ``n_entries`` entries into (about
+    ``ENTRY_BLOCK`` each): one scatter per block in a loop keeps each block's indices and
+    updates in the caches. The one scatter over 4.8M entries (visual-40k) ran 2.5x slower
+    than 20 of 241k entries: its ``float32[E, 2]`` updates (38 MB) went through memory."""
+    return max(1, -(-int(n_entries) // ENTRY_BLOCK))
+
+
+def _accumulate(centred, segment, entry_sample, entry_word, live, size, vocab_size, blocks):
+    """``(count, residual sum)`` per ``(segment, word)`` cell, ``float32[size, 2]``: one
+    scatter-add of the entries, or ``blocks`` of them in order (the same sums, bit for bit:
+    every cell adds its entries in the list's order either way)."""
+
+    def add(acc, e_sample, e_word, fresh):
+        seg = segment[e_sample]
+        ok = fresh & (e_word >= 0) & (e_word < vocab_size) & live[seg]
+        flat = jnp.where(ok, seg * vocab_size + e_word, size)  # out of range: dropped
+        upd = jnp.stack([jnp.ones_like(e_word, jnp.float32), centred[e_sample]], axis=1)
+        return acc.at[flat].add(upd, mode="drop")
+
+    acc = jnp.zeros((size, 2), jnp.float32)
+    n = entry_sample.shape[0]
+    width = -(-n // max(blocks, 1))
+    width = min(n, -(-width // 1024) * 1024)  # aligned slices (an odd width ran 1.8x slower)
+    blocks = -(-n // max(width, 1))
+    if blocks <= 1:
+        return add(acc, entry_sample, entry_word, True)
+
+    def block(i, acc):  # the last block ends at n; its entries before i * width are done
+        start = jnp.minimum(i * width, n - width)
+        fresh = start + jnp.arange(width) >= i * width
+        take = lambda x: jax.lax.dynamic_slice(x, (start,), (width,))  # noqa: E731
+        return add(acc, take(entry_sample), take(entry_word), fresh)
+
+    return jax.lax.fori_loop(0, blocks, block, acc)
+
+
 def _bit_candidates(
     centred, segment, entry_sample, entry_word, count, seg_sum, live, num_segments, vocab_size,
-    min_leaf,
+    min_leaf, blocks: int = 1,
 ):  # fmt: skip
     """Best BIT candidate per segment: (score, word, n_true, sum_true, n_valid).
 
     ``entry_sample[e]`` has word ``entry_word[e]`` (a sparse list of the present features; words
     outside ``[0, vocab_size)`` are padding). Counts and residual sums go into ``(segment,
-    word)`` accumulators in one scatter."""
-    seg = segment[entry_sample]
-    ok = (entry_word >= 0) & (entry_word < vocab_size) & live[seg]
+    word)`` accumulators by scatter (``blocks``: :func:`_accumulate`)."""
     size = num_segments * vocab_size
-    flat = jnp.where(ok, seg * vocab_size + entry_word, size)  # out of range: dropped
-    upd = jnp.stack([jnp.ones_like(entry_word, jnp.float32), centred[entry_sample]], axis=1)
-    acc = jnp.zeros((size, 2), jnp.float32).at[flat].add(upd, mode="drop")
+    acc = _accumulate(centred, segment, entry_sample, entry_word, live, size, vocab_size, blocks)
     cnt = acc[:, 0].reshape(num_segments, vocab_size)
     sm = acc[:, 1].reshape(num_segments, vocab_size)
     total = count[:, None]
@@ -301,7 +338,7 @@ _bit_init_jit = jax.jit(_bit_init, static_argnums=0)
 
 
 def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk,
-              start, acc):  # fmt: skip
+              start, acc, blocks: int = 1):  # fmt: skip
     """BIT candidates of the aliased segments of rank ``[start, start + chunk)``, into ``acc``.
 
     The aliased segments are ranked in id order; those of the pass are packed into slots
@@ -324,7 +361,7 @@ def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, mi
     out = _bit_candidates(
         centred, slot[segment], e_sample, e_word, pad(count, 0.0)[slot_ids],
         pad(seg_sum, 0.0)[slot_ids], pad(aliased, False)[slot_ids], chunk + 1, vocab_size,
-        min_leaf,
+        min_leaf, blocks,
     )  # fmt: skip
     return tuple(a.at[seg_ids].set(o[:chunk], mode="drop") for a, o in zip(acc, out, strict=True))
 
@@ -382,11 +419,12 @@ def bit_candidates(
 
 
 def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int, tau,
-               min_leaf_size, chunk: int, open_segments=None):  # fmt: skip
+               min_leaf_size, chunk: int, open_segments=None, blocks: int = 1):  # fmt: skip
     """:func:`bit_candidates` as one traceable program: the passes (``chunk`` aliased segments
     each) run in a ``lax.while_loop`` whose trip count the device computes, so the host needs
     no count of the aliased segments. Equal to :func:`bit_candidates` (no pass when no segment
-    is aliased: the first pass of :func:`bit_candidates` then changes nothing)."""
+    is aliased: the first pass of :func:`bit_candidates` then changes nothing). ``blocks``:
+    the scatter of a pass in that many blocks (:func:`entry_blocks`; the same result)."""
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, _, _, aliased = _aliasing(
         residual, segment, num_segments, tau, min_leaf, open_segments
@@ -396,7 +434,7 @@ def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int
     def body(state):
         start, acc = state
         acc = _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
-                        chunk, start, acc)  # fmt: skip
+                        chunk, start, acc, blocks)  # fmt: skip
         return start + chunk, acc
 
     start = jnp.zeros((), jnp.int32)

@@ -255,17 +255,39 @@ def test_chunked_bit_passes_and_kept_orders_give_the_one_pass_choice(seed, n_spl
     one = choose_splits(res, seg, prep.bits, prep.real, prep.action, alpha=0.05, **kwargs)
     n_aliased = int(np.sum(np.asarray(one.aliased)))
     bit = bit_candidates(res, seg, entries, n_aliased=n_aliased, chunk=chunk, **kwargs)
-    on_device = jax.jit(bit_search, static_argnames=("num_segments", "vocab_size", "chunk"))(
-        res, seg, entries, chunk=chunk, **kwargs
-    )  # the passes counted by the device: the host's passes exactly
-    for got, want in zip(on_device, bit, strict=True):
-        np.testing.assert_array_equal(got, want)
+    search = jax.jit(bit_search, static_argnames=("num_segments", "vocab_size", "chunk", "blocks"))
+    for blocks in (1, 3):  # the passes counted by the device, the scatter in blocks or not:
+        on_device = search(res, seg, entries, chunk=chunk, blocks=blocks, **kwargs)
+        for got, want in zip(on_device, bit, strict=True):  # the host's passes exactly
+            np.testing.assert_array_equal(got, want)
     columns = jnp.concatenate([prep.real, prep.action], axis=1)
     orders = segment_orders(columns, seg)
     chunked = choose_splits(res, seg, prep.bits, prep.real, prep.action, alpha=0.05, bit=bit,
                             orders=orders, **kwargs)  # fmt: skip
     for name in ("accept", "kind", "index", "threshold", "n_candidates", "n_true", "p_value"):
         np.testing.assert_array_equal(getattr(chunked, name), getattr(one, name), err_msg=name)
+
+
+def test_the_bit_scatter_in_blocks_gives_the_same_sums_bit_for_bit():
+    """On the CPU a BIT pass scatters its entries in cache-sized blocks (1024-aligned, the
+    last one overlapping the one before and masked): the same candidates, bit for bit, as
+    one scatter and as the host's passes, here with 3 and 7 blocks over about 12k entries."""
+    from rljc_jax.splits import bit_candidates, bit_search
+
+    rng = np.random.default_rng(11)
+    data = random_data(rng, n=3000)
+    prep, _ = prepare(data)
+    entries = (prep.entry_sample, prep.entry_word)
+    assert entries[0].shape[0] > 7 * 1024
+    seg = jnp.asarray(rng.integers(0, 16, 3000), jnp.int32)
+    res = jnp.asarray(rng.normal(0, 1, 3000).astype(np.float32))
+    kwargs = dict(num_segments=16, vocab_size=prep.vocab_size, tau=1e-6, min_leaf_size=2)
+    want = bit_candidates(res, seg, entries, n_aliased=16, chunk=4, **kwargs)
+    search = jax.jit(bit_search, static_argnames=("num_segments", "vocab_size", "chunk", "blocks"))
+    for blocks in (1, 3, 7):
+        got = search(res, seg, entries, chunk=4, blocks=blocks, **kwargs)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g, w, err_msg=f"{blocks} blocks")
 
 
 @pytest.mark.parametrize("guess", ["too small", "too large"])

@@ -2,17 +2,17 @@
 
 One iteration ``k``, whatever the learner:
 
-1. ``evaluate``: Fitted Q Iteration on the current tree to convergence, then the Bellman
-   residuals (Eqs. 8, 16, 17), on the device;
-2. ``search``: the split search of the residuals' segments, on the device, to a
-   :class:`~rljc_jax.splits.SplitChoice` (t-test included);
-3. ``decide``: the splits to make, on the host, from one transfer of the choice;
-4. grow the tree by those splits (host: the tree's counters and arrays), then ``refine`` the
+1. ``step``: Fitted Q Iteration on the current tree to convergence, then the Bellman
+   residuals (Eqs. 8, 16, 17), then the split search of the residuals' segments to a
+   :class:`~rljc_jax.splits.SplitChoice` (t-test included), all on the device, read back in
+   one transfer (:func:`search_segments`, :func:`read_choice`);
+2. ``decide``: the splits to make, on the host, from that copy of the choice;
+3. grow the tree by those splits (host: the tree's counters and arrays), then ``refine`` the
    per-sample :class:`Assignment` and warm-start the new leaves' values (one jitted call);
-5. ``snapshot``: the model in progress, for the callback (checkpoints) and the result.
+4. ``snapshot``: the model in progress, for the callback (checkpoints) and the result.
 
 The loop stops when an iteration makes no split (or at ``max_iterations``). A learner is a
-small object with those five methods (:class:`Learner`); RLJC (``rljc.py``) and RLVC
+small object with those four methods (:class:`Learner`); RLJC (``rljc.py``) and RLVC
 (``rlvc.py``) are the two there are. ``docs/design.md`` §5 draws the data flow.
 """
 
@@ -377,11 +377,11 @@ def run(
     callback: Callable | None = None,
     verbose: bool = False,
 ):
-    """Iterate evaluate / search / decide / grow until no split is made; returns the model.
+    """Iterate step / decide / grow / refine until no split is made; returns the model.
 
     ``values`` (host, the warm start) go to the device once; the host reads back, per
-    iteration, the evaluation's scalars and the split choice (``CHOICE_FIELDS``), and the
-    values only when a model is handed out (the callback, the result).
+    iteration, one packed array (the split choice's ``CHOICE_FIELDS`` and the evaluation's
+    scalars), and the values only when a model is handed out (the callback, the result).
     """
     tree = learner.tree
     values = jax.device_put(np.asarray(values))

@@ -568,15 +568,14 @@ def refine_leaves(tree: TreeArrays, split_node, new_leaf, leaf, bits, real, acti
 def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
     """Compatible set of one percept after one iteration's splits (Eq. 14, incrementally):
     a leaf split on a percept test is replaced by the child the percept satisfies, a leaf
-    split on an action test by both children. ``row`` is sentinel-padded, its ids first.
+    split on an action test by both children. ``row`` is sentinel-padded; the new row
+    ``int32[2M]`` is sorted (ascending ids, then the padding), with its count.
 
-    No sort: the ids kept from ``row`` come first in their order, then the new ids in the order
-    of the entries that made them, then the padding. When ``row`` is sorted and new ids grow
-    with the id of the leaf they split (as ``learner.grow`` assigns them), the new row is sorted
-    too (every new id exceeds every old one); otherwise it holds the same set in another order.
+    The kept ids and the new ones (false children) go into one row of ``2M`` slots, sorted
+    (a sort of 32 slots a row ran 1.4x faster than two scatters that packed them in place:
+    position-100k's refinement 40 -> 28 ms).
     """
     sentinel = tree.node_of_leaf.shape[0]
-    m = row.shape[0]
     valid = row < sentinel
     safe = jnp.where(valid, row, 0)
     node = jnp.where(valid, split_node[safe], -1)
@@ -586,19 +585,17 @@ def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
     moved = split & percept & ~go_true  # replaced by the false child
     kept = valid & ~moved
     added = moved | (split & ~percept)  # the new id of this entry: false child of its leaf
-    n_kept = jnp.sum(kept)
-    at_kept = jnp.where(kept, jnp.cumsum(kept) - 1, 2 * m)
-    at_added = jnp.where(added, n_kept + jnp.cumsum(added) - 1, 2 * m)
-    out = jnp.full((2 * m,), sentinel, row.dtype)
-    out = out.at[at_kept].set(row, mode="drop").at[at_added].set(new_leaf[safe], mode="drop")
-    return out, n_kept + jnp.sum(added)
+    both = jnp.concatenate(
+        [jnp.where(kept, row, sentinel), jnp.where(added, new_leaf[safe], sentinel)]
+    )
+    return jnp.sort(both), jnp.sum(kept) + jnp.sum(added)
 
 
 @jax.jit
 def refine_compatible(tree: TreeArrays, split_node, new_leaf, rows, bits, real):
     """Incremental :func:`compatible_leaves`: rows ``int32[n, M]`` -> ``int32[n, 2M]`` and
-    counts (callers trim the sentinel columns; each row's ids come first, sorted under the
-    condition of :func:`_refine_row`). ``bits`` must already be canonical."""
+    counts (callers trim the sentinel columns; each row sorted, its ids first, as
+    :func:`compatible_leaves` gives them). ``bits`` must already be canonical."""
     return jax.vmap(_refine_row, in_axes=(None, None, None, 0, 0, 0))(
         tree, split_node, new_leaf, rows, bits, real
     )

@@ -182,7 +182,7 @@ class IterationStats:
     residual_variance: float  # pooled within-segment variance of the residuals
     n_groups: int  # distinct compatible sets among the next percepts
     seconds: float
-    stage_seconds: dict = field(default_factory=dict)  # evaluate, split, grow, assign
+    stage_seconds: dict = field(default_factory=dict)  # step, grow, assign
 
 
 def _as_array(x, name: str, kind: str, ndim: int) -> np.ndarray:

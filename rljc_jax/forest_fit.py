@@ -43,6 +43,7 @@ from .splits import (
     choose_splits,
     chunk_for,
     count_aliased,
+    entry_blocks,
     refine_orders,
     segment_orders,
     t_test_pvalue,
@@ -158,15 +159,17 @@ def _residuals(y, leaf, lc: int):
     return y - mean[leaf]
 
 
-@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "batch"))
+@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "batch", "blocks"))
 def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, open_segments, *, num_segments: int,
-              vocab_size: int, chunk: int, batch: int):  # fmt: skip
-    """One BIT pass of every tree (``vmap`` of ``splits._bit_pass_jit``)."""
+              vocab_size: int, chunk: int, batch: int, blocks: int = 1):  # fmt: skip
+    """One BIT pass of every tree (``vmap`` of ``splits._bit_pass_jit``); ``blocks``: each
+    tree's scatter in that many blocks (``splits.entry_blocks``, the same sums)."""
 
     def one(y, leaf, e_sample, e_word, acc, open_segments):
         return _bit_pass_jit(
             _residuals(y, leaf, num_segments), leaf, (e_sample, e_word), tau, min_leaf, start,
             acc, open_segments, num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
+            blocks=blocks,
         )  # fmt: skip
 
     return over_trees(one, y, leaf, entries[0], entries[1], acc, open_segments, batch=batch)
@@ -318,6 +321,9 @@ class _Grower:
         self.lc = self.capacity // 2
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
         self.entries = place(_tree_entries(prep.bits, idx)) if self.has_words else None
+        self.blocks = 1  # one tree at a time on the CPU: its scatter in cache-sized blocks
+        if self.has_words and self.batch == 1 and jax.default_backend() == "cpu":
+            self.blocks = entry_blocks(self.entries[0].shape[1])
         columns = _columns(self.real, self.action, config)
         self.n_columns = len(columns) if random_cuts else 0  # 0: every partition a candidate
         self.orders0 = None
@@ -366,7 +372,7 @@ class _Grower:
                     bit = _bit_pass(
                         y, segments, self.entries, self.tau, self.min_leaf, np.int32(start),
                         bit, open_segments, num_segments=ns, vocab_size=self.prep.vocab_size,
-                        chunk=chunk, batch=self.batch,
+                        chunk=chunk, batch=self.batch, blocks=self.blocks,
                     )  # fmt: skip
             cuts = None
             if self.n_columns:

@@ -384,16 +384,16 @@ def count_aliased(residual, segment, num_segments: int, tau, min_leaf_size, open
     return jnp.sum(_aliasing(residual, segment, num_segments, tau, min_leaf, open_segments)[-1])
 
 
-@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk"))
+@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "blocks"))
 def _bit_pass_jit(residual, segment, entries, tau, min_leaf_size, start, acc, open_segments=None,
-                  *, num_segments: int, vocab_size: int, chunk: int):  # fmt: skip
+                  *, num_segments: int, vocab_size: int, chunk: int, blocks: int = 1):  # fmt: skip
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, _, _, aliased = _aliasing(
         residual, segment, num_segments, tau, min_leaf, open_segments
     )
     acc = _bit_init(num_segments) if acc is None else acc
     return _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
-                     chunk, start, acc)  # fmt: skip
+                     chunk, start, acc, blocks)  # fmt: skip
 
 
 def bit_candidates(

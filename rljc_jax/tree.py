@@ -210,9 +210,12 @@ class JointTree:
         return int(np.isin(self.kind[: self.n_nodes], list(kinds)).sum())
 
     def as_arrays(self) -> TreeArrays:
-        """The device view: one ``device_put`` of the nine arrays (uncommitted, as NumPy
-        inputs are; ``jnp.asarray`` would compile a staging program for every new shape)."""
-        return TreeArrays(*jax.device_put(tuple(getattr(self, k) for k in self.ARRAY_FIELDS)))
+        """The device view: one ``device_put`` of copies of the nine arrays (uncommitted, as
+        NumPy inputs are; ``jnp.asarray`` would compile a staging program for every new shape).
+        Copies, because the transfer may still be reading them (or share their memory) when
+        the next :meth:`split` writes the tree's arrays."""
+        arrays = tuple(getattr(self, k).copy() for k in self.ARRAY_FIELDS)
+        return TreeArrays(*jax.device_put(arrays))
 
     def describe(self) -> str:
         """Human-readable tree (for notebooks and debugging)."""

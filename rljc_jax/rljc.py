@@ -128,19 +128,23 @@ class RLJCLearner:
             n_groups=int(n_groups),
         )
 
+    def _mend(self, overflow, collision, exact: bool) -> tuple[bool, bool]:
+        """What a fold's flags call for: ``(fold again, exact grouping)``. An overflow (rare:
+        a compatible set outgrew M) widens the rows; a hash collision (rarer: two different
+        sets share a 32-bit hash) takes the exact grouping."""
+        if overflow:
+            self.assignment = self.assignment.widen(self.prep, self.tree)
+            return True, exact
+        return bool(collision), exact or bool(collision)
+
     def evaluate(self, values) -> Evaluation:
         """FQI to convergence and the residuals on the current tree, on its own (the fold's
         sizes read first, then the solve's scalars)."""
-        exact = False
-        while True:
+        again, exact = True, False
+        while again:
             fold = self._fold(exact)
             n_groups, n_pairs, overflow, collision = np.asarray(fold[2]).tolist()
-            if overflow:  # rare: a compatible set outgrew M
-                self.assignment = self.assignment.widen(self.prep, self.tree)
-            elif collision:  # rarer: two different sets share a 32-bit hash
-                exact = True
-            else:
-                break
+            again, exact = self._mend(overflow, collision, exact)
         cap = fqi_cap(max(n_groups, n_pairs), self.assignment.rows.shape[0])
         r, res, scalars = self._solve(fold, values, cap)
         sweeps, delta = np.asarray(scalars)[4:].tolist()
@@ -156,8 +160,8 @@ class RLJCLearner:
         collision, the work is done again as ``evaluate`` would have done it: the same result.
         """
         n = self.assignment.rows.shape[0]
-        exact, cap = False, self.cap
-        while True:
+        again, exact, cap = True, False, self.cap
+        while again:
             fold = self._fold(exact)
             while True:
                 r, res, scalars = self._solve(fold, values, cap)
@@ -173,12 +177,7 @@ class RLJCLearner:
                 if need == cap:
                     break
                 cap = need
-            if overflow:  # rare: a compatible set outgrew M
-                self.assignment = self.assignment.widen(self.prep, self.tree)
-            elif collision:  # rarer: two different sets share a 32-bit hash
-                exact = True
-            else:
-                break
+            again, exact = self._mend(overflow, collision, exact)
         self.cap = cap
         return self._evaluation(r, res, n_groups, sweeps, delta), host
 

@@ -101,42 +101,32 @@ class RLVCLearner:
             prep, tree, None, 1, self.columns, m=n_actions, cell_action=action
         )
 
-    def _dispatch(self, values):
+    def step(self, values):
+        """FQI and the residuals, then the split search, read in one transfer."""
         # a percept-only tree has one compatible leaf per percept: its rows never overflow
         prep, c, a = self.prep, self.scalars, self.assignment
-        return _evaluate(
+        r, res, count, scalars = _evaluate(
             a.leaf, self.action, a.rows, prep.reward, prep.done, values, c.gamma, c.fqi_tol,
             c.fqi_max_iter, n_actions=self.n_actions, n_leaves_cap=self.tree.leaf_capacity,
         )  # fmt: skip
-
-    def _evaluation(self, r, res, count, sweeps, delta) -> Evaluation:
-        return Evaluation(
+        segments = self.tree.leaf_capacity * self.n_actions
+        packed = search_segments(
+            prep, self.config, c, res, a.segment, segments, None, a.orders, scalars,
+            percept_splits=True, action_splits=False,
+        )  # fmt: skip
+        host, extra = read_choice(packed, segments)
+        sweeps, delta = extra.tolist()
+        evaluation = Evaluation(
             values=r,
             residual=res,
-            segment=self.assignment.segment,
-            num_segments=self.tree.leaf_capacity * self.n_actions,
+            segment=a.segment,
+            num_segments=segments,
             fqi_iterations=int(sweeps),
             fqi_delta=float(delta),
             n_groups=self.tree.n_leaves,
             extra={"count": count},
         )
-
-    def evaluate(self, values) -> Evaluation:
-        r, res, count, scalars = self._dispatch(values)
-        sweeps, delta = np.asarray(scalars).tolist()  # one transfer
-        return self._evaluation(r, res, count, sweeps, delta)
-
-    def step(self, values):
-        """``evaluate`` then the split search, read in one transfer."""
-        r, res, count, scalars = self._dispatch(values)
-        segments = self.tree.leaf_capacity * self.n_actions
-        packed = search_segments(
-            self.prep, self.config, self.scalars, res, self.assignment.segment, segments, None,
-            self.assignment.orders, scalars, percept_splits=True, action_splits=False,
-        )  # fmt: skip
-        host, extra = read_choice(packed, segments)
-        sweeps, delta = extra.tolist()
-        return self._evaluation(r, res, count, sweeps, delta), host
+        return evaluation, host
 
     def decide(self, choice: dict, room: int):
         """Per class: the accepted (class, action) segment with the largest score."""

@@ -9,20 +9,28 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tree import PAD_KEY, canonical_bits_host, word_bitmap_host
+from .tree import PAD_KEY, word_bitmap_host
 from .types import Percepts, Transitions, validate_percepts, validate_transitions
 
 
-def dedupe_bits(bits: np.ndarray | None) -> np.ndarray | None:
-    """Sort each row and blank repeated ids with -1 (a word is present or not)."""
+def unique_rows(bits: np.ndarray | None) -> np.ndarray | None:
+    """Canonical rows with each id once: ascending, repeats and padding (-1) last as
+    ``PAD_KEY`` (``tree.canonical_bits_host`` of the rows without their repeats, a word is
+    present or not). One sort; the repeats are packed out by their running counts."""
     if bits is None:
         return None
-    s = np.sort(bits, axis=1)
-    if s.shape[1] > 1:
-        dup = np.zeros_like(s, dtype=bool)
-        dup[:, 1:] = (s[:, 1:] == s[:, :-1]) & (s[:, 1:] >= 0)
-        s = np.where(dup, -1, s)
-    return s.astype(np.int32)
+    s = np.sort(np.where(bits < 0, PAD_KEY, bits), axis=1).astype(np.int32)
+    if s.shape[1] < 2:
+        return s
+    repeat = np.zeros(s.shape, bool)
+    repeat[:, 1:] = (s[:, 1:] == s[:, :-1]) & (s[:, 1:] < PAD_KEY)
+    if not repeat.any():
+        return s
+    keep = ~repeat
+    out = np.full_like(s, PAD_KEY)
+    row, col = np.nonzero(keep)
+    out[row, (np.cumsum(keep, axis=1) - 1)[row, col]] = s[row, col]
+    return out
 
 
 def _trim(bits: np.ndarray | None) -> np.ndarray | None:
@@ -172,13 +180,20 @@ def staying(prep: Prepared, host: Transitions, gamma: float) -> tuple[Prepared, 
     return prep, host
 
 
+BITMAP_WIDTH_RATIO = 4  # bitmaps up to 4 id rows wide: one load beats a binary search (synthetic
+# 10k: 79 bitmap words against 61 ids, the compatible sets' refinement about 2x faster)
+
+
 def word_bitmaps(bits, next_bits, vocab_size: int):
     """``(words, next_words)``: canonical host rows as :func:`~rljc_jax.tree.word_bitmap`
     makes them (``tree.word_bitmap_host``), for the walks (a BIT test is then one load
     instead of a binary search: the incremental assignment of a visual fit about twice as
     fast), or ``(None, None)`` without words or where a bitmap row (``ceil(V / 32)`` words)
-    would be wider than an id row (a large vocabulary)."""
-    if bits is None or not bits.shape[1] or -(-vocab_size // 32) > bits.shape[1]:
+    would be more than ``BITMAP_WIDTH_RATIO`` id rows wide (a large vocabulary: the bitmaps
+    would then outweigh the database)."""
+    if bits is None or not bits.shape[1]:
+        return None, None
+    if -(-vocab_size // 32) > BITMAP_WIDTH_RATIO * max(bits.shape[1], next_bits.shape[1]):
         return None, None
     return word_bitmap_host(bits, vocab_size), word_bitmap_host(next_bits, vocab_size)
 
@@ -190,11 +205,9 @@ def prepare(data: Transitions, discrete: bool = False) -> tuple[Prepared, Transi
     devices on the sample axis, ``docs/design.md`` §8): the kernels then run partitioned.
     """
     host = validate_transitions(data, discrete=discrete)
-    bits = dedupe_bits(host.obs.bits)
-    next_bits = dedupe_bits(host.next_obs.bits)
-    vocab_size = vocab_size_of(bits, next_bits)
+    vocab_size = vocab_size_of(host.obs.bits, host.next_obs.bits)  # repeats: the same largest id
     # canonical rows (ascending ids, padding last): the BIT test is a binary search
-    bits, next_bits = _trim(canonical_bits_host(bits)), _trim(canonical_bits_host(next_bits))
+    bits, next_bits = _trim(unique_rows(host.obs.bits)), _trim(unique_rows(host.next_obs.bits))
 
     def dev(x, given):
         return None if x is None else place_like(x, given)

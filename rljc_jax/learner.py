@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._jit import quick_jit
 from .splits import (
     SplitChoice,
     bit_search,
@@ -49,6 +50,7 @@ from .tree import (
     refine_compatible,
     refine_leaves,
     stack_capacity,
+    unpack_tree,
 )
 from .types import IterationStats, RLJCConfig
 
@@ -191,12 +193,11 @@ class Assignment:
             again = Assignment.compute(prep, tree, action, width, columns, self.m, self.cell_action)
             pad = [(0, tree.leaf_capacity - values.shape[0])] + [(0, 0)] * (values.ndim - 1)
             return again, _warm_start(jnp.pad(values, pad), *jax.device_put((split_node, new_leaf)))
-        ta = tree.as_arrays()
-        split_node, new_leaf = jax.device_put((split_node, new_leaf))
+        packed = jax.device_put(tree.packed(split_node, new_leaf))  # one transfer
         leaf, rows, segment, orders, values, overflow = _refine_step(
-            ta, split_node, new_leaf, self.leaf, self.rows, self.segment, self.orders, values,
+            packed, self.leaf, self.rows, self.segment, self.orders, values,
             prep.walk_bits, prep.real, action, prep.walk_next_bits, prep.next_real,
-            self.cell_action, m=self.m,
+            self.cell_action, m=self.m, capacity=tree.capacity, action_dim=tree.full_low.shape[0],
         )  # fmt: skip
         refined = Assignment(
             leaf, rows, segment, orders, overflow, self.leaf_capacity, self.m, self.cell_action
@@ -221,10 +222,13 @@ def _warm_start(values, split_node, new_leaf):
     return values.at[dest].set(values[: dest.shape[0]], mode="drop")
 
 
-@partial(jax.jit, static_argnames=("m",))
-def _refine_step(ta, split_node, new_leaf, leaf, rows, segment, orders, values, bits, real,
-                 action, next_bits, next_real, cell_action, *, m: int):  # fmt: skip
-    """One iteration's refinement of an :class:`Assignment` and the values' warm start."""
+@quick_jit(static_argnames=("m", "capacity", "action_dim"))
+def _refine_step(packed, leaf, rows, segment, orders, values, bits, real, action, next_bits,
+                 next_real, cell_action, *, m: int, capacity: int, action_dim: int):  # fmt: skip
+    """One iteration's refinement of an :class:`Assignment` and the values' warm start;
+    ``packed`` is the grown tree with ``(split_node, new_leaf)`` (:func:`grow`) after it
+    (:meth:`JointTree.packed`)."""
+    ta, (split_node, new_leaf) = unpack_tree(packed, capacity, action_dim, n_extra=2)
     leaf = refine_leaves(ta, split_node, new_leaf, leaf, bits, real, action)
     wide, counts = refine_compatible(ta, split_node, new_leaf, rows, next_bits, next_real)
     new_segment = _segments(leaf, cell_action, m)

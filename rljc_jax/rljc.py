@@ -16,7 +16,6 @@ What keeps an iteration cheap:
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -24,6 +23,7 @@ import numpy as np
 
 from . import _prep
 from . import fqi as fqi_lib
+from ._jit import quick_jit
 from .fqi import build_problem, fqi, n_pairs, residuals, trim_problem
 from .learner import (
     Assignment,
@@ -58,7 +58,7 @@ def fqi_cap(size: int, n: int) -> int:
     return n if 2 * b > n else b
 
 
-@partial(jax.jit, static_argnames=("n_leaves_cap", "exact"))
+@quick_jit(static_argnames=("n_leaves_cap", "exact"))
 def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int, exact: bool = False):
     """Group the next percepts (Eq. 14) and fold the database into an FQI problem; with what
     the host reads, as one ``int32[4]``: the live group and pair counts (which size the FQI
@@ -75,7 +75,7 @@ def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int, exact: 
     return group, problem, sizes
 
 
-@partial(jax.jit, static_argnames=("n_groups_cap", "n_pairs_cap"))
+@quick_jit(static_argnames=("n_groups_cap", "n_pairs_cap"))
 def _solve(problem, group, leaf, reward, done, r0, gamma, tol, max_iter, sizes, *,
            n_groups_cap: int, n_pairs_cap: int):  # fmt: skip
     """Eq. (16) to convergence, then Eq. (17); with the scalars the host reads, ``float32[6]``:

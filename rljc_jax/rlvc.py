@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
+from ._jit import quick_jit
 from .fixed_point import iterate
 from .learner import (
     Assignment,
@@ -76,7 +77,7 @@ def rlvc_fqi(
     return r, i, delta, res, count
 
 
-@partial(jax.jit, static_argnames=("n_actions", "n_leaves_cap"))
+@quick_jit(static_argnames=("n_actions", "n_leaves_cap"))
 def _evaluate(leaf, action, rows, reward, done, r0, gamma, tol, max_iter, *, n_actions: int,
               n_leaves_cap: int):  # fmt: skip
     """``rlvc_fqi`` with its scalars as one ``float32[2]`` (sweeps, last change); ``rows`` the

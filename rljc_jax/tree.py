@@ -217,6 +217,16 @@ class JointTree:
         arrays = tuple(getattr(self, k).copy() for k in self.ARRAY_FIELDS)
         return TreeArrays(*jax.device_put(arrays))
 
+    def packed(self, *extra: np.ndarray) -> np.ndarray:
+        """The nine arrays (and ``extra`` int32 arrays after them) in one new ``int32`` buffer,
+        the floats by their bits: one transfer instead of nine (about 3x cheaper), unpacked
+        inside a jitted kernel by :func:`unpack_tree`. A copy, as :meth:`as_arrays`'s are."""
+        parts = [np.ascontiguousarray(getattr(self, k), np.int32).reshape(-1)
+                 if k not in ("threshold", "action_low", "action_high")
+                 else np.ascontiguousarray(getattr(self, k), np.float32).reshape(-1).view(np.int32)
+                 for k in self.ARRAY_FIELDS]  # fmt: skip
+        return np.concatenate(parts + [np.asarray(x, np.int32).reshape(-1) for x in extra])
+
     def describe(self) -> str:
         """Human-readable tree (for notebooks and debugging)."""
         lines = []
@@ -262,6 +272,20 @@ def compatible_width(kind: np.ndarray, true_child: np.ndarray, false_child: np.n
 
 
 # --------------------------------------------------------------------------- the shared test
+def unpack_tree(buf, capacity: int, action_dim: int, n_extra: int = 0):
+    """:meth:`JointTree.packed`'s buffer back into ``TreeArrays`` (slices and bitcasts; call
+    it inside a jitted kernel, where they cost nothing), and the ``n_extra`` arrays of
+    ``capacity // 2`` ids packed after them: ``(tree, [extra...])``."""
+    c, lc, a = capacity, capacity // 2, action_dim
+    sizes = (c, c, c, c, c, c, lc, lc * a, lc * a) + (lc,) * n_extra
+    ends = np.cumsum(sizes)
+    part = [buf[e - n : e] for n, e in zip(sizes, ends, strict=True)]
+    f32 = lambda x: jax.lax.bitcast_convert_type(x, jnp.float32)  # noqa: E731
+    tree = TreeArrays(part[0], part[1], f32(part[2]), part[3], part[4], part[5], part[6],
+                      f32(part[7]).reshape(lc, a), f32(part[8]).reshape(lc, a))  # fmt: skip
+    return tree, part[9:]
+
+
 PAD_KEY = np.iinfo(np.int32).max  # padding in canonical rows: sorts after every id
 
 
@@ -568,6 +592,10 @@ def refine_leaves(tree: TreeArrays, split_node, new_leaf, leaf, bits, real, acti
     )
 
 
+COMPACT_WIDTH = 16  # refined rows up to this wide are packed by counts, wider ones sorted (a
+# 16-slot row packs 1.4-1.6x faster than it sorts; at 32 slots the two are even)
+
+
 def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
     """Compatible set of one percept after one iteration's splits (Eq. 14, incrementally):
     a leaf split on a percept test is replaced by the child the percept satisfies, a leaf
@@ -576,7 +604,9 @@ def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
 
     The kept ids and the new ones (false children) go into one row of ``2M`` slots, sorted
     (a sort of 32 slots a row ran 1.4x faster than two scatters that packed them in place:
-    position-100k's refinement 40 -> 28 ms).
+    position-100k's refinement 40 -> 28 ms), or, up to ``COMPACT_WIDTH`` slots, packed without
+    a sort: that needs the new ids to ascend with their leaves and to exceed the old ones, as
+    :func:`split_leaves` and ``learner.grow`` number them.
     """
     sentinel = tree.node_of_leaf.shape[0]
     valid = row < sentinel
@@ -588,6 +618,16 @@ def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
     moved = split & percept & ~go_true  # replaced by the false child
     kept = valid & ~moved
     added = moved | (split & ~percept)  # the new id of this entry: false child of its leaf
+    width = 2 * row.shape[0]
+    if width <= COMPACT_WIDTH:
+        # the kept ids ascend, and the new ones too (false children are numbered in the order
+        # of their leaves), all above the kept: the sorted row is the kept ids, then the new,
+        # packed. Slot p takes entry idx[p], the first whose running count passes p.
+        vals = jnp.concatenate([row, new_leaf[safe]])
+        count = jnp.cumsum(jnp.concatenate([kept, added]).astype(jnp.int32))
+        idx = jnp.sum(count[None, :] <= jnp.arange(width, dtype=jnp.int32)[:, None], axis=1)
+        packed = jnp.where(idx < width, vals[jnp.minimum(idx, width - 1)], sentinel)
+        return packed, count[-1]
     both = jnp.concatenate(
         [jnp.where(kept, row, sentinel), jnp.where(added, new_leaf[safe], sentinel)]
     )

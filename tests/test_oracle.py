@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import A, random_data, random_percepts, random_tree
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from rljc_jax import RLJCConfig
@@ -379,15 +379,17 @@ def test_full_fit_matches_oracle_on_a_small_task():
 
 
 @SETTINGS
-@given(seeds, splits, st.integers(1, 6))
-def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new):
-    """The fit updates leaves and compatible sets split by split; they must equal a fresh walk."""
+@given(seeds, splits, st.integers(1, 6), st.sampled_from([4, 32]))
+def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new, width):
+    """The fit updates leaves and compatible sets split by split; they must equal a fresh walk.
+    Rows of width 4 are refined into 8 slots by packing (``tree.COMPACT_WIDTH``), of 32 into 64
+    by a sort."""
     rng = np.random.default_rng(seed)
     tree = random_tree(rng, n_splits)
     data = random_data(rng)
     prep, _ = prepare(data)
     columns = stacked_columns(prep.real, prep.action, True, True)
-    state = Assignment.compute(prep, tree, prep.action, 32, columns)
+    state = Assignment.compute(prep, tree, prep.action, width, columns)
     split_node = np.full(tree.leaf_capacity, -1, np.int32)
     new_leaf = np.zeros(tree.leaf_capacity, np.int32)
     # ascending leaf ids, as learner.grow splits them: new ids then grow with the split leaf's
@@ -399,8 +401,8 @@ def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new):
         split_node[leaf], new_leaf[leaf] = node, new
     values = jnp.arange(tree.leaf_capacity, dtype=jnp.float32)
     got, warm = state.refine(prep, tree, prep.action, columns, split_node, new_leaf, values)
-    want = Assignment.compute(prep, tree, prep.action, 32, columns)
-    assert not bool(got.overflow)
+    want = Assignment.compute(prep, tree, prep.action, got.rows.shape[1], columns)
+    assume(not bool(got.overflow))  # a set outgrew the rows: the fit would widen them
     # the false children start from their parent's value, every other leaf keeps its own
     expect = np.arange(tree.leaf_capacity, dtype=np.float32)
     split = split_node >= 0
@@ -579,3 +581,41 @@ def test_host_bitmaps_and_the_root_shortcut_equal_the_kernels():
     ta = tree.as_arrays()
     np.testing.assert_array_equal(a.leaf, assign_leaves(ta, prep.bits, prep.real, prep.action))
     np.testing.assert_array_equal(a.rows, full_compatible(tree, prep.next_bits, prep.next_real, 4))
+
+
+@SETTINGS
+@given(seeds, splits)
+def test_host_rows_packed_tree_and_quick_kernels_equal_their_plain_forms(seed, n_splits):
+    """The fit's host preparation and transfers keep every value: ``_prep.unique_rows`` (one
+    sort) gives the canonical rows of the rows without repeats; ``JointTree.packed`` +
+    ``unpack_tree`` (one transfer) give ``as_arrays``' nine arrays bit for bit, the extra id
+    arrays after them; and a ``quick_jit`` kernel (XLA:CPU's elemental emitters) gives what
+    ``jax.jit`` gives."""
+    from rljc_jax._jit import quick_jit
+    from rljc_jax._prep import unique_rows
+    from rljc_jax.tree import JointTree, canonical_bits_host, unpack_tree
+
+    rng = np.random.default_rng(seed)
+    ids = rng.integers(-1, 40, (50, int(rng.integers(1, 30)))).astype(np.int32)
+    want = np.full_like(ids, -1)
+    for i, row in enumerate(ids):  # each id once, in any order, -1 padding
+        present = np.unique(row[row >= 0])
+        want[i, : present.size] = present
+    np.testing.assert_array_equal(unique_rows(ids), canonical_bits_host(want))
+    tree = random_tree(rng, n_splits)
+    tree.threshold[: tree.n_nodes] = rng.normal(size=tree.n_nodes).astype(np.float32)
+    extra = rng.integers(-1, 99, (2, tree.leaf_capacity)).astype(np.int32)
+    buf = jax.device_put(tree.packed(*extra))
+    got, rest = jax.jit(unpack_tree, static_argnums=(1, 2, 3))(buf, tree.capacity, A, 2)
+    view = tree.as_arrays()
+    for field in JointTree.ARRAY_FIELDS:
+        x, y = getattr(got, field), getattr(view, field)
+        assert x.dtype == y.dtype and x.shape == y.shape, field
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=field)
+    np.testing.assert_array_equal(np.asarray(rest), extra)
+    ta = view
+    data = random_data(rng)
+    prep, _ = prepare(data)
+    args = (ta, prep.bits, prep.real, prep.action)
+    quick = quick_jit(assign_leaves.__wrapped__)
+    np.testing.assert_array_equal(quick(*args), assign_leaves(*args))

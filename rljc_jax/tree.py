@@ -331,18 +331,20 @@ def word_bitmap(bits, vocab_size: int):
 
 
 def word_bitmap_host(rows: np.ndarray, vocab_size: int) -> np.ndarray:
-    """NumPy twin of :func:`word_bitmap` for canonical rows (:func:`canonical_bits_host`):
-    the same bitmaps, with no program to compile (a fit's database is prepared on the host)."""
+    """NumPy twin of :func:`word_bitmap` for id rows (any order, repeats allowed, padding and
+    ids outside ``[0, vocab_size)`` dropped): the same bitmaps, with no program to compile (a
+    fit's database is prepared on the host). One vectorized OR per column of ``rows``: a
+    column holds one id of each sample, so its writes never collide."""
     n_words = max(1, -(-int(vocab_size) // 32))
-    n, k = rows.shape
-    repeat = np.zeros((n, k), bool)
-    repeat[:, 1:] = rows[:, 1:] == rows[:, :-1]
-    sample, column = np.nonzero((rows >= 0) & (rows < vocab_size) & ~repeat)
-    ids = rows[sample, column].astype(np.int64)
-    # distinct bits of one word: their sum is their OR, exact in float64 (below 2^32)
-    flat = sample.astype(np.int64) * n_words + (ids >> 5)
-    sums = np.bincount(flat, weights=np.left_shift(1, ids & 31), minlength=n * n_words)
-    return sums.astype(np.uint32).reshape(n, n_words)
+    n = rows.shape[0]
+    out = np.zeros(n * n_words, np.uint32)
+    base = np.arange(n, dtype=np.int32) * n_words
+    one = np.uint32(1)
+    for column in np.ascontiguousarray(np.asarray(rows, np.int32).T):  # the k columns, not samples
+        ok = (column >= 0) & (column < vocab_size)
+        ids = np.where(ok, column, 0)
+        out[base + (ids >> 5)] |= np.left_shift(one, (ids & 31).astype(np.uint32)) * ok
+    return out.reshape(n, n_words)
 
 
 def bitmap_rows(words) -> np.ndarray:

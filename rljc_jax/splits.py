@@ -167,6 +167,14 @@ def _bit_candidates(
     return best, word, n_true, sum_true, valid.sum(axis=1).astype(jnp.int32)
 
 
+def block_starts(sizes):
+    """``int32[S]``: the first position of each segment's block in an order sorted by segment,
+    from the segments' sizes (an exclusive prefix sum over the segments: cheaper than a running
+    max over the ``n`` positions, and the same integers)."""
+    sizes = sizes.astype(jnp.int32)
+    return jnp.cumsum(sizes) - sizes
+
+
 def _segmented_cumsum(values, first):
     """Inclusive prefix sums restarting at each segment's first position ``first[i]``.
 
@@ -210,13 +218,13 @@ def refine_orders(orders, old_segment, new_segment, num_segments: int):
     n = old_segment.shape[0]
     moved = new_segment != old_segment
     pos = jnp.arange(n, dtype=jnp.int32)
-    sizes = jax.ops.segment_sum(jnp.ones((n,), jnp.int32), new_segment, num_segments)
-    start = jnp.cumsum(sizes) - sizes  # first position of each new segment's block
+    ones = jnp.ones((n,), jnp.int32)
+    start = block_starts(jax.ops.segment_sum(ones, new_segment, num_segments))
+    old_start = block_starts(jax.ops.segment_sum(ones, old_segment, num_segments))
 
     def one(order):
         seg, mv = old_segment[order], moved[order].astype(jnp.int32)
-        starts = jnp.concatenate([jnp.ones((1,), bool), seg[1:] != seg[:-1]])
-        block = jax.lax.cummax(jnp.where(starts, pos, 0))  # first position of the old block
+        block = old_start[seg]  # first position of the old block
         mv_upto = jnp.cumsum(mv)  # moved samples at positions <= i
         mv_before = jnp.where(block > 0, mv_upto[jnp.maximum(block - 1, 0)], 0)
         rank_mv = mv_upto - mv_before - 1  # rank among the old block's movers
@@ -237,9 +245,8 @@ def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_
     and ``hi`` its smallest and largest value of ``x``."""
     n = x.shape[0]
     s_s, x_s, c_s = segment[order], x[order], centred[order]
-    starts = jnp.concatenate([jnp.ones((1,), bool), s_s[1:] != s_s[:-1]])
     pos = jnp.arange(n, dtype=jnp.int32)
-    first = jax.lax.cummax(jnp.where(starts, pos, 0))
+    first = block_starts(count.astype(jnp.int32))[s_s]  # first position of the segment's block
     n_left = (pos - first + 1).astype(jnp.float32)
     sum_left = _segmented_cumsum(c_s, first)
     x_next = jnp.concatenate([x_s[1:], jnp.full((1,), jnp.inf, x_s.dtype)])

@@ -3,7 +3,7 @@
 XLA:CPU compiles each fusion through its MLIR fusion emitters by default. For the fit's
 gather-and-elementwise kernels (the fold, the solve, the incremental assignment) the older
 elemental emitters (``xla_cpu_use_fusion_emitters = false``) give the same results, bit for
-bit, and run as fast, but compile in about 20-35 % less time (docs/design.md §5). The split
+bit, and run as fast, but compile in about 15-45 % less time (docs/design.md §5). The split
 search keeps the default: its scatters and reductions ran 1.5-2x slower without them.
 
 The option is passed only when the default backend is the CPU: other backends compile as

@@ -32,5 +32,4 @@ def quick_jit(fun=None, **jit_kwargs):
         return (quick if jax.default_backend() == "cpu" else plain)(*args, **kwargs)
 
     call._cache_size = lambda: plain._cache_size() + quick._cache_size()
-    call.lower = lambda *a, **k: (quick if jax.default_backend() == "cpu" else plain).lower(*a, **k)
     return call

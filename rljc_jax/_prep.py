@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tree import PAD_KEY, word_bitmap_host
+from .tree import PAD_KEY, canonical_bits_host, word_bitmap_host
 from .types import Percepts, Transitions, validate_percepts, validate_transitions
 
 
@@ -19,7 +19,7 @@ def unique_rows(bits: np.ndarray | None) -> np.ndarray | None:
     present or not). One sort; the repeats are packed out by their running counts."""
     if bits is None:
         return None
-    s = np.sort(np.where(bits < 0, PAD_KEY, bits), axis=1).astype(np.int32)
+    s = canonical_bits_host(bits)
     if s.shape[1] < 2:
         return s
     repeat = np.zeros(s.shape, bool)

@@ -271,7 +271,6 @@ def compatible_width(kind: np.ndarray, true_child: np.ndarray, false_child: np.n
     return int(w[0])
 
 
-# --------------------------------------------------------------------------- the shared test
 def unpack_tree(buf, capacity: int, action_dim: int, n_extra: int = 0):
     """:meth:`JointTree.packed`'s buffer back into ``TreeArrays`` (slices and bitcasts; call
     it inside a jitted kernel, where they cost nothing), and the ``n_extra`` arrays of
@@ -286,6 +285,7 @@ def unpack_tree(buf, capacity: int, action_dim: int, n_extra: int = 0):
     return tree, part[9:]
 
 
+# --------------------------------------------------------------------------- the shared test
 PAD_KEY = np.iinfo(np.int32).max  # padding in canonical rows: sorts after every id
 
 

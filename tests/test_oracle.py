@@ -613,9 +613,8 @@ def test_host_rows_packed_tree_and_quick_kernels_equal_their_plain_forms(seed, n
         assert x.dtype == y.dtype and x.shape == y.shape, field
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=field)
     np.testing.assert_array_equal(np.asarray(rest), extra)
-    ta = view
     data = random_data(rng)
     prep, _ = prepare(data)
-    args = (ta, prep.bits, prep.real, prep.action)
+    args = (view, prep.bits, prep.real, prep.action)
     quick = quick_jit(assign_leaves.__wrapped__)
     np.testing.assert_array_equal(quick(*args), assign_leaves(*args))

@@ -33,8 +33,8 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.special import betainc
 
+from ._special import t_two_sided
 from .tree import ACTION, BIT, LEAF, REAL
 
 __all__ = [
@@ -291,8 +291,7 @@ def t_test_pvalue(n_true, n_false, mean_diff, within_ss):
     differ = mean_diff != 0
     safe = denom > 0
     t2 = jnp.where(safe, mean_diff**2 / jnp.where(safe, denom, 1.0), 0.0)
-    x = df / (df + t2)
-    p = betainc(0.5 * jnp.maximum(df, 1.0), 0.5, jnp.clip(x, 0.0, 1.0))
+    p = t_two_sided(jnp.maximum(df, 1.0), t2)  # not jax's betainc: see _special
     p = jnp.where(safe, p, jnp.where(differ, 0.0, 1.0))
     return jnp.where(df > 0, p, 1.0)
 

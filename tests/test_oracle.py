@@ -445,6 +445,29 @@ def test_t_test_is_clean_at_zero_variance():
     np.testing.assert_allclose(got, want, rtol=1e-3)
 
 
+def test_t_test_tail_is_scipys_at_every_segment_size():
+    """The t-test's tail (``_special.t_two_sided``, not jax's float32 ``betainc``, which drifts
+    up to 26x and below zero past 1e4 degrees of freedom) against scipy's, p above 1e-30:
+    within 1e-3 up to 1e4 degrees of freedom, within 10 % beyond (the continued fraction's
+    float32 limit there, measured at most 5.6 %); always in [0, 1]; exact at t = 0 and inf."""
+    from scipy import stats
+
+    from rljc_jax._special import t_two_sided
+
+    rng = np.random.default_rng(0)
+    df = np.exp(rng.uniform(0.0, np.log(2e6), 20_000)).round().astype(np.float32)
+    t2 = np.exp(rng.uniform(np.log(1e-6), np.log(1e3), df.size)).astype(np.float32)
+    got = np.asarray(t_two_sided(df, t2), np.float64)
+    want = 2.0 * stats.t.sf(np.sqrt(t2.astype(np.float64)), df.astype(np.float64))
+    assert ((got >= 0.0) & (got <= 1.0)).all()
+    normal = want > 1e-30  # float32's range (smaller ones may round to 0)
+    rel = np.abs(got - want)[normal] / want[normal]
+    assert rel[df[normal] <= 1e4].max() < 1e-3
+    assert rel.max() < 0.1
+    edge = np.asarray(t_two_sided(jnp.float32([5.0, 5.0, 1e6]), jnp.float32([0.0, np.inf, 0.0])))
+    np.testing.assert_array_equal(edge, [1.0, 0.0, 1.0])
+
+
 def test_a_collision_in_the_fit_folds_again_exactly(monkeypatch):
     """The learner's evaluation when the fast grouping reports a collision: it folds again with
     the exact path and gets the evaluation it gets without one (the groups are numbered

@@ -1,0 +1,75 @@
+"""Student's t tail of the split search's t-test, in float32: ``I_x(df / 2, 1 / 2)``.
+
+``jax.scipy.special.betainc`` evaluates the same continued fraction (DLMF 8.17.22, modified
+Lentz), but for this use it has two faults in float32 (measured 2026-12-18 against scipy):
+
+- **It always runs its 200-step cap.** It stops only when every element's step rounds to
+  exactly 1 (a threshold of half an ulp), and float32 rounding keeps some element off 1. At
+  2,048 segments that loop took 0.78 ms of the 1.3 ms that the split search spends outside
+  the BIT passes (synthetic 10k). Here each element stops once its step is within one ulp of
+  1, and the loop ends when all have (20-40 steps at the benchmark datasets' sizes).
+- **It loses the p-value of large segments.** Given only ``x = df / (df + t2)``, it takes
+  ``1 - x`` and ``log x`` from a float32 ``x`` near 1, and ``log B(a, b)`` as a difference of
+  large ``lgamma``s: at ``df = 1e4`` to ``2e6`` its p-values were off by up to 26x, 601 of
+  300,000 of them negative (a negative p passes any gate). Here both ``x`` and ``1 - x`` and
+  their logarithms come from ``r = t2 / df`` (``log x = -log1p(r)``), and ``log B`` from
+  ``jax.scipy.special.betaln``.
+"""
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.special import betaln
+
+MAX_STEPS = 200  # jax's float32 cap
+_EPS = float(jnp.finfo(jnp.float32).eps)
+
+
+def t_two_sided(df, t2):
+    """The two-sided tail ``P(|T| >= t)`` of Student's t with ``df > 0`` degrees of freedom at
+    ``t2 = t**2 >= 0`` (float32 arrays of one shape; ``t2 = inf`` gives 0, ``t2 = 0`` gives 1)."""
+    df, t2 = jnp.asarray(df, jnp.float32), jnp.asarray(t2, jnp.float32)
+    r = t2 / df
+    x, y = 1.0 / (1.0 + r), 1.0 / (1.0 + 1.0 / r)  # df / (df + t2) and its complement
+    return incomplete_beta(0.5 * df, jnp.full_like(df, 0.5), x, y, -jnp.log1p(r),
+                           -jnp.log1p(1.0 / r))  # fmt: skip
+
+
+def incomplete_beta(a, b, x, y, log_x, log_y):
+    """``I_x(a, b)`` elementwise for ``a, b > 0``, from ``x`` in ``[0, 1]``, ``y = 1 - x`` and
+    both logarithms, each as accurate as the caller has them (float32 arrays of one shape)."""
+    direct = x < (a + 1.0) / (a + b + 2.0)  # the fraction converges fast; else by symmetry
+    a, b = jnp.where(direct, a, b), jnp.where(direct, b, a)
+    x, log_x, log_y = (
+        jnp.where(direct, x, y),
+        jnp.where(direct, log_x, log_y),
+        jnp.where(direct, log_y, log_x),
+    )
+    tiny = _EPS / 2
+
+    def numerator(step):  # d_step of DLMF 8.17.22 (d_1 = 1)
+        m = ((step - 1) // 2).astype(jnp.float32)
+        even = jnp.where(
+            m == 0,
+            -(a + b) * x / (a + 1.0),
+            -(a + m) * (a + b + m) * x / ((a + 2.0 * m) * (a + 2.0 * m + 1.0)),
+        )
+        odd = m * (b - m) * x / ((a + 2.0 * m - 1.0) * (a + 2.0 * m))
+        return jnp.where(step == 1, 1.0, jnp.where(step % 2 == 0, even, odd))
+
+    def body(state):
+        step, _, h, c, d, active = state
+        num = numerator(step)
+        c = 1.0 + num / c
+        c = jnp.where(jnp.abs(c) < tiny, tiny, c)
+        d = 1.0 + num * d
+        d = 1.0 / jnp.where(jnp.abs(d) < tiny, tiny, d)
+        delta = c * d
+        h = jnp.where(active, h * delta, h)
+        active = active & (jnp.abs(delta - 1.0) > _EPS)
+        return step + 1, jnp.any(active), h, c, d, active
+
+    h0 = jnp.full_like(x, tiny)
+    state = (jnp.int32(1), jnp.bool_(True), h0, h0, jnp.zeros_like(x), jnp.ones_like(direct))
+    fraction = jax.lax.while_loop(lambda s: (s[0] < MAX_STEPS) & s[1], body, state)[2]
+    result = fraction * jnp.exp(a * log_x + b * log_y - betaln(a, b)) / a
+    return jnp.where(direct, result, 1.0 - result)

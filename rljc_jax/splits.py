@@ -118,12 +118,16 @@ def _accumulate(centred, segment, entry_sample, entry_word, live, size, vocab_si
     scatter-add of the entries, or ``blocks`` of them in order (the same sums, bit for bit:
     every cell adds its entries in the list's order either way)."""
 
+    # per sample, not per entry: the first cell of its segment's row (past the end if the
+    # segment is not searched: every entry of the sample is then dropped) and its update
+    # (10 % faster than gathering the segment, its flag and the residual per entry)
+    base = jnp.where(live[segment], segment * vocab_size, size)
+    upd = jnp.stack([jnp.ones_like(centred), centred], axis=1)
+
     def add(acc, e_sample, e_word, fresh):
-        seg = segment[e_sample]
-        ok = fresh & (e_word >= 0) & (e_word < vocab_size) & live[seg]
-        flat = jnp.where(ok, seg * vocab_size + e_word, size)  # out of range: dropped
-        upd = jnp.stack([jnp.ones_like(e_word, jnp.float32), centred[e_sample]], axis=1)
-        return acc.at[flat].add(upd, mode="drop")
+        ok = fresh & (e_word >= 0) & (e_word < vocab_size)
+        flat = jnp.where(ok, base[e_sample] + e_word, size)  # out of range: dropped
+        return acc.at[flat].add(upd[e_sample], mode="drop")
 
     acc = jnp.zeros((size, 2), jnp.float32)
     n = entry_sample.shape[0]

@@ -379,11 +379,11 @@ def test_full_fit_matches_oracle_on_a_small_task():
 
 
 @SETTINGS
-@given(seeds, splits, st.integers(1, 6), st.sampled_from([4, 32]))
+@given(seeds, splits, st.integers(1, 6), st.sampled_from([4, 16, 32]))
 def test_incremental_assignment_equals_recomputation(seed, n_splits, n_new, width):
     """The fit updates leaves and compatible sets split by split; they must equal a fresh walk.
-    Rows of width 4 are refined into 8 slots by packing (``tree.COMPACT_WIDTH``), of 32 into 64
-    by a sort."""
+    Rows of width 4 and 16 are refined into 8 and 32 slots by packing (``tree.COMPACT_WIDTH``),
+    of 32 into 64 by a sort."""
     rng = np.random.default_rng(seed)
     tree = random_tree(rng, n_splits)
     data = random_data(rng)

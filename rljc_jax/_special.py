@@ -7,7 +7,7 @@ Lentz), but for this use it has two faults in float32 (measured 2026-12-18 again
   exactly 1 (a threshold of half an ulp), and float32 rounding keeps some element off 1. At
   2,048 segments that loop took 0.78 ms of the 1.3 ms that the split search spends outside
   the BIT passes (synthetic 10k). Here each element stops once its step is within one ulp of
-  1, and the loop ends when all have (20-40 steps at the benchmark datasets' sizes).
+  1, and the loop ends when all have (20-22 steps in the benchmark datasets' fits).
 - **It loses the p-value of large segments.** Given only ``x = df / (df + t2)``, it takes
   ``1 - x`` and ``log x`` from a float32 ``x`` near 1, and ``log B(a, b)`` as a difference of
   large ``lgamma``s: at ``df = 1e4`` to ``2e6`` its p-values were off by up to 26x, 601 of

@@ -631,8 +631,8 @@ def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
     The kept ids and the new ones (false children) go into one row of ``2M`` slots: up to
     ``COMPACT_WIDTH`` slots packed without a sort (:func:`_pack_row`), which needs the new ids
     to ascend with their leaves and to exceed the old ones, as :func:`split_leaves` and
-    ``learner.grow`` number them; wider rows sorted (a sort of 64 slots a row ran 1.4x faster
-    than two scatters that packed them in place).
+    ``learner.grow`` number them; wider rows sorted (at 32 slots a sort had run 1.4x faster
+    than two scatters that packed them in place: position-100k's refinement 40 -> 28 ms).
     """
     sentinel = tree.node_of_leaf.shape[0]
     valid = row < sentinel

@@ -567,12 +567,19 @@ def choose_splits(
         thresholds, n_trues, sum_trues = [zero_f], [zero_f], [zero_f]
 
     def decide(score_cols):  # the best candidate per segment, its statistics and its gate
-        pick = jnp.argmax(jnp.stack(score_cols, axis=1), axis=1)
+        # argmax's rule (the first of the best columns) as a running select over the few
+        # columns: elementwise, where a stack and a gather per field made a kernel each
+        score, pick = score_cols[0], jnp.zeros(score_cols[0].shape, jnp.int32)
+        for j, col in enumerate(score_cols[1:], 1):
+            better = col > score
+            score, pick = jnp.where(better, col, score), jnp.where(better, j, pick)
 
         def take(cols):
-            return jnp.take_along_axis(jnp.stack(cols, axis=1), pick[:, None], axis=1)[:, 0]
+            out = cols[0]
+            for j, col in enumerate(cols[1:], 1):
+                out = jnp.where(pick == j, col, out)
+            return out
 
-        score = take(score_cols)
         has = (score > 0) & aliased
         n_true, sum_true = take(n_trues), take(sum_trues)
         n_false = count - n_true

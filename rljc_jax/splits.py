@@ -250,7 +250,7 @@ def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_
     n = x.shape[0]
     s_s, x_s, c_s = segment[order], x[order], centred[order]
     pos = jnp.arange(n, dtype=jnp.int32)
-    first = block_starts(count.astype(jnp.int32))[s_s]  # first position of the segment's block
+    first = block_starts(count)[s_s]  # first position of the segment's block
     n_left = (pos - first + 1).astype(jnp.float32)
     sum_left = _segmented_cumsum(c_s, first)
     x_next = jnp.concatenate([x_s[1:], jnp.full((1,), jnp.inf, x_s.dtype)])

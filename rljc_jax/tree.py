@@ -603,12 +603,13 @@ def _pack_row(vals, keep, fill):
 
     The kept slots are one ``uint32`` mask; output slot ``p`` takes the slot of the mask's
     ``(p + 1)``-th set bit, found by a binary search on the population counts of its low
-    bits (six steps, all elementwise) and then a one-hot pick: no sort, scan or gather."""
+    bits (``floor(log2 W) + 1`` steps, all elementwise) and then a one-hot pick: no sort,
+    scan or gather."""
     width = vals.shape[0]
     slots = jnp.arange(width, dtype=jnp.int32)
     mask = jnp.sum(jnp.where(keep, jnp.uint32(1) << slots.astype(jnp.uint32), jnp.uint32(0)))
     at = jnp.zeros((width,), jnp.int32)  # the largest L with popcount(mask below L) <= p
-    step = 32
+    step = 1 << (width.bit_length() - 1)  # powers of two down from it sum to any L <= width
     while step:
         top = at + step
         below = jnp.where(

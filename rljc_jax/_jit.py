@@ -1,12 +1,23 @@
-"""``quick_jit``: ``jax.jit`` for kernels that compile faster with XLA:CPU's elemental emitters.
+"""``cpu_jit`` / ``quick_jit``: ``jax.jit`` with XLA:CPU compiler options that make a fit's
+kernels compile faster, and give the same results bit for bit (docs/design.md §5).
 
-XLA:CPU compiles each fusion through its MLIR fusion emitters by default. For the fit's
-gather-and-elementwise kernels (the fold, the solve, the incremental assignment) the older
-elemental emitters (``xla_cpu_use_fusion_emitters = false``) give the same results, bit for
-bit, and run as fast, but compile in about 15-45 % less time (docs/design.md §5). The split
-search keeps the default: its scatters and reductions ran 1.5-2x slower without them.
+XLA:CPU pays about 10-20 ms of compile time per kernel, whatever its size, so the options cut
+kernels or their cost:
 
-The option is passed only when the default backend is the CPU: other backends compile as
+- ``SEARCH_COMPILE`` (every kernel of the fit): no ``tree_reduction_rewriter``. That pass
+  splits every reduction of more than 32 elements into a reduce-window and a smaller
+  reduction (2-3 kernels in place of 1), for the accuracy of long float sums. The fit's
+  programs reduce floats only by max (their sums are scatters, or integer counts), where
+  the order changes nothing; the split search compiled in 11 % less time and ran as fast.
+- ``QUICK_COMPILE`` (the fold, the solve, the incremental assignment) adds:
+  ``xla_cpu_use_fusion_emitters = false``, the older elemental emitters (15-45 % less compile
+  time, as fast for these gather-and-elementwise kernels; the split search keeps the default:
+  its scatters and reductions ran 1.5-2x slower without them), and a cumulative sum in blocks
+  of 128 rather than 16 (``xla_reduce_window_rewrite_base_length``): 2 levels of kernels in
+  place of 4 at 10k elements, as fast to 1M. These programs' cumulative sums are all of
+  integers, so the blocks change no bit; the split search's float one keeps the default.
+
+The options are passed only when the default backend is the CPU: other backends compile as
 ``jax.jit`` does.
 """
 
@@ -16,20 +27,36 @@ import functools
 
 import jax
 
-QUICK_COMPILE = {"xla_cpu_use_fusion_emitters": False}
+SEARCH_COMPILE = {"xla_disable_hlo_passes": "tree_reduction_rewriter"}
+QUICK_COMPILE = {
+    **SEARCH_COMPILE,
+    "xla_cpu_use_fusion_emitters": False,
+    "xla_reduce_window_rewrite_base_length": 128,
+}
 
 
-def quick_jit(fun=None, **jit_kwargs):
-    """``jax.jit(fun, **jit_kwargs)``, compiled with ``QUICK_COMPILE`` on the CPU (usable as a
+def cpu_jit(fun=None, *, options: dict, **jit_kwargs):
+    """``jax.jit(fun, **jit_kwargs)``, compiled with ``options`` on the CPU (usable as a
     decorator, with or without arguments). ``_cache_size()`` counts both variants."""
     if fun is None:
-        return functools.partial(quick_jit, **jit_kwargs)
+        return functools.partial(cpu_jit, options=options, **jit_kwargs)
     plain = jax.jit(fun, **jit_kwargs)
-    quick = jax.jit(fun, compiler_options=QUICK_COMPILE, **jit_kwargs)
+    tuned = jax.jit(fun, compiler_options=options, **jit_kwargs)
 
     @functools.wraps(fun)
     def call(*args, **kwargs):
-        return (quick if jax.default_backend() == "cpu" else plain)(*args, **kwargs)
+        return (tuned if jax.default_backend() == "cpu" else plain)(*args, **kwargs)
 
-    call._cache_size = lambda: plain._cache_size() + quick._cache_size()
+    call._cache_size = lambda: plain._cache_size() + tuned._cache_size()
+    call.lower = lambda *a, **k: (tuned if jax.default_backend() == "cpu" else plain).lower(*a, **k)
     return call
+
+
+def quick_jit(fun=None, **jit_kwargs):
+    """:func:`cpu_jit` with ``QUICK_COMPILE``."""
+    return cpu_jit(fun, options=QUICK_COMPILE, **jit_kwargs)
+
+
+def search_jit(fun=None, **jit_kwargs):
+    """:func:`cpu_jit` with ``SEARCH_COMPILE``."""
+    return cpu_jit(fun, options=SEARCH_COMPILE, **jit_kwargs)

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._jit import quick_jit
+from ._jit import quick_jit, search_jit
 from .splits import (
     SplitChoice,
     bit_search,
@@ -285,8 +285,8 @@ def search_segments(
     )  # fmt: skip
 
 
-@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "blocks",
-                                   "percept_splits", "action_splits", "bonferroni"))  # fmt: skip
+@search_jit(static_argnames=("num_segments", "vocab_size", "chunk", "blocks", "percept_splits",
+                             "action_splits", "bonferroni"))  # fmt: skip
 def _search(residual, segment, entries, bits, real, action, orders, tau, alpha, min_leaf_size,
             action_alpha, extra, *, num_segments: int, vocab_size: int, chunk: int, blocks: int,
             percept_splits: bool, action_splits: bool, bonferroni: bool):  # fmt: skip

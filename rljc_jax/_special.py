@@ -56,8 +56,9 @@ def incomplete_beta(a, b, x, y, log_x, log_y):
         odd = m * (b - m) * x / ((a + 2.0 * m - 1.0) * (a + 2.0 * m))
         return jnp.where(step == 1, 1.0, jnp.where(step % 2 == 0, even, odd))
 
-    def body(state):
-        step, _, h, c, d, active = state
+    def body(state):  # one array (h, c, d, active) in, one out: one kernel a step
+        step, hcd = state
+        h, c, d, active = hcd[0], hcd[1], hcd[2], hcd[3] > 0
         num = numerator(step)
         c = 1.0 + num / c
         c = jnp.where(jnp.abs(c) < tiny, tiny, c)
@@ -66,10 +67,13 @@ def incomplete_beta(a, b, x, y, log_x, log_y):
         delta = c * d
         h = jnp.where(active, h * delta, h)
         active = active & (jnp.abs(delta - 1.0) > _EPS)
-        return step + 1, jnp.any(active), h, c, d, active
+        return step + 1, jnp.stack([h, c, d, active.astype(x.dtype)])
+
+    def more(state):
+        return (state[0] < MAX_STEPS) & jnp.any(state[1][3] > 0)
 
     h0 = jnp.full_like(x, tiny)
-    state = (jnp.int32(1), jnp.bool_(True), h0, h0, jnp.zeros_like(x), jnp.ones_like(direct))
-    fraction = jax.lax.while_loop(lambda s: (s[0] < MAX_STEPS) & s[1], body, state)[2]
+    start = jnp.stack([h0, h0, jnp.zeros_like(x), jnp.ones_like(x)])
+    fraction = jax.lax.while_loop(more, body, (jnp.int32(1), start))[1][0]
     result = fraction * jnp.exp(a * log_x + b * log_y - betaln(a, b)) / a
     return jnp.where(direct, result, 1.0 - result)

@@ -179,7 +179,7 @@ class Assignment:
             ta = tree.as_arrays()
             leaf = assign_leaves(ta, prep.walk_bits, prep.real, action)
             rows = full_compatible(tree, prep.walk_next_bits, prep.next_real, max_compat=width)
-        segment = _segments(leaf, cell_action, m)
+        segment = leaf if cell_action is None else _segments(leaf, cell_action, m)
         orders = None if columns is None else segment_orders(columns, segment)
         overflow = jax.device_put(np.zeros((), bool))
         return cls(leaf, rows, segment, orders, overflow, tree.leaf_capacity, m, cell_action)
@@ -305,8 +305,10 @@ def _search(residual, segment, entries, bits, real, action, orders, tau, alpha, 
     return jnp.concatenate([_pack(choice).reshape(-1), extra.astype(jnp.float32)])
 
 
+@partial(jax.jit, static_argnames=("percept_splits", "action_splits"))
 def stacked_columns(real, action, percept_splits: bool, action_splits: bool):
-    """The split search's threshold columns as one ``float32[n, c]`` array (None if c = 0)."""
+    """The split search's threshold columns as one ``float32[n, c]`` array (None if c = 0);
+    jitted: one small program per fit, where the eager slices and stack compiled two."""
     columns = threshold_columns(real, action, percept_splits, action_splits)
     return jnp.stack([c for _, _, c in columns], axis=1) if columns else None
 

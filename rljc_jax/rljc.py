@@ -58,6 +58,15 @@ def fqi_cap(size: int, n: int) -> int:
     return n if 2 * b > n else b
 
 
+def hash_key(seed: int) -> jax.Array:
+    """The key data of ``jax.random.key(seed)`` (threefry: the seed's two 32-bit halves, the
+    high one 0 without x64), made on the host: ``jax.random.key`` compiles two small programs
+    (about 0.05 s of a cold fit) for the same ``uint32[2]``."""
+    low = np.uint32(seed & 0xFFFFFFFF)
+    high = np.uint32((seed >> 32) & 0xFFFFFFFF) if jax.config.jax_enable_x64 else np.uint32(0)
+    return jax.device_put(np.array([high, low], np.uint32))
+
+
 @quick_jit(static_argnames=("n_leaves_cap", "exact"))
 def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int, exact: bool = False):
     """Group the next percepts (Eq. 14) and fold the database into an FQI problem; with what
@@ -95,7 +104,7 @@ class RLJCLearner:
         self.prep, self.config, self.tree = prep, config, tree
         self.low, self.high = low, high
         self.scalars = Scalars.of(config, prep.reward_scale)
-        self.hash_key = jax.random.key(config.seed)
+        self.hash_key = hash_key(config.seed)
         self.columns = stacked_columns(
             prep.real, prep.action, config.percept_splits, config.action_splits
         )

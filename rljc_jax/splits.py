@@ -347,9 +347,12 @@ def _bit_init(num_segments: int):
 _bit_init_jit = jax.jit(_bit_init, static_argnums=0)
 
 
-def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk,
-              start, acc, blocks: int = 1):  # fmt: skip
-    """BIT candidates of the aliased segments of rank ``[start, start + chunk)``, into ``acc``.
+def _bit_slots(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk,
+               start, blocks: int = 1):  # fmt: skip
+    """BIT candidates of the aliased segments of rank ``[start, start + chunk)``: ``(seg_ids
+    int32[chunk], out)``, ``out`` the candidates' five fields (:func:`_bit_candidates`) of each
+    slot, slot ``j`` the segment ``seg_ids[j]`` of rank ``start + j`` (``num_segments`` past the
+    last one).
 
     The aliased segments are ranked in id order; those of the pass are packed into slots
     ``0..chunk-1`` (every other sample goes to the ignored slot ``chunk``), so the ``(slot,
@@ -364,8 +367,10 @@ def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, mi
         jnp.arange(num_segments, dtype=jnp.int32), mode="drop"
     )
     seg_ids = jax.lax.dynamic_slice(ids, (start,), (chunk,))  # [chunk]
-    slot = jnp.full((num_segments + 1,), chunk, jnp.int32)
-    slot = slot.at[seg_ids].set(jnp.arange(chunk, dtype=jnp.int32))[:num_segments]
+    # each segment's slot, elementwise (a scatter of the slots into a filled array compiled two
+    # kernels more): its rank within the pass, or the ignored slot
+    in_pass = aliased & (rank >= start) & (rank < start + chunk)
+    slot = jnp.where(in_pass, rank - start, chunk)
     slot_ids = jnp.concatenate([seg_ids, jnp.full((1,), num_segments, jnp.int32)])
     pad = lambda x, v: jnp.concatenate([x, jnp.full((1,), v, x.dtype)])  # noqa: E731
     out = _bit_candidates(
@@ -373,7 +378,16 @@ def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, mi
         pad(seg_sum, 0.0)[slot_ids], pad(aliased, False)[slot_ids], chunk + 1, vocab_size,
         min_leaf, blocks,
     )  # fmt: skip
-    return tuple(a.at[seg_ids].set(o[:chunk], mode="drop") for a, o in zip(acc, out, strict=True))
+    return seg_ids, tuple(o[:chunk] for o in out)
+
+
+def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk,
+              start, acc, blocks: int = 1):  # fmt: skip
+    """BIT candidates of the aliased segments of rank ``[start, start + chunk)``, into ``acc``
+    (:func:`_bit_slots`)."""
+    seg_ids, out = _bit_slots(centred, segment, entries, count, seg_sum, aliased, vocab_size,
+                              min_leaf, chunk, start, blocks)  # fmt: skip
+    return tuple(a.at[seg_ids].set(o, mode="drop") for a, o in zip(acc, out, strict=True))
 
 
 def _aliasing(residual, segment, num_segments, tau, min_leaf, open_segments=None):
@@ -441,14 +455,28 @@ def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int
     )
     n_aliased = jnp.sum(aliased.astype(jnp.int32))
 
+    # each pass writes its slots' candidates to the rows of their ranks, one float32[chunk, 5]
+    # block (the integer fields' bits as float32), then every aliased segment reads the row of
+    # its rank: two kernels where a scatter per field made ten
+    bits_of = lambda x: jax.lax.bitcast_convert_type(x, jnp.float32)  # noqa: E731
+
     def body(state):
-        start, acc = state
-        acc = _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
-                        chunk, start, acc, blocks)  # fmt: skip
-        return start + chunk, acc
+        start, rows = state
+        _, out = _bit_slots(centred, segment, entries, count, seg_sum, aliased, vocab_size,
+                            min_leaf, chunk, start, blocks)  # fmt: skip
+        s, w, nt, st, nv = out
+        block = jnp.stack([s, bits_of(w), nt, st, bits_of(nv)], axis=1)
+        return start + chunk, jax.lax.dynamic_update_slice(rows, block, (start, 0))
 
     start = jnp.zeros((), jnp.int32)
-    return jax.lax.while_loop(lambda s: s[0] < n_aliased, body, (start, _bit_init(num_segments)))[1]
+    rows = jnp.zeros((num_segments + chunk, 5), jnp.float32)
+    rows = jax.lax.while_loop(lambda s: s[0] < n_aliased, body, (start, rows))[1]
+    got = rows[jnp.maximum(jnp.cumsum(aliased.astype(jnp.int32)) - 1, 0)]  # [S, 5]
+    int_of = lambda x: jax.lax.bitcast_convert_type(x, jnp.int32)  # noqa: E731
+    fields = (got[:, 0], int_of(got[:, 1]), got[:, 2], got[:, 3], int_of(got[:, 4]))
+    return tuple(
+        jnp.where(aliased, f, i) for f, i in zip(fields, _bit_init(num_segments), strict=True)
+    )
 
 
 @partial(

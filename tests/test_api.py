@@ -139,6 +139,20 @@ def test_same_seed_and_data_give_a_bit_identical_model():
     np.testing.assert_array_equal(m1.values, m2.values)
 
 
+@pytest.mark.parametrize("seed", [0, 7, 2**31 - 1, 2**32 - 1, 2**32 + 5, -1])
+def test_the_host_made_hash_key_is_jax_random_key(seed):
+    """``rljc.hash_key`` (no compilation) gives ``jax.random.key(seed)``'s data and bits."""
+    from rljc_jax.rljc import hash_key
+
+    want = jax.random.key(seed)
+    got = hash_key(seed)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(jax.random.key_data(want)))
+    np.testing.assert_array_equal(
+        np.asarray(jax.random.bits(got, (2, 9), jnp.uint32)),
+        np.asarray(jax.random.bits(want, (2, 9), jnp.uint32)),
+    )
+
+
 def test_save_load_round_trip_and_corruption(tmp_path):
     d = small_data()
     model = fit(d, None, [0], [1])

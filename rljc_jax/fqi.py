@@ -22,6 +22,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .fixed_point import iterate
 
@@ -36,6 +37,7 @@ __all__ = [
     "group_by_compatible_set",
     "group_fast",
     "group_exact",
+    "hash_weights",
 ]
 
 
@@ -145,13 +147,38 @@ def residuals(r, leaf, next_group, group_leaves, reward, done, gamma):
 
 
 def _hashes(rows, key):
-    """Two 32-bit hashes of each row (uint32 sums wrap the same whatever their order)."""
+    """Two 32-bit hashes of each row (uint32 sums wrap the same whatever their order); ``key``
+    is a PRNG key (its weights drawn here) or the weights ``uint32[2, m]`` themselves."""
     m = rows.shape[1]
-    w = jax.random.bits(key, (2, m), jnp.uint32) | jnp.uint32(1)
+    if key.ndim == 2:
+        w = key
+    else:
+        w = jax.random.bits(key, (2, m), jnp.uint32) | jnp.uint32(1)
     u = rows.astype(jnp.uint32)
     h1 = jnp.sum(u * w[0][None, :], axis=1, dtype=jnp.uint32)
     h2 = jnp.sum((u + jnp.uint32(0x9E3779B9)) * w[1][None, :], axis=1, dtype=jnp.uint32)
     return h1, h2
+
+
+def hash_weights(key_data, m: int) -> np.ndarray:
+    """The rows' hash weights ``uint32[2, m]`` of the threefry key with data ``key_data``
+    (``uint32[2]``), made on the host: ``jax.random.bits(key, (2, m)) | 1`` bit for bit (with
+    ``jax_threefry_partitionable``, JAX's default; otherwise other odd weights, as good). In a
+    jitted fold, JAX's threefry compiles about 20 kernels (a loop of five steps of rounds)."""
+    u = np.uint32
+    rotate = lambda v, d: (v << u(d)) | (v >> u(32 - d))  # noqa: E731
+    k1, k2 = (u(k) for k in np.asarray(key_data, np.uint32))
+    ks = (k1, k2, k1 ^ k2 ^ u(0x1BD11BDA))
+    with np.errstate(over="ignore"):
+        x0 = np.zeros((2, m), np.uint32) + ks[0]  # the counts' high words (0), then the low
+        x1 = np.arange(2 * m, dtype=np.uint32).reshape(2, m) + ks[1]
+        for i in range(5):  # threefry2x32's 20 rounds (jax's _threefry2x32_lowering)
+            for r in ((13, 15, 26, 6), (17, 29, 16, 24))[i % 2]:
+                x0 = x0 + x1
+                x1 = rotate(x1, r) ^ x0
+            x0 = x0 + ks[(i + 1) % 3]
+            x1 = x1 + ks[(i + 2) % 3] + u(i + 1)
+    return (x0 ^ x1) | u(1)
 
 
 def _group_exact(rows, h1, h2):

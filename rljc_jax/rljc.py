@@ -58,25 +58,25 @@ def fqi_cap(size: int, n: int) -> int:
     return n if 2 * b > n else b
 
 
-def hash_key(seed: int) -> jax.Array:
+def hash_key(seed: int) -> np.ndarray:
     """The key data of ``jax.random.key(seed)`` (threefry: the seed's two 32-bit halves, the
-    high one 0 without x64), made on the host: ``jax.random.key`` compiles two small programs
-    (about 0.05 s of a cold fit) for the same ``uint32[2]``."""
+    high one 0 without x64) as ``uint32[2]``, made on the host: ``jax.random.key`` compiles two
+    small programs for it."""
     low = np.uint32(seed & 0xFFFFFFFF)
     high = np.uint32((seed >> 32) & 0xFFFFFFFF) if jax.config.jax_enable_x64 else np.uint32(0)
-    return jax.device_put(np.array([high, low], np.uint32))
+    return np.array([high, low], np.uint32)
 
 
 @quick_jit(static_argnames=("n_leaves_cap", "exact"))
-def _fold(rows, overflow, key, leaf, reward, done, *, n_leaves_cap: int, exact: bool = False):
+def _fold(rows, overflow, weights, leaf, reward, done, *, n_leaves_cap: int, exact: bool = False):
     """Group the next percepts (Eq. 14) and fold the database into an FQI problem; with what
     the host reads, as one ``int32[4]``: the live group and pair counts (which size the FQI
     sweeps), the rows' ``overflow`` flag and whether the fast grouping met a hash collision
     (then the host folds again with ``exact``: that program compiles only if it happens)."""
     if exact:
-        (group, table, n_groups), collision = fqi_lib.group_exact(rows, key), False
+        (group, table, n_groups), collision = fqi_lib.group_exact(rows, weights), False
     else:
-        group, table, n_groups, collision = fqi_lib.group_fast(rows, key)
+        group, table, n_groups, collision = fqi_lib.group_fast(rows, weights)
     problem = build_problem(
         leaf, group, table, reward, done, n_leaves_cap=n_leaves_cap, n_groups_cap=rows.shape[0]
     )
@@ -105,6 +105,7 @@ class RLJCLearner:
         self.low, self.high = low, high
         self.scalars = Scalars.of(config, prep.reward_scale)
         self.hash_key = hash_key(config.seed)
+        self.hash_weights = {}  # row width -> the fold's hash weights, on the device
         self.columns = stacked_columns(
             prep.real, prep.action, config.percept_splits, config.action_splits
         )
@@ -113,8 +114,11 @@ class RLJCLearner:
 
     def _fold(self, exact: bool):
         a = self.assignment
+        m = a.rows.shape[1]
+        if m not in self.hash_weights:  # the rows' hash weights, made once per row width
+            self.hash_weights[m] = jax.device_put(fqi_lib.hash_weights(self.hash_key, m))
         return _fold(
-            a.rows, a.overflow, self.hash_key, a.leaf, self.prep.reward, self.prep.done,
+            a.rows, a.overflow, self.hash_weights[m], a.leaf, self.prep.reward, self.prep.done,
             n_leaves_cap=self.tree.leaf_capacity, exact=exact,
         )  # fmt: skip
 

@@ -140,17 +140,18 @@ def test_same_seed_and_data_give_a_bit_identical_model():
 
 
 @pytest.mark.parametrize("seed", [0, 7, 2**31 - 1, 2**32 - 1, 2**32 + 5, -1])
-def test_the_host_made_hash_key_is_jax_random_key(seed):
-    """``rljc.hash_key`` (no compilation) gives ``jax.random.key(seed)``'s data and bits."""
+def test_the_host_made_hash_key_and_weights_are_jax_randoms(seed):
+    """``rljc.hash_key`` and ``fqi.hash_weights`` (NumPy, no compilation) give
+    ``jax.random.key(seed)``'s data and the weights the fold would draw from it."""
+    from rljc_jax.fqi import hash_weights
     from rljc_jax.rljc import hash_key
 
     want = jax.random.key(seed)
     got = hash_key(seed)
-    np.testing.assert_array_equal(np.asarray(got), np.asarray(jax.random.key_data(want)))
-    np.testing.assert_array_equal(
-        np.asarray(jax.random.bits(got, (2, 9), jnp.uint32)),
-        np.asarray(jax.random.bits(want, (2, 9), jnp.uint32)),
-    )
+    np.testing.assert_array_equal(got, np.asarray(jax.random.key_data(want)))
+    for m in (1, 8, 33):
+        drawn = jax.random.bits(want, (2, m), jnp.uint32) | jnp.uint32(1)
+        np.testing.assert_array_equal(hash_weights(got, m), np.asarray(drawn))
 
 
 def test_save_load_round_trip_and_corruption(tmp_path):

@@ -9,13 +9,15 @@ kernels or their cost:
   reduction (2-3 kernels in place of 1), for the accuracy of long float sums. The fit's
   programs reduce floats only by max (their sums are scatters, or integer counts), where
   the order changes nothing; the split search compiled in 11 % less time and ran as fast.
-- ``QUICK_COMPILE`` (the fold, the solve, the incremental assignment) adds:
-  ``xla_cpu_use_fusion_emitters = false``, the older elemental emitters (15-45 % less compile
-  time, as fast for these gather-and-elementwise kernels; the split search keeps the default:
-  its scatters and reductions ran 1.5-2x slower without them), and a cumulative sum in blocks
-  of 128 rather than 16 (``xla_reduce_window_rewrite_base_length``): 2 levels of kernels in
-  place of 4 at 10k elements, as fast to 1M. These programs' cumulative sums are all of
-  integers, so the blocks change no bit; the split search's float one keeps the default.
+- ``QUICK_COMPILE`` (the fold, the solve, the incremental assignment) adds
+  ``xla_cpu_use_fusion_emitters = false``, the older elemental emitters: 15-45 % less compile
+  time, as fast for these gather-and-elementwise kernels (the split search keeps the default:
+  its scatters and reductions ran 1.5-2x slower without them).
+
+Measured and not kept: cumulative sums in blocks of 128 rather than 16
+(``xla_reduce_window_rewrite_base_length``: 2 levels of kernels in place of 4 at 10k
+elements, 0.15 s less compile for the fold) made the fold and the refinement 15-20 % slower at
+100k interactions (each block's sums are a window of 128 adds per element).
 
 The options are passed only when the default backend is the CPU: other backends compile as
 ``jax.jit`` does.
@@ -28,11 +30,7 @@ import functools
 import jax
 
 SEARCH_COMPILE = {"xla_disable_hlo_passes": "tree_reduction_rewriter"}
-QUICK_COMPILE = {
-    **SEARCH_COMPILE,
-    "xla_cpu_use_fusion_emitters": False,
-    "xla_reduce_window_rewrite_base_length": 128,
-}
+QUICK_COMPILE = {**SEARCH_COMPILE, "xla_cpu_use_fusion_emitters": False}
 
 
 def cpu_jit(fun=None, *, options: dict, **jit_kwargs):

@@ -46,34 +46,40 @@ def incomplete_beta(a, b, x, y, log_x, log_y):
     )
     tiny = _EPS / 2
 
-    def numerator(step):  # d_step of DLMF 8.17.22 (d_1 = 1)
+    def numerator(step):  # d_step of DLMF 8.17.22 (d_1 = 1), one division
         m = ((step - 1) // 2).astype(jnp.float32)
-        even = jnp.where(
-            m == 0,
-            -(a + b) * x / (a + 1.0),
-            -(a + m) * (a + b + m) * x / ((a + 2.0 * m) * (a + 2.0 * m + 1.0)),
+        even, first = step % 2 == 0, m == 0
+        top = jnp.where(
+            even,
+            jnp.where(first, -(a + b) * x, -(a + m) * (a + b + m) * x),
+            m * (b - m) * x,
         )
-        odd = m * (b - m) * x / ((a + 2.0 * m - 1.0) * (a + 2.0 * m))
-        return jnp.where(step == 1, 1.0, jnp.where(step % 2 == 0, even, odd))
+        bottom = jnp.where(
+            even,
+            jnp.where(first, a + 1.0, (a + 2.0 * m) * (a + 2.0 * m + 1.0)),
+            (a + 2.0 * m - 1.0) * (a + 2.0 * m),
+        )
+        return jnp.where(step == 1, 1.0, top / bottom)
 
-    def body(state):  # one array (h, c, d, active) in, one out: one kernel a step
-        step, hcd = state
-        h, c, d, active = hcd[0], hcd[1], hcd[2], hcd[3] > 0
+    def body(state):  # (c, d) then (h, active), each one array: two kernels a step
+        step, cd, ha = state
         num = numerator(step)
-        c = 1.0 + num / c
+        c = 1.0 + num / cd[0]
         c = jnp.where(jnp.abs(c) < tiny, tiny, c)
-        d = 1.0 + num * d
+        d = 1.0 + num * cd[1]
         d = 1.0 / jnp.where(jnp.abs(d) < tiny, tiny, d)
-        delta = c * d
+        cd = jnp.stack([c, d])
+        delta = cd[0] * cd[1]
+        h, active = ha[0], ha[1] > 0
         h = jnp.where(active, h * delta, h)
         active = active & (jnp.abs(delta - 1.0) > _EPS)
-        return step + 1, jnp.stack([h, c, d, active.astype(x.dtype)])
+        return step + 1, cd, jnp.stack([h, active.astype(x.dtype)])
 
     def more(state):
-        return (state[0] < MAX_STEPS) & jnp.any(state[1][3] > 0)
+        return (state[0] < MAX_STEPS) & jnp.any(state[2][1] > 0)
 
     h0 = jnp.full_like(x, tiny)
-    start = jnp.stack([h0, h0, jnp.zeros_like(x), jnp.ones_like(x)])
-    fraction = jax.lax.while_loop(more, body, (jnp.int32(1), start))[1][0]
+    start = (jnp.int32(1), jnp.stack([h0, jnp.zeros_like(x)]), jnp.stack([h0, jnp.ones_like(x)]))
+    fraction = jax.lax.while_loop(more, body, start)[2][0]
     result = fraction * jnp.exp(a * log_x + b * log_y - betaln(a, b)) / a
     return jnp.where(direct, result, 1.0 - result)

@@ -35,18 +35,22 @@ QUICK_COMPILE = {**SEARCH_COMPILE, "xla_cpu_use_fusion_emitters": False}
 
 def cpu_jit(fun=None, *, options: dict, **jit_kwargs):
     """``jax.jit(fun, **jit_kwargs)``, compiled with ``options`` on the CPU (usable as a
-    decorator, with or without arguments). ``_cache_size()`` counts both variants."""
+    decorator, with or without arguments). ``_cache_size()`` counts both variants; ``lower``
+    lowers the one this backend calls."""
     if fun is None:
         return functools.partial(cpu_jit, options=options, **jit_kwargs)
     plain = jax.jit(fun, **jit_kwargs)
     tuned = jax.jit(fun, compiler_options=options, **jit_kwargs)
 
+    def pick():
+        return tuned if jax.default_backend() == "cpu" else plain
+
     @functools.wraps(fun)
     def call(*args, **kwargs):
-        return (tuned if jax.default_backend() == "cpu" else plain)(*args, **kwargs)
+        return pick()(*args, **kwargs)
 
     call._cache_size = lambda: plain._cache_size() + tuned._cache_size()
-    call.lower = lambda *a, **k: (tuned if jax.default_backend() == "cpu" else plain).lower(*a, **k)
+    call.lower = lambda *args, **kwargs: pick().lower(*args, **kwargs)
     return call
 
 

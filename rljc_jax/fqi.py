@@ -210,12 +210,14 @@ def group_fast(rows, key):
     """:func:`group_by_compatible_set`'s fast path alone (traceable): ``(group, table,
     n_groups, collision)``; where ``collision`` is true the grouping is wrong and
     :func:`group_exact` must replace it. A caller that reads ``collision`` anyway compiles
-    the exact path only when it happens."""
+    the exact path only when it happens. ``key``: a PRNG key, or the hash weights
+    ``uint32[2, M]`` themselves (:func:`hash_weights`, as the fit passes them)."""
     return _group_hashed(rows, _hashes(rows, key)[0])
 
 
 def group_exact(rows, key):
-    """:func:`group_by_compatible_set`'s exact path alone (traceable)."""
+    """:func:`group_by_compatible_set`'s exact path alone (traceable); ``key`` as for
+    :func:`group_fast`."""
     return _group_exact(rows, *_hashes(rows, key))
 
 

@@ -347,12 +347,17 @@ def _bit_init(num_segments: int):
 _bit_init_jit = jax.jit(_bit_init, static_argnums=0)
 
 
-def _bit_slots(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf, chunk,
-               start, blocks: int = 1):  # fmt: skip
-    """BIT candidates of the aliased segments of rank ``[start, start + chunk)``: ``(seg_ids
-    int32[chunk], out)``, ``out`` the candidates' five fields (:func:`_bit_candidates`) of each
-    slot, slot ``j`` the segment ``seg_ids[j]`` of rank ``start + j`` (``num_segments`` past the
-    last one).
+def _ranks(aliased):
+    """``int32[S]``: each aliased segment's rank among the aliased segments, in id order."""
+    return jnp.cumsum(aliased.astype(jnp.int32)) - 1
+
+
+def _bit_slots(centred, segment, entries, count, seg_sum, aliased, rank, vocab_size, min_leaf,
+               chunk, start, blocks: int = 1):  # fmt: skip
+    """BIT candidates of the aliased segments of rank ``[start, start + chunk)`` (``rank``:
+    :func:`_ranks`): ``(seg_ids int32[chunk], out)``, ``out`` the candidates' five fields
+    (:func:`_bit_candidates`) of each slot, slot ``j`` the segment ``seg_ids[j]`` of rank
+    ``start + j`` (``num_segments`` past the last one).
 
     The aliased segments are ranked in id order; those of the pass are packed into slots
     ``0..chunk-1`` (every other sample goes to the ignored slot ``chunk``), so the ``(slot,
@@ -360,7 +365,6 @@ def _bit_slots(centred, segment, entries, count, seg_sum, aliased, vocab_size, m
     """
     e_sample, e_word = entries
     num_segments = count.shape[0]
-    rank = jnp.cumsum(aliased.astype(jnp.int32)) - 1
     # ids[j]: the segment of rank j (num_segments past the last one), padded for the last pass
     ids = jnp.full((num_segments + chunk,), num_segments, jnp.int32)
     ids = ids.at[jnp.where(aliased, rank, num_segments + chunk)].set(
@@ -385,8 +389,9 @@ def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, mi
               start, acc, blocks: int = 1):  # fmt: skip
     """BIT candidates of the aliased segments of rank ``[start, start + chunk)``, into ``acc``
     (:func:`_bit_slots`)."""
-    seg_ids, out = _bit_slots(centred, segment, entries, count, seg_sum, aliased, vocab_size,
-                              min_leaf, chunk, start, blocks)  # fmt: skip
+    rank = _ranks(aliased)
+    seg_ids, out = _bit_slots(centred, segment, entries, count, seg_sum, aliased, rank,
+                              vocab_size, min_leaf, chunk, start, blocks)  # fmt: skip
     return tuple(a.at[seg_ids].set(o, mode="drop") for a, o in zip(acc, out, strict=True))
 
 
@@ -454,6 +459,7 @@ def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int
         residual, segment, num_segments, tau, min_leaf, open_segments
     )
     n_aliased = jnp.sum(aliased.astype(jnp.int32))
+    rank = _ranks(aliased)
 
     # each pass writes its slots' candidates to the rows of their ranks, one float32[chunk, 5]
     # block (the integer fields' bits as float32), then every aliased segment reads the row of
@@ -462,8 +468,8 @@ def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int
 
     def body(state):
         start, rows = state
-        _, out = _bit_slots(centred, segment, entries, count, seg_sum, aliased, vocab_size,
-                            min_leaf, chunk, start, blocks)  # fmt: skip
+        _, out = _bit_slots(centred, segment, entries, count, seg_sum, aliased, rank,
+                            vocab_size, min_leaf, chunk, start, blocks)  # fmt: skip
         s, w, nt, st, nv = out
         block = jnp.stack([s, bits_of(w), nt, st, bits_of(nv)], axis=1)
         return start + chunk, jax.lax.dynamic_update_slice(rows, block, (start, 0))
@@ -471,7 +477,7 @@ def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int
     start = jnp.zeros((), jnp.int32)
     rows = jnp.zeros((num_segments + chunk, 5), jnp.float32)
     rows = jax.lax.while_loop(lambda s: s[0] < n_aliased, body, (start, rows))[1]
-    got = rows[jnp.maximum(jnp.cumsum(aliased.astype(jnp.int32)) - 1, 0)]  # [S, 5]
+    got = rows[jnp.maximum(rank, 0)]  # [S, 5]
     int_of = lambda x: jax.lax.bitcast_convert_type(x, jnp.int32)  # noqa: E731
     fields = (got[:, 0], int_of(got[:, 1]), got[:, 2], got[:, 3], int_of(got[:, 4]))
     return tuple(

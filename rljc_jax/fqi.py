@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._scan import count_cumsum
 from .fixed_point import iterate
 
 __all__ = [
@@ -73,8 +74,10 @@ def build_problem(
     (:func:`n_pairs` counts the live ones; :func:`trim_problem` cuts the padding).
     """
     n = leaf.shape[0]
-    count = jax.ops.segment_sum(jnp.ones_like(reward), leaf, n_leaves_cap)
-    mean_reward = jax.ops.segment_sum(reward, leaf, n_leaves_cap) / jnp.maximum(count, 1.0)
+    # one scatter of two columns (each adds its updates in the same order as alone)
+    sums = jax.ops.segment_sum(jnp.stack([jnp.ones_like(reward), reward], 1), leaf, n_leaves_cap)
+    count = sums[:, 0]
+    mean_reward = sums[:, 1] / jnp.maximum(count, 1.0)
     # distinct (leaf, group) pairs among non-terminal transitions: sort, then mark run starts
     g = jnp.where(done, n_groups_cap, next_group)  # terminal ones sort last, weight 0
     stride = n_groups_cap + 1
@@ -86,7 +89,7 @@ def build_problem(
         order = jnp.lexsort((g, leaf))
         l_s, g_s = leaf[order], g[order]
     start = jnp.concatenate([jnp.ones((1,), bool), (l_s[1:] != l_s[:-1]) | (g_s[1:] != g_s[:-1])])
-    pair_id = jnp.cumsum(start) - 1  # int[n], dense ids of pairs
+    pair_id = count_cumsum(start.astype(jnp.int32)) - 1  # int[n], dense ids of pairs
     live = (g_s < n_groups_cap).astype(jnp.float32)
     w = jax.ops.segment_sum(live / jnp.maximum(count[l_s], 1.0), pair_id, n)
     pair_leaf = jnp.zeros((n,), jnp.int32).at[pair_id].set(l_s)
@@ -189,7 +192,7 @@ def _group_exact(rows, h1, h2):
     new = jnp.concatenate(
         [jnp.ones((1,), bool), jnp.any(sorted_rows[1:] != sorted_rows[:-1], axis=1)]
     )
-    gid_sorted = (jnp.cumsum(new) - 1).astype(jnp.int32)
+    gid_sorted = count_cumsum(new.astype(jnp.int32)) - 1
     group = jnp.zeros((n,), jnp.int32).at[order].set(gid_sorted)
     table = jnp.zeros_like(rows).at[gid_sorted].set(sorted_rows)
     return group, table, gid_sorted[-1] + 1
@@ -199,7 +202,7 @@ def _group_hashed(rows, h1):
     """Groups by the hash ``h1`` alone, and whether two different rows share one."""
     sorted_h = jnp.sort(h1)
     new = jnp.concatenate([jnp.ones((1,), bool), sorted_h[1:] != sorted_h[:-1]])
-    dense = (jnp.cumsum(new) - 1).astype(jnp.int32)  # group of each sorted position
+    dense = count_cumsum(new.astype(jnp.int32)) - 1  # group of each sorted position
     group = dense[jnp.searchsorted(sorted_h, h1)]
     table = jnp.zeros_like(rows).at[group].set(rows)  # one member's row per group
     collision = jnp.any(table[group] != rows)

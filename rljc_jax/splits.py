@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._scan import count_cumsum
 from ._special import t_two_sided
 from .tree import ACTION, BIT, LEAF, REAL
 
@@ -78,12 +79,20 @@ class SplitChoice:
 
 
 def segment_stats(residual, segment, num_segments: int):
-    """Counts, means, centred residuals and sums of squared deviations per segment."""
-    count = jax.ops.segment_sum(jnp.ones_like(residual), segment, num_segments)
-    mean = jax.ops.segment_sum(residual, segment, num_segments) / jnp.maximum(count, 1.0)
+    """Counts, means, centred residuals and sums of squared deviations per segment.
+
+    Two scatters of two columns each, ``(1, residual)`` then ``(centred, centred**2)``: the
+    same sums as four (each column adds its updates in the same order), in half the kernels.
+    """
+    ones = jnp.ones_like(residual)
+    first = jax.ops.segment_sum(jnp.stack([ones, residual], axis=1), segment, num_segments)
+    count = first[:, 0]
+    mean = first[:, 1] / jnp.maximum(count, 1.0)
     centred = residual - mean[segment]
-    seg_sum = jax.ops.segment_sum(centred, segment, num_segments)  # ~0, kept for exactness
-    sse = jax.ops.segment_sum(centred * centred, segment, num_segments)
+    second = jax.ops.segment_sum(
+        jnp.stack([centred, centred * centred], axis=1), segment, num_segments
+    )
+    seg_sum, sse = second[:, 0], second[:, 1]  # seg_sum ~0, kept for exactness
     return count, centred, seg_sum, sse
 
 
@@ -171,12 +180,13 @@ def _bit_candidates(
     return best, word, n_true, sum_true, valid.sum(axis=1).astype(jnp.int32)
 
 
-def block_starts(sizes):
+def block_starts(sizes, total: int):
     """``int32[S]``: the first position of each segment's block in an order sorted by segment,
-    from the segments' sizes (an exclusive prefix sum over the segments: cheaper than a running
-    max over the ``n`` positions, and the same integers)."""
+    from the segments' sizes, which sum to ``total`` (static) at most (an exclusive prefix sum
+    over the segments: cheaper than a running max over the ``n`` positions, and the same
+    integers)."""
     sizes = sizes.astype(jnp.int32)
-    return jnp.cumsum(sizes) - sizes
+    return count_cumsum(sizes, total) - sizes
 
 
 def _segmented_cumsum(values, first):
@@ -222,14 +232,16 @@ def refine_orders(orders, old_segment, new_segment, num_segments: int):
     n = old_segment.shape[0]
     moved = new_segment != old_segment
     pos = jnp.arange(n, dtype=jnp.int32)
-    ones = jnp.ones((n,), jnp.int32)
-    start = block_starts(jax.ops.segment_sum(ones, new_segment, num_segments))
-    old_start = block_starts(jax.ops.segment_sum(ones, old_segment, num_segments))
+    # both segmentations' sizes in one scatter: the new ones in [0, S), the old in [S, 2S)
+    both = jnp.concatenate([new_segment, old_segment + num_segments])
+    sizes = jax.ops.segment_sum(jnp.ones((2 * n,), jnp.int32), both, 2 * num_segments)
+    start = block_starts(sizes[:num_segments], n)
+    old_start = block_starts(sizes[num_segments:], n)
 
     def one(order):
         seg, mv = old_segment[order], moved[order].astype(jnp.int32)
         block = old_start[seg]  # first position of the old block
-        mv_upto = jnp.cumsum(mv)  # moved samples at positions <= i
+        mv_upto = count_cumsum(mv)  # moved samples at positions <= i
         mv_before = jnp.where(block > 0, mv_upto[jnp.maximum(block - 1, 0)], 0)
         rank_mv = mv_upto - mv_before - 1  # rank among the old block's movers
         rank_st = pos - block - (mv_upto - mv_before - mv)  # rank among its stayers
@@ -250,11 +262,13 @@ def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_
     n = x.shape[0]
     s_s, x_s, c_s = segment[order], x[order], centred[order]
     pos = jnp.arange(n, dtype=jnp.int32)
-    first = block_starts(count)[s_s]  # first position of the segment's block
+    first = block_starts(count, n)[s_s]  # first position of the segment's block
     n_left = (pos - first + 1).astype(jnp.float32)
     sum_left = _segmented_cumsum(c_s, first)
-    x_next = jnp.concatenate([x_s[1:], jnp.full((1,), jnp.inf, x_s.dtype)])
-    s_next = jnp.concatenate([s_s[1:], jnp.full((1,), -1, s_s.dtype)])
+    # the next sample's value and segment (past the end: inf, -1), read in place: a shift by
+    # concatenation made four kernels more
+    x_next = x_s.at[pos + 1].get(mode="fill", fill_value=jnp.inf)
+    s_next = s_s.at[pos + 1].get(mode="fill", fill_value=-1)
     total = count[s_s]
     valid = (
         (s_next == s_s)
@@ -280,11 +294,13 @@ def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_
     return best, thr[at], n_left[at], sum_left[at], n_valid
 
 
-def t_test_pvalue(n_true, n_false, mean_diff, within_ss):
+def t_test_pvalue(n_true, n_false, mean_diff, within_ss, mask=None):
     """Two-sided p-value of Student's two-sample t-test with pooled variance.
 
     ``within_ss`` is the pooled sum of squared deviations of both groups. Zero within-group
-    variance gives p = 0 when the means differ and p = 1 when they do not (no NaN).
+    variance gives p = 0 when the means differ and p = 1 when they do not (no NaN). ``mask``
+    (optional bool): the elements to test; the others get p = 1 (and cost no steps of the
+    tail's loop).
     """
     df = n_true + n_false - 2.0
     denom = (
@@ -295,9 +311,12 @@ def t_test_pvalue(n_true, n_false, mean_diff, within_ss):
     differ = mean_diff != 0
     safe = denom > 0
     t2 = jnp.where(safe, mean_diff**2 / jnp.where(safe, denom, 1.0), 0.0)
-    p = t_two_sided(jnp.maximum(df, 1.0), t2)  # not jax's betainc: see _special
-    p = jnp.where(safe, p, jnp.where(differ, 0.0, 1.0))
-    return jnp.where(df > 0, p, 1.0)
+    use = safe & (df > 0)  # the others are decided without the tail
+    otherwise = jnp.where(df > 0, jnp.where(differ, 0.0, 1.0), 1.0)
+    if mask is not None:
+        use, otherwise = use & mask, jnp.where(mask, otherwise, 1.0)
+    # not jax's betainc: see _special; the tail's loop runs only for ``use``
+    return t_two_sided(jnp.maximum(df, 1.0), t2, use, otherwise)
 
 
 SPLIT_CHUNK = 128  # fewest aliased segments whose BIT candidates are scored per pass
@@ -349,7 +368,7 @@ _bit_init_jit = jax.jit(_bit_init, static_argnums=0)
 
 def _ranks(aliased):
     """``int32[S]``: each aliased segment's rank among the aliased segments, in id order."""
-    return jnp.cumsum(aliased.astype(jnp.int32)) - 1
+    return count_cumsum(aliased.astype(jnp.int32)) - 1
 
 
 def _bit_slots(centred, segment, entries, count, seg_sum, aliased, rank, vocab_size, min_leaf,
@@ -645,6 +664,6 @@ def accept_splits(
     has, n_true, n_false, mean_diff, within_ss, n_candidates, alpha, bonferroni: bool = True
 ):
     """The t-test gate: ``(p_value, accept)`` per segment, Bonferroni-corrected."""
-    p = jnp.where(has, t_test_pvalue(n_true, n_false, mean_diff, within_ss), 1.0)
+    p = t_test_pvalue(n_true, n_false, mean_diff, within_ss, mask=has)
     level = alpha / jnp.maximum(n_candidates, 1).astype(jnp.float32) if bonferroni else alpha
     return p, has & (p < level)

@@ -468,6 +468,65 @@ def test_t_test_tail_is_scipys_at_every_segment_size():
     np.testing.assert_array_equal(edge, [1.0, 0.0, 1.0])
 
 
+def test_the_masked_tail_gives_the_unmasked_values_where_used():
+    """``t_two_sided(df, t2, use, otherwise)`` (the split search's form: the loop runs only for
+    the tested segments) gives the unmasked tail bit for bit where ``use``, and ``otherwise``
+    elsewhere; ``t_test_pvalue``'s ``mask`` gives p = 1 outside it, the same p inside."""
+    from rljc_jax._special import t_two_sided
+    from rljc_jax.splits import t_test_pvalue
+
+    rng = np.random.default_rng(1)
+    df = np.exp(rng.uniform(0.0, np.log(1e5), 4096)).round().astype(np.float32)
+    t2 = np.exp(rng.uniform(np.log(1e-4), np.log(50.0), df.size)).astype(np.float32)
+    use = rng.uniform(size=df.size) < 0.3
+    other = rng.uniform(size=df.size).astype(np.float32)
+    full = np.asarray(t_two_sided(df, t2))
+    got = np.asarray(t_two_sided(df, t2, jnp.asarray(use), jnp.asarray(other)))
+    np.testing.assert_array_equal(got[use], full[use])
+    np.testing.assert_array_equal(got[~use], other[~use])
+    n1 = rng.integers(1, 50, df.size).astype(np.float32)
+    n2 = rng.integers(1, 50, df.size).astype(np.float32)
+    diff = rng.normal(size=df.size).astype(np.float32)
+    within = (rng.uniform(size=df.size) * (n1 + n2)).astype(np.float32)
+    within[::7] = 0.0  # the exact decisions of zero variance
+    p = np.asarray(t_test_pvalue(n1, n2, diff, within))
+    masked = np.asarray(t_test_pvalue(n1, n2, diff, within, mask=jnp.asarray(use)))
+    np.testing.assert_array_equal(masked[use], p[use])
+    assert (masked[~use] == 1.0).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(seeds, st.sampled_from([1, 2, 16, 17, 100, 128, 129, 2048, 10_000, 16_384, 16_385]),
+       st.sampled_from([1, 2, 9]))  # fmt: skip
+def test_count_cumsum_is_cumsum(seed, n, top):
+    """``_scan.count_cumsum`` (triangular matrix products, exact in float32) equals
+    ``np.cumsum`` for counts, at every form's sizes (and their edges), alone and vmapped."""
+    from rljc_jax._scan import count_cumsum
+
+    rng = np.random.default_rng(seed)
+    x = rng.integers(0, top + 1, n).astype(np.int32)
+    total = int(x.sum()) + 1
+    want = np.cumsum(x)
+    got = np.asarray(jax.jit(count_cumsum, static_argnums=1)(jnp.asarray(x), total))
+    assert got.dtype == np.int32
+    np.testing.assert_array_equal(got, want)
+    pair = jnp.asarray(np.stack([x, x[::-1]]))
+    both = np.asarray(jax.jit(jax.vmap(lambda v: count_cumsum(v, total)))(pair))
+    np.testing.assert_array_equal(both, np.stack([want, np.cumsum(x[::-1])]))
+
+
+def test_count_cumsum_keeps_cumsum_past_float32s_integers():
+    """A total of 2**24 or more (float32 no longer holds every integer) takes ``jnp.cumsum``."""
+    from rljc_jax._scan import count_cumsum
+
+    x = np.full(1000, 2**15 + 1, np.int32)  # odd partial sums up to 3.3e7 > 2**24
+    got = np.asarray(count_cumsum(jnp.asarray(x), int(x.sum())))
+    np.testing.assert_array_equal(got, np.cumsum(x))
+    # the matrix form (a total claimed under 2**24) would round them: the guard matters
+    wrong = np.asarray(count_cumsum(jnp.asarray(x), 2**24 - 1))
+    assert not np.array_equal(wrong, np.cumsum(x))
+
+
 def test_a_collision_in_the_fit_folds_again_exactly(monkeypatch):
     """The learner's evaluation when the fast grouping reports a collision: it folds again with
     the exact path and gets the evaluation it gets without one (the groups are numbered

@@ -24,15 +24,26 @@ MAX_STEPS = 200  # jax's float32 cap
 _EPS = float(jnp.finfo(jnp.float32).eps)
 
 
+def quotients(*pairs):
+    """``tuple(num / den for num, den in pairs)`` (arrays of one shape, or scalars) as one
+    stacked division, the same bits: XLA:CPU makes a kernel of its own of every division whose
+    result is read twice (it will not compute an expensive value twice), so divisions that do
+    not depend on each other share one kernel this way."""
+    shape = jnp.broadcast_shapes(*(jnp.shape(x) for pair in pairs for x in pair))
+    full = lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), shape)  # noqa: E731
+    return tuple(jnp.stack([full(n) for n, _ in pairs]) / jnp.stack([full(d) for _, d in pairs]))
+
+
 def t_two_sided(df, t2, use=None, otherwise=None):
     """The two-sided tail ``P(|T| >= t)`` of Student's t with ``df > 0`` degrees of freedom at
     ``t2 = t**2 >= 0`` (float32 arrays of one shape; ``t2 = inf`` gives 0, ``t2 = 0`` gives 1).
     ``use``/``otherwise``: see :func:`incomplete_beta`."""
     df, t2 = jnp.asarray(df, jnp.float32), jnp.asarray(t2, jnp.float32)
     r = t2 / df
-    x, y = 1.0 / (1.0 + r), 1.0 / (1.0 + 1.0 / r)  # df / (df + t2) and its complement
+    x, inv_r = quotients((1.0, 1.0 + r), (1.0, r))
+    y = 1.0 / (1.0 + inv_r)  # x = df / (df + t2) and its complement y
     return incomplete_beta(0.5 * df, jnp.full_like(df, 0.5), x, y, -jnp.log1p(r),
-                           -jnp.log1p(1.0 / r), use, otherwise)  # fmt: skip
+                           -jnp.log1p(inv_r), use, otherwise)  # fmt: skip
 
 
 def incomplete_beta(a, b, x, y, log_x, log_y, use=None, otherwise=None):

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._scan import count_cumsum
-from ._special import t_two_sided
+from ._special import quotients, t_two_sided
 from .tree import ACTION, BIT, LEAF, REAL
 
 __all__ = [
@@ -303,11 +303,11 @@ def t_test_pvalue(n_true, n_false, mean_diff, within_ss, mask=None):
     tail's loop).
     """
     df = n_true + n_false - 2.0
-    denom = (
-        within_ss
-        / jnp.maximum(df, 1.0)
-        * (1.0 / jnp.maximum(n_true, 1.0) + 1.0 / jnp.maximum(n_false, 1.0))
-    )
+    per_df, inv_true, inv_false = quotients(
+        (within_ss, jnp.maximum(df, 1.0)), (1.0, jnp.maximum(n_true, 1.0)),
+        (1.0, jnp.maximum(n_false, 1.0)),
+    )  # fmt: skip
+    denom = per_df * (inv_true + inv_false)
     differ = mean_diff != 0
     safe = denom > 0
     t2 = jnp.where(safe, mean_diff**2 / jnp.where(safe, denom, 1.0), 0.0)
@@ -636,9 +636,10 @@ def choose_splits(
         has = (score > 0) & aliased
         n_true, sum_true = take(n_trues), take(sum_trues)
         n_false = count - n_true
-        mean_diff = sum_true / jnp.maximum(n_true, 1.0) - (seg_sum - sum_true) / jnp.maximum(
-            n_false, 1.0
+        mean_true, mean_false = quotients(
+            (sum_true, jnp.maximum(n_true, 1.0)), (seg_sum - sum_true, jnp.maximum(n_false, 1.0))
         )
+        mean_diff = mean_true - mean_false
         within = jnp.maximum(sse - score, 0.0)
         p, accept = accept_splits(has, n_true, n_false, mean_diff, within, n_cand, alpha,
                                   bonferroni)  # fmt: skip

@@ -83,8 +83,9 @@ def build_problem(
     stride = n_groups_cap + 1
     if n_leaves_cap * stride < 2**32:  # one packed uint32 key: XLA sorts one operand fastest
         key = jnp.sort(leaf.astype(jnp.uint32) * jnp.uint32(stride) + g.astype(jnp.uint32))
-        l_s = (key // jnp.uint32(stride)).astype(jnp.int32)
-        g_s = (key % jnp.uint32(stride)).astype(jnp.int32)
+        high = key // jnp.uint32(stride)  # one division (XLA:CPU: a kernel of its own)
+        l_s = high.astype(jnp.int32)
+        g_s = (key - high * jnp.uint32(stride)).astype(jnp.int32)
     else:
         order = jnp.lexsort((g, leaf))
         l_s, g_s = leaf[order], g[order]

@@ -235,8 +235,8 @@ def refine_orders(orders, old_segment, new_segment, num_segments: int):
     # both segmentations' sizes in one scatter: the new ones in [0, S), the old in [S, 2S)
     both = jnp.concatenate([new_segment, old_segment + num_segments])
     sizes = jax.ops.segment_sum(jnp.ones((2 * n,), jnp.int32), both, 2 * num_segments)
-    start = block_starts(sizes[:num_segments], n)
-    old_start = block_starts(sizes[num_segments:], n)
+    starts = block_starts(sizes, 2 * n)  # one prefix sum: the old blocks start after n
+    start, old_start = starts[:num_segments], starts[num_segments:] - n
 
     def one(order):
         seg, mv = old_segment[order], moved[order].astype(jnp.int32)

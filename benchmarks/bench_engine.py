@@ -16,9 +16,16 @@ on the host: ``int()``, ``float()``, ``np.asarray``, ``device_get``) and host ->
 (from JAX's transfer-guard log, plus explicit ``jax.device_put`` of host arrays), per outer
 iteration.
 
+``--rounds R`` runs the baseline and the checkout R times each, alternately (baseline, checkout,
+baseline, ...), and reports each version's median seconds and the median of the R paired
+ratios (each round's baseline over the checkout that ran right after it), with their range: on
+a shared machine whose speed drifts by tens of percent within minutes, the paired ratios of
+back-to-back processes hold where one round's do not.
+
 ``--million`` also fits 1M position interactions with this checkout (time, peak memory).
 Prints the tables and appends them to BENCHMARKS.md. Usage:
-    python benchmarks/bench_engine.py [--baseline-commit b2dbb35] [--datasets ...] [--million]
+    python benchmarks/bench_engine.py [--baseline-commit b2dbb35] [--datasets ...] [--rounds 3]
+                                      [--million]
 """
 
 from __future__ import annotations
@@ -210,10 +217,31 @@ def floor_bytes(path: Path) -> tuple[int, str]:
     return total, note
 
 
+def _compile(run: dict) -> float:
+    return run["cold_s"] - run["warm_s"]
+
+
+def _median(runs: list[dict]) -> dict:
+    """The first run's counts with the median of the runs' seconds (and compile seconds)."""
+    out = dict(runs[0])
+    for key in ("cold_s", "warm_s"):
+        out[key] = float(np.median([r[key] for r in runs]))
+    out["compile_s"] = float(np.median([_compile(r) for r in runs]))
+    return out
+
+
+def _ratios(values: list[float]) -> str:
+    """``2.61x`` for one round, ``2.61x [2.40-2.90]`` (median [range]) for several."""
+    if len(values) == 1:
+        return f"{values[0]:.2f}x"
+    return f"{np.median(values):.2f}x [{min(values):.2f}-{max(values):.2f}]"
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--baseline-commit", default="b2dbb35", help="the code to compare against")
     ap.add_argument("--datasets", nargs="+", default=list(DATASETS), choices=DATASETS)
+    ap.add_argument("--rounds", type=int, default=1, help="alternated runs of each version")
     ap.add_argument("--million", action="store_true", help="also fit 1M position interactions")
     ap.add_argument("--no-append", action="store_true")
     args = ap.parse_args(argv)
@@ -228,8 +256,15 @@ def main(argv=None) -> None:
         try:
             for name in args.datasets:
                 path = build(name, folder)
-                old = run_child(path, name, str(base), folder)
-                new = run_child(path, name, None, folder)
+                olds, news = [], []
+                for r in range(max(args.rounds, 1)):
+                    olds.append(run_child(path, name, str(base), folder))
+                    news.append(run_child(path, name, None, folder))
+                    print(f"{name} round {r + 1}: warm {olds[-1]['warm_s']:.2f} / "
+                          f"{news[-1]['warm_s']:.2f} s, compile {_compile(olds[-1]):.2f} / "
+                          f"{_compile(news[-1]):.2f} s", flush=True)  # fmt: skip
+                old, new = _median(olds), _median(news)
+                old["rounds"] = new["rounds"] = list(zip(olds, news, strict=True))
                 rows.append((name, old, new))
                 print(name, "baseline", old, "\n", name, "checkout", new, flush=True)
                 if name == "synthetic-10k":
@@ -253,8 +288,9 @@ def main(argv=None) -> None:
                            capture_output=True)  # fmt: skip
 
     head = ("| dataset | leaves (base / now) | iterations | warm s (base / now) | warm speed-up | "
-            "cold s (base / now) | compile s (base / now) | reads per iteration (base / now) | "
-            "uploads per iteration (base / now) | peak RSS GB (now) |")  # fmt: skip
+            "cold s (base / now) | compile s (base / now, speed-up) | "
+            "reads per iteration (base / now) | uploads per iteration (base / now) | "
+            "peak RSS GB (now) |")  # fmt: skip
     lines = [head, "|" + "---|" * 10]
     for name, old, new in rows:
         if old is None:
@@ -263,11 +299,14 @@ def main(argv=None) -> None:
                 f"{new['cold_s']:.1f} | - | - | - | {new['peak_rss_gb']:.2f} |"
             )
             continue
+        pairs = new["rounds"]
+        warm_x = _ratios([o["warm_s"] / n["warm_s"] for o, n in pairs])
+        compile_x = _ratios([_compile(o) / _compile(n) for o, n in pairs])
         lines.append(
             f"| {name} | {old['leaves']} / {new['leaves']} | {old['iterations']} / "
             f"{new['iterations']} | {old['warm_s']:.2f} / {new['warm_s']:.2f} | "
-            f"{old['warm_s'] / new['warm_s']:.2f}x | {old['cold_s']:.1f} / {new['cold_s']:.1f} | "
-            f"{old['cold_s'] - old['warm_s']:.1f} / {new['cold_s'] - new['warm_s']:.1f} | "
+            f"{warm_x} | {old['cold_s']:.1f} / {new['cold_s']:.1f} | "
+            f"{old['compile_s']:.1f} / {new['compile_s']:.1f} ({compile_x}) | "
             f"{old['reads_per_iter']:.1f} / {new['reads_per_iter']:.1f} | "
             f"{old['uploads_per_iter']:.1f} / {new['uploads_per_iter']:.1f} | "
             f"{new['peak_rss_gb']:.2f} |"
@@ -279,7 +318,9 @@ def main(argv=None) -> None:
         f"rljc_jax {rljc_jax.__version__}. Baseline: commit {args.baseline_commit} (a git "
         "worktree), run in the same session, each fit in a fresh process without the "
         "persistent compilation cache; warm = best of two fits after the cold one; compile = "
-        "cold - warm (compilation and tracing). Reads: arrays materialized on the host; "
+        f"cold - warm (compilation and tracing). Rounds: {max(args.rounds, 1)} (each version's "
+        "median seconds; the speed-ups are the median of the paired rounds' ratios, their "
+        "range in brackets). Reads: arrays materialized on the host; "
         "uploads: host-to-device copies (transfer-guard log and explicit device_put); both "
         "per outer iteration of a warm fit.\n\n"
     )

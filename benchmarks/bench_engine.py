@@ -266,7 +266,8 @@ def main(argv=None) -> None:
                 old, new = _median(olds), _median(news)
                 old["rounds"] = new["rounds"] = list(zip(olds, news, strict=True))
                 rows.append((name, old, new))
-                print(name, "baseline", old, "\n", name, "checkout", new, flush=True)
+                brief = lambda r: {k: v for k, v in r.items() if k != "rounds"}  # noqa: E731
+                print(name, "baseline", brief(old), "\n", name, "checkout", brief(new), flush=True)
                 if name == "synthetic-10k":
                     b, note = floor_bytes(path)
                     gbs = bandwidth_gbs()

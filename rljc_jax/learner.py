@@ -179,7 +179,7 @@ class Assignment:
             ta = tree.as_arrays()
             leaf = assign_leaves(ta, prep.walk_bits, prep.real, action)
             rows = full_compatible(tree, prep.walk_next_bits, prep.next_real, max_compat=width)
-        segment = leaf if cell_action is None else _segments(leaf, cell_action, m)
+        segment = _segments(leaf, cell_action, m)
         orders = None if columns is None else segment_orders(columns, segment)
         overflow = jax.device_put(np.zeros((), bool))
         return cls(leaf, rows, segment, orders, overflow, tree.leaf_capacity, m, cell_action)
@@ -210,9 +210,15 @@ class Assignment:
         return dataclasses.replace(self, rows=rows, overflow=jnp.zeros((), bool))
 
 
-@partial(jax.jit, static_argnames=("m",))
 def _segments(leaf, cell_action, m: int):
-    return leaf if cell_action is None else leaf * m + cell_action
+    """The search's segment of each interaction: its leaf (RLJC: no program to compile), or
+    its (leaf, action cell) pair (RLVC)."""
+    return leaf if cell_action is None else _cell_segments(leaf, cell_action, m)
+
+
+@partial(jax.jit, static_argnames=("m",))
+def _cell_segments(leaf, cell_action, m: int):
+    return leaf * m + cell_action
 
 
 @jax.jit

@@ -598,16 +598,27 @@ COMPACT_WIDTH = 32  # refined rows up to this wide (one uint32 mask) are packed,
 # (100k rows of 32 slots: packing 9.2 ms, sorting 30 ms, the running-count packing 27 ms)
 
 
-def _pack_row(vals, keep, fill):
-    """``vals[keep]`` moved to the front in order, then ``fill``: ``int32[W]`` for ``W <= 32``.
+def _slot_mask(*keeps):
+    """The ``bool[m]`` flags of consecutive slot groups as one ``uint32`` mask (slot ``j`` of
+    group ``g`` is bit ``g * m + j``; at most 32 slots in all). One sum over the ``m`` slots of
+    every group's bits: a sum over the groups' concatenation evaluates each slot's flags once
+    per group that reads them (the refinement's test ran twice, 1.3-1.6x slower)."""
+    m = keeps[0].shape[0]
+    j = jnp.arange(m, dtype=jnp.uint32)
+    bits = [jnp.where(k, jnp.uint32(1) << (j + g * m), jnp.uint32(0)) for g, k in enumerate(keeps)]
+    return jnp.sum(sum(bits), dtype=jnp.uint32)  # distinct bits: + is |
 
-    The kept slots are one ``uint32`` mask; output slot ``p`` takes the slot of the mask's
-    ``(p + 1)``-th set bit, found by a binary search on the population counts of its low
-    bits (``floor(log2 W) + 1`` steps, all elementwise) and then a one-hot pick: no sort,
-    scan or gather."""
+
+def _pack_row(vals, mask, fill):
+    """The slots of ``vals`` whose bit is set in ``mask`` (``uint32``, :func:`_slot_mask`)
+    moved to the front in order, then ``fill``: ``int32[W]`` for ``W <= 32``.
+
+    Output slot ``p`` takes the slot of the mask's ``(p + 1)``-th set bit, found by a binary
+    search on the population counts of its low bits (``floor(log2 W) + 1`` steps, all
+    elementwise) and then a one-hot pick: no sort, scan or gather (a gather of the picked
+    slots ran 1.2x slower)."""
     width = vals.shape[0]
     slots = jnp.arange(width, dtype=jnp.int32)
-    mask = jnp.sum(jnp.where(keep, jnp.uint32(1) << slots.astype(jnp.uint32), jnp.uint32(0)))
     at = jnp.zeros((width,), jnp.int32)  # the largest L with popcount(mask below L) <= p
     step = 1 << (width.bit_length() - 1)  # powers of two down from it sum to any L <= width
     while step:
@@ -651,7 +662,7 @@ def _refine_row(tree, split_node, new_leaf, row, bits_row, real_row):
         # of their leaves), all above the kept: the sorted row is the kept ids, then the new,
         # packed
         vals = jnp.concatenate([row, new_leaf[safe]])
-        return _pack_row(vals, jnp.concatenate([kept, added]), sentinel)
+        return _pack_row(vals, _slot_mask(kept, added), sentinel)
     both = jnp.concatenate(
         [jnp.where(kept, row, sentinel), jnp.where(added, new_leaf[safe], sentinel)]
     )

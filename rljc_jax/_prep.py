@@ -16,9 +16,12 @@ from .types import Percepts, Transitions, validate_percepts, validate_transition
 def unique_rows(bits: np.ndarray | None) -> np.ndarray | None:
     """Canonical rows with each id once: ascending, repeats and padding (-1) last as
     ``PAD_KEY`` (``tree.canonical_bits_host`` of the rows without their repeats, a word is
-    present or not). One sort; the repeats are packed out by their running counts."""
+    present or not). Rows already so (:func:`_canonical_already`) only take ``PAD_KEY``;
+    others one sort, and their repeats are packed out by their running counts."""
     if bits is None:
         return None
+    if bits.shape[1] >= 2 and _canonical_already(bits):
+        return np.where(bits < 0, PAD_KEY, bits).astype(np.int32, copy=False)  # no sort
     s = canonical_bits_host(bits)
     if s.shape[1] < 2:
         return s
@@ -31,6 +34,24 @@ def unique_rows(bits: np.ndarray | None) -> np.ndarray | None:
     row, col = np.nonzero(keep)
     out[row, (np.cumsum(keep, axis=1) - 1)[row, col]] = s[row, col]
     return out
+
+
+def _canonical_already(bits: np.ndarray) -> bool:
+    """Whether id rows already ascend strictly (each id once) with their padding (negative)
+    last: the maze's sensor writes them so, and a check is a third of the sort's time."""
+    u = np.asarray(bits, np.int32).view(np.uint32)  # -1 -> the largest: ids ascend to it
+    left, right = u[:, :-1], u[:, 1:]
+    return bool(np.all((right > left) | (right == np.uint32(0xFFFFFFFF))))
+
+
+def present_ids(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(sample, word) int32[E]``: the present ids of id rows (not negative, not ``PAD_KEY``)
+    in row-major order (each row's in its order), ``np.nonzero``'s order in a third of its
+    time."""
+    bits = np.asarray(bits)
+    valid = (bits >= 0) & (bits < PAD_KEY)
+    sample = np.repeat(np.arange(bits.shape[0], dtype=np.int32), valid.sum(axis=1))
+    return sample, bits[valid].astype(np.int32, copy=False)
 
 
 def _trim(bits: np.ndarray | None) -> np.ndarray | None:
@@ -50,13 +71,12 @@ def _entries(bits: np.ndarray, multiple: int = 1):
     exact count, so a
     fit on other data of the same shape compiles nothing new. The length is rounded up to a
     ``multiple`` (the device count of a sharded database)."""
-    sample, column = np.nonzero((bits >= 0) & (bits < PAD_KEY))
+    present, ids = present_ids(bits)
     dense = max(bits.size, 1)
-    cap = -(-dense * int(np.ceil(ENTRY_STEPS * max(sample.size, 1) / dense)) // ENTRY_STEPS)
+    cap = -(-dense * int(np.ceil(ENTRY_STEPS * max(present.size, 1) / dense)) // ENTRY_STEPS)
     cap = -(-cap // multiple) * multiple
-    pad = cap - sample.size
-    word = np.concatenate([bits[sample, column], np.full(pad, -1)]).astype(np.int32)
-    sample = np.concatenate([sample, np.zeros(pad, np.int64)]).astype(np.int32)
+    sample, word = np.zeros(cap, np.int32), np.full(cap, -1, np.int32)
+    sample[: present.size], word[: ids.size] = present, ids
     return jax.device_put((sample, word))
 
 

@@ -333,17 +333,23 @@ def word_bitmap(bits, vocab_size: int):
 def word_bitmap_host(rows: np.ndarray, vocab_size: int) -> np.ndarray:
     """NumPy twin of :func:`word_bitmap` for id rows (any order, repeats allowed, padding and
     ids outside ``[0, vocab_size)`` dropped): the same bitmaps, with no program to compile (a
-    fit's database is prepared on the host). One vectorized OR per column of ``rows``: a
-    column holds one id of each sample, so its writes never collide."""
+    fit's database is prepared on the host). Each id sets bit ``id % 32`` of its row's word
+    ``id // 32``: over ascending rows (canonical ones) the ids of one word are consecutive,
+    one OR-reduction per word; other rows OR in place (``np.bitwise_or.at``, slower)."""
     n_words = max(1, -(-int(vocab_size) // 32))
+    rows = np.asarray(rows, np.int32)
     n = rows.shape[0]
+    valid = (rows >= 0) & (rows < vocab_size)
+    ids = rows[valid]
+    sample = np.repeat(np.arange(n, dtype=np.int32), valid.sum(axis=1))
+    word = sample * np.int32(n_words) + (ids >> 5)  # the flat word of each id
+    bit = np.left_shift(np.uint32(1), (ids & 31).astype(np.uint32))
     out = np.zeros(n * n_words, np.uint32)
-    base = np.arange(n, dtype=np.int32) * n_words
-    one = np.uint32(1)
-    for column in np.ascontiguousarray(np.asarray(rows, np.int32).T):  # the k columns, not samples
-        ok = (column >= 0) & (column < vocab_size)
-        ids = np.where(ok, column, 0)
-        out[base + (ids >> 5)] |= np.left_shift(one, (ids & 31).astype(np.uint32)) * ok
+    if word.size and np.all(word[1:] >= word[:-1]):
+        first = np.flatnonzero(np.concatenate([[True], word[1:] != word[:-1]]))
+        out[word[first]] = np.bitwise_or.reduceat(bit, first)
+    else:
+        np.bitwise_or.at(out, word, bit)
     return out.reshape(n, n_words)
 
 

@@ -656,6 +656,8 @@ def test_host_bitmaps_and_the_root_shortcut_equal_the_kernels():
     ids = rng.integers(-1, 90, (200, 12)).astype(np.int32)  # -1 padding, repeats, >= 70
     rows = canonical_bits_host(ids)
     np.testing.assert_array_equal(word_bitmap_host(rows, 70), np.asarray(word_bitmap(ids, 70)))
+    # rows in any order (no run per word: the in-place OR)
+    np.testing.assert_array_equal(word_bitmap_host(ids, 70), np.asarray(word_bitmap(ids, 70)))
     data = random_data(rng)
     prep, _ = prepare(data)
     tree = JointTree.root(np.zeros(A, np.float32), np.ones(A, np.float32), capacity=64)
@@ -684,6 +686,7 @@ def test_host_rows_packed_tree_and_quick_kernels_equal_their_plain_forms(seed, n
         present = np.unique(row[row >= 0])
         want[i, : present.size] = present
     np.testing.assert_array_equal(unique_rows(ids), canonical_bits_host(want))
+    np.testing.assert_array_equal(unique_rows(want), canonical_bits_host(want))  # no sort
     tree = random_tree(rng, n_splits)
     tree.threshold[: tree.n_nodes] = rng.normal(size=tree.n_nodes).astype(np.float32)
     extra = rng.integers(-1, 99, (2, tree.leaf_capacity)).astype(np.int32)

@@ -608,7 +608,7 @@ def _slot_mask(*keeps):
     """The ``bool[m]`` flags of consecutive slot groups as one ``uint32`` mask (slot ``j`` of
     group ``g`` is bit ``g * m + j``; at most 32 slots in all). One sum over the ``m`` slots of
     every group's bits: a sum over the groups' concatenation evaluates each slot's flags once
-    per group that reads them (the refinement's test ran twice, 1.3-1.6x slower)."""
+    per group that reads them (the refinement's test ran twice, 1.2-1.6x slower)."""
     m = keeps[0].shape[0]
     j = jnp.arange(m, dtype=jnp.uint32)
     bits = [jnp.where(k, jnp.uint32(1) << (j + g * m), jnp.uint32(0)) for g, k in enumerate(keeps)]

@@ -563,6 +563,7 @@ def test_the_stricter_action_gate_reaches_the_forest_trees():
     assert not np.any(strict.arrays["kind"] == ACTION) and np.any(strict.arrays["kind"] == REAL)
 
 
+@pytest.mark.slow  # several forest fits
 def test_honest_growth_keeps_the_true_splits_and_drops_the_noise(tmp_path):
     """Reward = a percept step + an action step on component 0 + noise; components 1 and 2
     change nothing. Grown to leaves of 2 at alpha 0.5, a tree splits the noise over and over

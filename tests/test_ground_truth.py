@@ -66,6 +66,7 @@ def paper_reference():
     return fine_reference(paper_maze())  # cached for the whole session (also used by evaluate)
 
 
+@pytest.mark.slow  # the paper maze's fine reference solve (13 s)
 def test_fine_reference_shapes_and_jittable_interpolants(paper_reference):
     ref = paper_reference
     assert ref.values.shape == (100, 100) and ref.q.shape == (100, 100, 64)
@@ -85,6 +86,7 @@ def test_fine_reference_shapes_and_jittable_interpolants(paper_reference):
     assert float(below) < 0.2 * float(above)
 
 
+@pytest.mark.slow  # the paper maze's fine reference solve
 def test_fine_reference_policy_succeeds_and_matches_its_values(paper_reference):
     ref, params = paper_reference, paper_maze()
     starts = sample_free_positions(jax.random.PRNGKey(123), params, 1000)

@@ -25,6 +25,7 @@ def test_statistics(vocab):
     assert (vocab.keypoint_xy >= -0.5).all() and (vocab.keypoint_xy < 1279.5).all()
 
 
+@pytest.mark.slow  # SIFT on the whole tapestry
 def test_keypoint_ids_are_every_feature_within_epsilon(tapestry, vocab):
     _, desc = sift_features(tapestry)
     ids = vocab.keypoint_ids

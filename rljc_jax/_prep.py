@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tree import PAD_KEY, canonical_bits_host, word_bitmap_host
+from .tree import PAD_KEY, canonical_bits_host, present_ids, word_bitmap_host
 from .types import Percepts, Transitions, validate_percepts, validate_transitions
 
 
@@ -42,16 +42,6 @@ def _canonical_already(bits: np.ndarray) -> bool:
     u = np.asarray(bits, np.int32).view(np.uint32)  # -1 -> the largest: ids ascend to it
     left, right = u[:, :-1], u[:, 1:]
     return bool(np.all((right > left) | (right == np.uint32(0xFFFFFFFF))))
-
-
-def present_ids(bits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(sample, word) int32[E]``: the present ids of id rows (not negative, not ``PAD_KEY``)
-    in row-major order (each row's in its order), ``np.nonzero``'s order in a third of its
-    time."""
-    bits = np.asarray(bits)
-    valid = (bits >= 0) & (bits < PAD_KEY)
-    sample = np.repeat(np.arange(bits.shape[0], dtype=np.int32), valid.sum(axis=1))
-    return sample, bits[valid].astype(np.int32, copy=False)
 
 
 def _trim(bits: np.ndarray | None) -> np.ndarray | None:

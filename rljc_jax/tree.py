@@ -330,6 +330,16 @@ def word_bitmap(bits, vocab_size: int):
     return jnp.zeros((n, n_words), jnp.uint32).at[sample, w >> 5].add(bit.astype(jnp.uint32))
 
 
+def present_ids(rows: np.ndarray, limit: int = PAD_KEY) -> tuple[np.ndarray, np.ndarray]:
+    """``(sample, id) int32[E]``: the ids in ``[0, limit)`` of id rows, row-major (each row's
+    in its order): ``np.nonzero``'s order, by one boolean pick and a repeat in a third of its
+    time. The default keeps every id of canonical rows (``PAD_KEY`` is padding)."""
+    rows = np.asarray(rows, np.int32)
+    valid = (rows >= 0) & (rows < limit)
+    sample = np.repeat(np.arange(rows.shape[0], dtype=np.int32), valid.sum(axis=1))
+    return sample, rows[valid]
+
+
 def word_bitmap_host(rows: np.ndarray, vocab_size: int) -> np.ndarray:
     """NumPy twin of :func:`word_bitmap` for id rows (any order, repeats allowed, padding and
     ids outside ``[0, vocab_size)`` dropped): the same bitmaps, with no program to compile (a
@@ -337,11 +347,8 @@ def word_bitmap_host(rows: np.ndarray, vocab_size: int) -> np.ndarray:
     ``id // 32``: over ascending rows (canonical ones) the ids of one word are consecutive,
     one OR-reduction per word; other rows OR in place (``np.bitwise_or.at``, slower)."""
     n_words = max(1, -(-int(vocab_size) // 32))
-    rows = np.asarray(rows, np.int32)
     n = rows.shape[0]
-    valid = (rows >= 0) & (rows < vocab_size)
-    ids = rows[valid]
-    sample = np.repeat(np.arange(n, dtype=np.int32), valid.sum(axis=1))
+    sample, ids = present_ids(rows, vocab_size)
     word = sample * np.int32(n_words) + (ids >> 5)  # the flat word of each id
     bit = np.left_shift(np.uint32(1), (ids & 31).astype(np.uint32))
     out = np.zeros(n * n_words, np.uint32)

@@ -60,6 +60,7 @@ from .tree import (
     stack_capacity,
 )
 from .types import RLJCConfig, Transitions
+from .word_store import ROW_CHUNK, SLOT_BLOCK, WordStore, relations, store_round
 
 __all__ = ["CHOICES", "FOREST_CONFIG", "fit_forest", "grow_on_targets", "progress_line"]
 
@@ -70,6 +71,12 @@ CHOICES = {"cuts": ("best", "random"), "targets": ("joint", "per-tree"),
 FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_leaves=16384)
 """The default gate of a forest's trees: small leaves, a loose test (averaging over trees and
 bootstraps pays for the variance of each; ``docs/policy_quality.md``)."""
+
+
+SUBTRACT = True
+"""Whether a growth scores its visual words by histogram subtraction (``word_store``), or by
+full passes over every entry (``_bit_pass``: the single tree's search, whose sums the tests
+that compare a growth with ``rj.fit`` bit for bit need)."""
 
 
 def over_trees(f, *args, batch: int):
@@ -224,8 +231,9 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
            percept_splits: bool, action_splits: bool, bonferroni: bool, batch: int):  # fmt: skip
     """One split round of every tree: residuals, split search (t-test inside), the room cap,
     growth of the flat arrays and the refinement of every sample's leaf and of the kept
-    threshold orders. Returns the new state, the splits made per tree and the aliased count
-    of the next round (which sizes its BIT passes). ``half``: ``None``, or (honest growth)
+    threshold orders. Returns the new state, the splits made per tree, the aliased count of the
+    next round (which sizes its BIT passes) and the round's ``(born, sibling)``
+    (``word_store.relations``). ``half``: ``None``, or (honest growth)
     each tree's choosing half ``bool[T, n]``: the split is chosen on it and confirmed on the
     others (:func:`_confirm`); the orders are then sorted afresh each round (``None``).
     ``cuts``: ``None``, or (random cuts) ``float32[T, segments, columns]`` uniform in
@@ -253,13 +261,12 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
             cand = cand & _confirm(choice, residual, leaf, ~half, bits, real, action, alpha,
                                    action_alpha, lc)  # fmt: skip
         # the room cap: the best scores first, ties to the lower id (learner.select_best)
-        key = jnp.where(cand, -choice.score[:lc], jnp.inf)
-        rank = jnp.zeros((lc,), jnp.int32).at[jnp.argsort(key, stable=True)].set(ids)
-        split = cand & (rank < max_leaves - nl)
+        split = _room_cap(cand, choice.score[:lc], max_leaves - nl)
         nl_before = nl
         tree, nn, nl, split_node, new_leaf = split_leaves(
             tree, nn, nl, split, choice.kind[:lc], choice.index[:lc], choice.threshold[:lc]
         )
+        born, sibling = relations(split, new_leaf, ns)
         new = refine_leaves(tree, split_node, new_leaf, leaf, bits, real, action)
         if orders is not None:
             orders = refine_orders(orders, leaf, new, num_segments=lc)
@@ -269,10 +276,25 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
         n_aliased = count_aliased(
             _residuals(y, new, lc), _choosing(new, half, lc), ns, tau, min_leaf, open_segments
         )
-        return tree, nn, nl, new, orders, jnp.sum(split), n_aliased, open_segments
+        return tree, nn, nl, new, orders, jnp.sum(split), n_aliased, open_segments, born, sibling
 
     return over_trees(one, trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit,
                       half, cuts, open_segments, batch=batch)  # fmt: skip
+
+
+def _room_cap(cand, score, room):
+    """``bool[Lc]``: the candidates ``cand`` that fit in ``room`` more leaves, the best scores
+    first, ties to the lower id (``learner.select_best``). The rank is sorted for only when the
+    cap binds (``lax.cond``): a stable argsort over the leaf slots cost a fifth of a round and
+    almost never changes the answer."""
+
+    def capped(_):
+        ids = jnp.arange(cand.shape[0], dtype=jnp.int32)
+        key = jnp.where(cand, -score, jnp.inf)
+        rank = jnp.zeros(cand.shape, jnp.int32).at[jnp.argsort(key, stable=True)].set(ids)
+        return cand & (rank < room)
+
+    return jax.lax.cond(jnp.sum(cand.astype(jnp.int32)) > room, capped, lambda _: cand, None)
 
 
 def _roots(low, high, n_trees: int, capacity: int) -> TreeArrays:
@@ -305,7 +327,8 @@ class _Grower:
     """The per-tree data of a forest fit and the growth of all trees from the root."""
 
     def __init__(self, prep, config: RLJCConfig, idx, low, high, sharding=None, half=None,
-                 random_cuts: bool = False, action_mask=None):  # fmt: skip
+                 random_cuts: bool = False, action_mask=None,
+                 subtract: bool | None = None):  # fmt: skip
         self.prep, self.config = prep, config
         self.place = place = _placer(sharding)
         self.bits, self.real = place(_take(prep.bits, idx)), place(_take(prep.real, idx))
@@ -324,6 +347,15 @@ class _Grower:
         self.blocks = 1  # one tree at a time on the CPU: its scatter in cache-sized blocks
         if self.has_words and self.batch == 1 and jax.default_backend() == "cpu":
             self.blocks = entry_blocks(self.entries[0].shape[1])
+        # the BIT search by histogram subtraction (word_store); honest growth searches its
+        # choosing halves by the full passes (_bit_pass)
+        subtract = SUBTRACT if subtract is None else subtract
+        self.stored = self.has_words and half is None and subtract
+        self.slots, self.pair = 0, None
+        if self.stored:
+            present = (self.bits >= 0) & (self.bits < PAD_KEY)
+            self.chunks = place((jnp.sum(present, axis=2, dtype=jnp.int32) + ROW_CHUNK - 1)
+                                // ROW_CHUNK)  # fmt: skip
         columns = _columns(self.real, self.action, config)
         self.n_columns = len(columns) if random_cuts else 0  # 0: every partition a candidate
         self.orders0 = None
@@ -342,6 +374,25 @@ class _Grower:
         self.action_alpha = (
             None if config.action_alpha is None else jnp.float32(config.action_alpha)
         )
+
+    def _store(self, prev: WordStore | None, need: int, ns: int):
+        """The round's store to read and the buffer to write: ``prev`` and the other buffer
+        of the pair (``prev`` ``None`` at a growth's start: an empty store), unless ``need``
+        slots outgrow the buffers, which are then made anew (a power of two, from 64) and the
+        store starts empty."""
+        t, v = self.n_trees, self.prep.vocab_size
+        if need > self.slots:
+            self.slots = max(64, 1 << (max(need, 1) - 1).bit_length())
+            rows = (self.slots + SLOT_BLOCK) * v
+            self.pair = tuple(self.place(jnp.zeros((t, rows, 2), jnp.float32)) for _ in "ab")
+            prev = None
+        if prev is None:
+            empty = WordStore(
+                self.pair[0], self.place(jnp.full((t, ns), -1, jnp.int32)),
+                self.place(jnp.zeros((t, self.slots + SLOT_BLOCK), jnp.float32)),
+            )  # fmt: skip
+            return empty, self.pair[1]
+        return prev, self.pair[1]
 
     def grow(self, y, key=None):
         """Trees grown from the root on targets ``y float32[T, n]``: ``(trees, n_nodes,
@@ -363,9 +414,21 @@ class _Grower:
         open_segments = None
         if not self.n_columns:
             open_segments = self.place(jnp.zeros((t, ns), bool).at[:, 0].set(True))
+        born = sibling = prev = None
+        if self.stored:
+            born = sibling = self.place(jnp.full((t, ns), -1, jnp.int32))
         while True:
             bit = None
-            if self.has_words:
+            if self.stored:
+                prev, write = self._store(prev, 2 * n_aliased, ns)
+                bit, store, _ = store_round(
+                    y, leaf, open_segments, born, sibling, self.bits, self.chunks, prev,
+                    self.tau, write, self.min_leaf, num_segments=ns,
+                    vocab_size=self.prep.vocab_size, slots=self.slots,
+                )  # fmt: skip
+                self.pair = (store.hist, prev.hist)  # the one read is the next one written
+                prev = store
+            elif self.has_words:
                 chunk = chunk_for(n_aliased, self.prep.vocab_size, ns)
                 segments = _choosing(leaf, self.half, self.lc)
                 for start in range(0, max(n_aliased, 1), chunk):
@@ -378,7 +441,8 @@ class _Grower:
             if self.n_columns:
                 shape = (t, ns, self.n_columns)
                 cuts = self.place(jax.random.uniform(jax.random.fold_in(key, rounds), shape))
-            trees, n_nodes, n_leaves, leaf, orders, made, aliased, open_segments = _round(
+            (trees, n_nodes, n_leaves, leaf, orders, made, aliased, open_segments, born,
+             sibling) = _round(
                 trees, n_nodes, n_leaves, leaf, orders, y, self.bits, self.real, self.action,
                 bit, self.tau, self.alpha, self.min_leaf, self.max_leaves, self.action_alpha,
                 self.half, cuts, open_segments,

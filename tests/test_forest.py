@@ -21,7 +21,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import rljc_jax as rj
-from rljc_jax import _prep
+from rljc_jax import _prep, forest_fit
 from rljc_jax.forest import (
     compatible_width,
     forest_compatible,
@@ -289,7 +289,18 @@ def test_one_growth_on_fixed_targets_equals_fit_on_words_real_and_actions(max_le
     """A growth searches only the classes its last round made (``forest_fit._round``); ``rj.fit``
     on terminal transitions searches every aliased class in every iteration. With visual
     words, real components, two action components and (``max_leaves=4``) the room cap, the
-    trees agree."""
+    trees agree. (The words scored by the single tree's full passes: the growth's histogram
+    subtraction rounds its sums otherwise, which breaks this data's many exact ties, rewards
+    of 0, another way; ``test_word_store.py`` tests it against the oracle.)"""
+    mp = pytest.MonkeyPatch()
+    mp.setattr(forest_fit, "SUBTRACT", False)
+    try:
+        _growth_equals_fit(max_leaves, seed)
+    finally:
+        mp.undo()
+
+
+def _growth_equals_fit(max_leaves, seed):
     rng = np.random.default_rng(seed)
     data = random_data(rng, n=200)
     data = dataclasses.replace(data, done=np.ones(data.n, bool))

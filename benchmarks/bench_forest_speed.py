@@ -85,7 +85,9 @@ def main(argv=None) -> None:
                 for r in range(args.rounds):
                     for version, pp in (("baseline", str(base)), ("checkout", None)):
                         out = str(folder / f"{name}-{version}-{r}.npz")
-                        res = run_child(CHILD, [path, name, out], pp, ROOT, label=version)
+                        # run from the temporary folder: from the checkout, its package would
+                        # shadow the baseline's on the path
+                        res = run_child(CHILD, [path, name, out], pp, folder, label=version)
                         if name.startswith("visual"):
                             res["score"], res["success"] = _score(out)
                         runs[version].append(res)
@@ -114,7 +116,7 @@ def main(argv=None) -> None:
         f"`rj.fit_forest` against `{args.baseline_commit}`, fresh processes, versions "
         f"alternated, {args.rounds} round(s), medians. visual-10k: 10 trees, 40 FQI "
         "iterations (defaults); position-10k: 30 random-cut trees, all the data, alpha 0.9, "
-        "`self_loops=\"stay\"`."
+        '`self_loops="stay"`.'
     )
     publish("bench_forest_speed", f"{machine_line()} {setting}\n\n{head}\n" + "\n".join(lines),
             not args.no_append)  # fmt: skip

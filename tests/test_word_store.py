@@ -43,11 +43,11 @@ def _aliased(y, segment, min_leaf):
     return out
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.sampled_from([1, 2, 3]), st.booleans())
 def test_rounds_of_subtraction_give_the_oracles_candidates(seed, min_leaf, all_open):
     rng = np.random.default_rng(seed)
-    t, n, vocab, k = 2, int(rng.integers(40, 120)), int(rng.integers(3, 12)), 40
+    t, n, vocab, k = 2, 80, 8, 40  # fixed shapes: one compilation
     rows = np.full((t, n, k), PAD_KEY, np.int32)
     for b in range(t):
         for i in range(n):

@@ -121,7 +121,7 @@ class RLJCConfig:
     leaf's candidate splits: Bonferroni, whatever ``bonferroni`` says); where it is not, the
     leaf takes its best percept test instead, under ``alpha``'s gate. Percept tests keep
     ``alpha``'s gate. None: one gate for both. It keeps loose gates (a forest's) from testing
-    components that change nothing (issue 11, ``docs/design.md`` §10)."""
+    components that change nothing (``docs/design.md`` §10)."""
 
     def __post_init__(self):
         def bad(name, why):

@@ -435,7 +435,7 @@ def test_collect_policy_follows_the_policy_and_the_dynamics():
 
 
 # ---------------------------------------------------------------------------------------------
-# Family 2 of issue 11: (heading, length, ignored ...) actions.
+# The maze with more to control: (heading, length, ignored ...) actions.
 
 
 @settings(max_examples=150, deadline=None)

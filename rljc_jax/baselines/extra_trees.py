@@ -1,5 +1,5 @@
 """Fitted Q Iteration with Extra-Trees (Ernst, Geurts and Wehenkel 2005), the tree-based
-batch RL baseline that RLJC is compared against (issue 10).
+batch RL baseline that RLJC is compared against.
 
 ``Q_k`` is an ``sklearn.ensemble.ExtraTreesRegressor`` on the inputs ``(percept, action)``:
 the real components and, for visual words, the bag of words as a sparse binary matrix (one

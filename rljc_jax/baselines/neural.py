@@ -1,4 +1,5 @@
-"""Neural fitted Q iteration and a batch actor-critic, in JAX and optax (issue 11's baselines).
+"""Neural fitted Q iteration and a batch actor-critic, in JAX and optax (the baselines of
+``rljc scaling-actions``).
 
 Both learn from a database of real percepts (``Percepts.real``) and box-bounded continuous
 actions; the network input is the percept beside the action rescaled to ``[-1, 1]``.

@@ -1,4 +1,4 @@
-"""Issue 11's first task family: every action component matters.
+"""The hypercube task family: every action component matters.
 
 A point ``x`` in the unit hypercube ``[0, 1]^d`` is both the state and the percept (``d`` real
 components). An action ``a`` in ``[-1, 1]^d`` (clipped) moves it by ``step * a`` plus Gaussian

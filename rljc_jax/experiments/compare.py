@@ -1,5 +1,5 @@
 """``rljc compare``: every learner of the maze on the same interactions and the same
-evaluation (issue 10): the paper-faithful RLJC, the RLJC forest, the forest with closed-loop
+evaluation: the paper-faithful RLJC, the RLJC forest, the forest with closed-loop
 refinement, FQI+Extra-Trees (with the ``baselines`` extra), RLVC, and the random and
 reference policies that fix the normalized score's 0 and 1.
 

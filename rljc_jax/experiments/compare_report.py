@@ -1,6 +1,6 @@
 """``rljc compare --report``: one table and two plots from several measured runs.
 
-Issue 10's grid (every learner, 10k and 40k interactions, both percept kinds, 3 data seeds) is
+The comparison grid (every learner, 10k and 40k interactions, both percept kinds, 3 data seeds) is
 hours of fitting on a 2-core machine, so it is measured in pieces: ``rljc compare`` runs with
 their own settings (a forest recipe, a sensor window) and ``rljc train`` runs. The report
 reads their files (a compare ``results.json``: ``{"settings", "runs"}``; a train

@@ -1,4 +1,4 @@
-"""The improved learner of ``rljc train`` (issue 10): the RLJC forest, its closed-loop
+"""The improved learner of ``rljc train``: the RLJC forest, its closed-loop
 refinement rounds, and FQI+Extra-Trees beside it.
 
 Refinement (``--rounds R --round-size m``): after the forest is fitted on the random

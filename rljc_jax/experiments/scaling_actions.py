@@ -1,5 +1,5 @@
 """``rljc scaling-actions``: how RLJC scales with the dimensionality of the action (the paper's
-open question, issue 11), against the learners a user would pick instead, on the same data.
+open question), against the learners a user would pick instead, on the same data.
 
 Families (``--family``):
 

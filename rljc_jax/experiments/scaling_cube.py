@@ -1,4 +1,4 @@
-"""Issue 11's family 1 for ``rljc scaling-actions --family cube``: how RLJC scales with the
+"""Family 1 of ``rljc scaling-actions --family cube``: how RLJC scales with the
 dimensionality of the action on a task where every component matters
 (``rljc_jax.envs.hypercube``), against neural fitted Q, a batch actor-critic and
 FQI + Extra-Trees on the same data.
@@ -125,7 +125,7 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
                      horizon=settings["horizon"], seed=seed)  # fmt: skip
     per = action_tests(model, d)
     extra = {}
-    if learner == "nfq":  # issue 11: how many sampled actions the max needs at this d
+    if learner == "nfq":  # how many sampled actions the max needs at this d
         from rljc_jax.baselines import samples_needed
 
         states = hc.sample_outside(jax.random.PRNGKey(seed + 31), params, 1000)

@@ -1,4 +1,4 @@
-"""Issue 11's family 2 for ``rljc scaling-actions --family maze``: the paper's maze with more to
+"""Family 2 of ``rljc scaling-actions --family maze``: the paper's maze with more to
 control.
 
 The action has ``a`` components: ``a = 1`` is the paper's heading; ``a = 2`` adds the step
@@ -10,7 +10,7 @@ train``'s data at ``a = 1``) are seen through the paper's visual sensor (or the 
 scored in closed loop by the maze's ``evaluate`` (1,000 fixed starts, horizon 100): the scale is
 the paper maze's, 0 for uniform headings at full length and 1 for the fine reference at full
 length, so the scores of every ``a`` compare. The row's ``ignored_fraction`` is the fraction of
-the trees' action tests that land on the ignored components (issue 11's target: under 5 %).
+the trees' action tests that land on the ignored components (the target: under 5 %).
 
 RLVC gets its own ``n`` interactions (``rlvc_data``, from the key of ``rljc train``'s RLVC
 data) whose actions are uniform rows of a discrete table (``rlvc_actions``): the 4 headings of

@@ -61,7 +61,7 @@ def resolve_move(pos, target, walls, exits):
 
 def step(pos, heading, noise_xy, walls, exits, step_len, noise_sd, length=1.0):
     """One move with a given standard-normal draw ``noise_xy`` (float32[2]); ``length`` is the
-    action's second component (family 2 of issue 11), clipped to ``[0, 1]``."""
+    action's second component (the maze with more to control), clipped to ``[0, 1]``."""
     pos = np.asarray(pos, F32)
     heading = F32(heading)
     length = F32(length)

@@ -9,7 +9,7 @@ Geometry and conventions (shared by the JAX code here and the NumPy oracle in
   is accepted (it is used through ``cos``/``sin``, so it acts modulo 360); NaN or +-inf headings
   are treated as a *forbidden move*: position unchanged, reward 0, not done.
 - One move: ``target = pos + step * (cos a, sin a) + noise * N(0, I_2)``.
-- Issue 11's family 2 (the maze with more to control) gives the action more components:
+- The maze with more to control gives the action more components:
   ``float32[k]`` with ``k >= 2`` is ``(heading, length, ignored ...)``: the move is
   ``target = pos + step * clip(length, 0, 1) * (cos a, sin a) + noise * N(0, I_2)`` and the
   components after the second change nothing. A one-component action is the paper's heading, so
@@ -358,7 +358,7 @@ def step(key, state, action, params: MazeParams):
       key: PRNG key for the noise (``noise_xy = params.noise * jax.random.normal(key, (2,))``).
       state: float32[2] position.
       action: heading in degrees, float32[] or float32[1]; or ``float32[k]``, ``k >= 2``:
-        ``(heading, length in [0, 1] (clipped), ignored ...)`` (family 2 of issue 11).
+        ``(heading, length in [0, 1] (clipped), ignored ...)`` (the maze with more to control).
       params: the maze.
     Returns:
       ``(next_state float32[2], reward float32[], done bool[])``.
@@ -479,7 +479,7 @@ def collect_policy(
     key, params: MazeParams, policy: Callable, n: int, epsilon=0.1, episode_length: int = 20
 ) -> RandomTransitions:
     """``n`` transitions of an epsilon-greedy version of ``policy`` (one jit; closed-loop
-    refinement of the database, issue 10).
+    refinement of the database).
 
     ``ceil(n / episode_length)`` walkers start at uniform free positions and move
     ``episode_length`` times: with probability ``epsilon`` a uniform heading, else

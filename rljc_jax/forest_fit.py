@@ -60,7 +60,14 @@ from .tree import (
     stack_capacity,
 )
 from .types import RLJCConfig, Transitions
-from .word_store import ROW_CHUNK, SLOT_BLOCK, WordStore, relations, store_round
+from .word_store import (
+    WordStore,
+    empty_store,
+    relations,
+    row_chunks,
+    store_buffer,
+    store_round,
+)
 
 __all__ = ["CHOICES", "FOREST_CONFIG", "fit_forest", "grow_on_targets", "progress_line"]
 
@@ -343,19 +350,18 @@ class _Grower:
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
-        self.entries = place(_tree_entries(prep.bits, idx)) if self.has_words else None
-        self.blocks = 1  # one tree at a time on the CPU: its scatter in cache-sized blocks
-        if self.has_words and self.batch == 1 and jax.default_backend() == "cpu":
-            self.blocks = entry_blocks(self.entries[0].shape[1])
         # the BIT search by histogram subtraction (word_store); honest growth searches its
-        # choosing halves by the full passes (_bit_pass)
+        # choosing halves by the full passes (_bit_pass), over the entry lists
         subtract = SUBTRACT if subtract is None else subtract
         self.stored = self.has_words and half is None and subtract
+        full = self.has_words and not self.stored
+        self.entries = place(_tree_entries(prep.bits, idx)) if full else None
+        self.blocks = 1  # one tree at a time on the CPU: its scatter in cache-sized blocks
+        if full and self.batch == 1 and jax.default_backend() == "cpu":
+            self.blocks = entry_blocks(self.entries[0].shape[1])
         self.slots, self.pair = 0, None
         if self.stored:
-            present = (self.bits >= 0) & (self.bits < PAD_KEY)
-            self.chunks = place((jnp.sum(present, axis=2, dtype=jnp.int32) + ROW_CHUNK - 1)
-                                // ROW_CHUNK)  # fmt: skip
+            self.chunks = place(row_chunks(self.bits))
         columns = _columns(self.real, self.action, config)
         self.n_columns = len(columns) if random_cuts else 0  # 0: every partition a candidate
         self.orders0 = None
@@ -380,18 +386,13 @@ class _Grower:
         of the pair (``prev`` ``None`` at a growth's start: an empty store), unless ``need``
         slots outgrow the buffers, which are then made anew (a power of two, from 64) and the
         store starts empty."""
-        t, v = self.n_trees, self.prep.vocab_size
+        v = self.prep.vocab_size
         if need > self.slots:
             self.slots = max(64, 1 << (max(need, 1) - 1).bit_length())
-            rows = (self.slots + SLOT_BLOCK) * v
-            self.pair = tuple(self.place(jnp.zeros((t, rows, 2), jnp.float32)) for _ in "ab")
+            self.pair = tuple(self.place(store_buffer(self.n_trees, self.slots, v)) for _ in "ab")
             prev = None
         if prev is None:
-            empty = WordStore(
-                self.pair[0], self.place(jnp.full((t, ns), -1, jnp.int32)),
-                self.place(jnp.zeros((t, self.slots + SLOT_BLOCK), jnp.float32)),
-            )  # fmt: skip
-            return empty, self.pair[1]
+            prev = jax.tree.map(self.place, empty_store(self.pair[0], v, ns))
         return prev, self.pair[1]
 
     def grow(self, y, key=None):

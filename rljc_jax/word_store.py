@@ -12,15 +12,17 @@ Per tree and round (all trees at once, ``vmap``):
 
 - every searched class (aliased and open, as ``splits.choose_splits`` sees it) gets a slot; so
   does the smaller sibling of a searched larger child whose parent is in the store;
-- a slot is *derived* (the parent's row minus the sibling's), *kept* (a class the last round
-  left unchanged: its own row), or *counted*: the samples of the counted classes only, each row
-  of word ids cut into chunks of :data:`ROW_CHUNK` ids, are scatter-added; a loop over blocks
-  of :data:`QUERY_BLOCK` chunks runs as many steps as those samples need, so the round's cost
-  follows the classes it counts, not the database;
-- each slot's sums are centred on a recorded *frame*: a counted class's own centre (the same
-  values as :func:`rljc_jax.splits._bit_candidates` adds, in the same order: the same sums),
-  a counted sibling's parent's (so the subtraction is in one frame); derived rows are moved to
-  their own centre when written. Scores are computed on the sums moved to the class's centre.
+- a slot is *derived* (its parent's row, moved to its own centre, minus its sibling's
+  entries), *kept* (a class the last round left unchanged: its own row), or *counted*: only the
+  samples of the counted classes are scatter-added, each row of word ids cut into chunks of
+  :data:`ROW_CHUNK` ids, in a loop over blocks of :data:`QUERY_BLOCK` chunks that runs as many
+  steps as those samples need, so the round's cost follows the classes it counts, not the
+  database. A counted sample adds ``(1, its centred target)`` to its class's row (the values
+  :func:`rljc_jax.splits._bit_candidates` adds, in the same order: the same sums) and, if its
+  class is the smaller sibling of a derived one, ``(-1, -(y - that class's centre))`` to the
+  sibling's row;
+- every row is thus about its own class's centre, which the store keeps per slot (a derived
+  row's parent is moved from the centre it was stored about).
 
 The candidates are those of :func:`rljc_jax.splits.bit_search` up to the order of float sums
 (tested against the NumPy oracle, ``tests/test_word_store.py``).
@@ -35,31 +37,44 @@ import jax
 import jax.numpy as jnp
 
 from .splits import _aliasing, _between_ss, _bit_init
+from .tree import PAD_KEY
 
-__all__ = ["ROW_CHUNK", "QUERY_BLOCK", "SLOT_BLOCK", "WordStore", "empty_store", "store_round"]
+__all__ = [
+    "ROW_CHUNK", "QUERY_BLOCK", "SLOT_BLOCK", "WordStore", "empty_store", "relations",
+    "row_chunks", "store_buffer", "store_round",
+]  # fmt: skip
 
 ROW_CHUNK = 32  # word ids per chunk of a sample's row (the unit of the counted scatter)
 QUERY_BLOCK = 1 << 10  # chunks per step of the counted scatter (32,768 entries)
-SLOT_BLOCK = 16  # slots per step of the zeroing and scoring loops
+SLOT_BLOCK = 16  # slots per step of the loops that start and score the rows
 
 
 class WordStore(NamedTuple):
     """The histograms of the classes a round searched, per tree (leading axis ``T``)."""
 
-    hist: jax.Array  # float32[T, (S + SLOT_BLOCK) * V, 2]: (count, sum of y - frame) per cell
+    hist: jax.Array  # float32[T, (S + SLOT_BLOCK) * V, 2]: (count, sum of y - centre) per cell
     slot: jax.Array  # int32[T, ns]: each class's slot (-1: not stored)
-    frame: jax.Array  # float32[T, S + SLOT_BLOCK]: the value each slot's sums are centred on
+    centre: jax.Array  # float32[T, S + SLOT_BLOCK]: the centre of each slot's class
 
 
-def empty_store(n_trees: int, slots: int, vocab_size: int, num_segments: int) -> WordStore:
-    """A store of ``slots`` slots holding nothing (every class is counted in the next round);
-    its rows run :data:`SLOT_BLOCK` past the slots (the loops' last block)."""
-    rows = slots + SLOT_BLOCK
-    return WordStore(
-        hist=jnp.zeros((n_trees, rows * vocab_size, 2), jnp.float32),
-        slot=jnp.full((n_trees, num_segments), -1, jnp.int32),
-        frame=jnp.zeros((n_trees, rows), jnp.float32),
-    )
+def row_chunks(rows):
+    """``int32[..., n]``: the chunks of :data:`ROW_CHUNK` ids of each row of word ids
+    ``rows int32[..., n, k]`` (padding ``-1`` or ``PAD_KEY``)."""
+    present = (rows >= 0) & (rows < PAD_KEY)
+    return (jnp.sum(present, axis=-1, dtype=jnp.int32) + ROW_CHUNK - 1) // ROW_CHUNK
+
+
+def store_buffer(n_trees: int, slots: int, vocab_size: int):
+    """A ``hist`` buffer of ``slots`` slots; its rows run :data:`SLOT_BLOCK` past the slots
+    (the loops' last block)."""
+    return jnp.zeros((n_trees, (slots + SLOT_BLOCK) * vocab_size, 2), jnp.float32)
+
+
+def empty_store(hist, vocab_size: int, num_segments: int) -> WordStore:
+    """The store in buffer ``hist`` (:func:`store_buffer`) holding nothing: every class is
+    counted in the next round."""
+    t, rows = hist.shape[0], hist.shape[1] // vocab_size
+    return WordStore(hist, jnp.full((t, num_segments), -1, jnp.int32), jnp.zeros((t, rows)))
 
 
 def relations(split, new_leaf, num_segments: int):
@@ -181,7 +196,7 @@ def _plan_tree(y, segment, open_segments, born, sibling, chunks, prev_slot, tau,
     return per_class, per_slot, sizes
 
 
-def _fill_tree(pc, ps, rows, prev_hist, prev_frame, hist, min_leaf, blocks, steps, *,
+def _fill_tree(pc, ps, rows, prev_hist, prev_centre, hist, min_leaf, blocks, steps, *,
                vocab_size: int, slots: int):  # fmt: skip
     """One tree's histograms and BIT candidates from its plan (:func:`_plan_tree`); ``blocks``
     and ``steps`` (the most slot blocks and chunk blocks of any tree) bound the loops."""
@@ -193,7 +208,7 @@ def _fill_tree(pc, ps, rows, prev_hist, prev_frame, hist, min_leaf, blocks, step
         take = lambda x: jax.lax.dynamic_slice(x, (b * SLOT_BLOCK,), (SLOT_BLOCK,))  # noqa: E731
         md, src = take(ps["mode"]), jnp.clip(take(ps["source"]), 0, slots)
         parent = prev_rows[src]
-        shift = (take(ps["centre"]) - prev_frame[src])[:, None]
+        shift = (take(ps["centre"]) - prev_centre[src])[:, None]
         moved = jnp.stack([parent[..., 0], parent[..., 1] - parent[..., 0] * shift], axis=-1)
         row = jnp.where((md == 2)[:, None, None], moved,
                         jnp.where((md == 1)[:, None, None], parent, 0.0))  # fmt: skip
@@ -255,6 +270,6 @@ def store_round(y, segment, open_segments, born, sibling, rows, chunks, prev: Wo
     steps = (most[1] + QUERY_BLOCK - 1) // QUERY_BLOCK
     fill = partial(_fill_tree, vocab_size=vocab_size, slots=slots)
     bit, hist = jax.vmap(fill, in_axes=(0,) * 6 + (None,) * 3)(
-        pc, ps, rows, prev.hist, prev.frame, hist, min_leaf, blocks, steps
+        pc, ps, rows, prev.hist, prev.centre, hist, min_leaf, blocks, steps
     )
     return bit, WordStore(hist, pc["slot"], ps["centre"]), most[0]

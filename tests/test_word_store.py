@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rljc_jax.tree import PAD_KEY
-from rljc_jax.word_store import ROW_CHUNK, SLOT_BLOCK, WordStore, relations, store_round
+from rljc_jax.word_store import empty_store, relations, row_chunks, store_buffer, store_round
 
 NS = 16  # leaf slots (segments) of the test trees
 
@@ -54,15 +54,13 @@ def test_rounds_of_subtraction_give_the_oracles_candidates(seed, min_leaf, all_o
             ids = np.sort(rng.choice(vocab, int(rng.integers(0, min(vocab, k) + 1)), False))
             rows[b, i, : len(ids)] = ids
     y = rng.normal(0, 1, (t, n)).astype(np.float32) + 2.0 * (rows == 1).any(2)
-    chunks = (((rows < PAD_KEY).sum(2) + ROW_CHUNK - 1) // ROW_CHUNK).astype(np.int32)
+    chunks = row_chunks(jnp.asarray(rows))
     segment = np.zeros((t, n), np.int32)
     n_leaves = np.ones(t, int)
     born = sibling = jnp.full((t, NS), -1, jnp.int32)
     slots = 2 * NS
-    shape = (t, (slots + SLOT_BLOCK) * vocab, 2)
-    prev = WordStore(jnp.zeros(shape), jnp.full((t, NS), -1, jnp.int32),
-                     jnp.zeros((t, slots + SLOT_BLOCK)))  # fmt: skip
-    buffer = jnp.zeros(shape)
+    prev = empty_store(store_buffer(t, slots, vocab), vocab, NS)
+    buffer = store_buffer(t, slots, vocab)
     open_segments = np.zeros((t, NS), bool)
     open_segments[:, 0] = True
     for _ in range(4):

@@ -86,6 +86,12 @@ full passes over every entry (``_bit_pass``: the single tree's search, whose sum
 that compare a growth with ``rj.fit`` bit for bit need)."""
 
 
+MIN_SLOTS = 512
+"""The fewest slots of a growth's word store (``word_store``; more when a round needs them):
+each size is a compilation of the store's round, and a round's loops run over the slots it
+uses, not the store's size."""
+
+
 def over_trees(f, *args, batch: int):
     """``f`` of each tree's slice of ``args`` (leading axis: the trees), stacked: ``vmap`` in
     batches of ``batch`` trees (:func:`tree_batch`), one batch after another (``lax.map``).
@@ -359,7 +365,7 @@ class _Grower:
         self.blocks = 1  # one tree at a time on the CPU: its scatter in cache-sized blocks
         if full and self.batch == 1 and jax.default_backend() == "cpu":
             self.blocks = entry_blocks(self.entries[0].shape[1])
-        self.slots, self.pair = 0, None
+        self.slots, self.pair, self.min_slots = 0, None, MIN_SLOTS
         if self.stored:
             self.chunks = place(row_chunks(self.bits))
         columns = _columns(self.real, self.action, config)
@@ -384,11 +390,12 @@ class _Grower:
     def _store(self, prev: WordStore | None, need: int, ns: int):
         """The round's store to read and the buffer to write: ``prev`` and the other buffer
         of the pair (``prev`` ``None`` at a growth's start: an empty store), unless ``need``
-        slots outgrow the buffers, which are then made anew (a power of two, from 64) and the
+        slots outgrow the buffers, which are then made anew (a power of two, from
+        :data:`MIN_SLOTS`) and the
         store starts empty."""
         v = self.prep.vocab_size
         if need > self.slots:
-            self.slots = max(64, 1 << (max(need, 1) - 1).bit_length())
+            self.slots = max(self.min_slots, 1 << (max(need, 1) - 1).bit_length())
             self.pair = tuple(self.place(store_buffer(self.n_trees, self.slots, v)) for _ in "ab")
             prev = None
         if prev is None:

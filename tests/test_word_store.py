@@ -117,12 +117,13 @@ def test_relations_name_each_childs_parent_and_sibling():
 
 
 @settings(max_examples=6, deadline=None)
-@given(st.integers(0, 2**31 - 1))
-def test_a_growth_by_subtraction_grows_the_full_passes_trees(seed):
+@given(st.integers(0, 2**31 - 1), st.sampled_from([1, 512]))
+def test_a_growth_by_subtraction_grows_the_full_passes_trees(seed, min_slots):
     """The forest's growth by subtraction makes the full BIT passes' trees: the same leaves
     and rounds, and the same partition of every tree's samples. (A leaf's ids may differ: a
     word whose samples in a class are the complement of another's scores the same partition
-    with the sides swapped; the two sums of that exact tie round differently.)"""
+    with the sides swapped; the two sums of that exact tie round differently.) With
+    ``min_slots`` 1 the store outgrows its buffers round after round and starts empty."""
     import jax
     from helpers import random_data
 
@@ -140,6 +141,7 @@ def test_a_growth_by_subtraction_grows_the_full_passes_trees(seed):
     grown = []
     for subtract in (True, False):
         g = _Grower(prep, config, idx, low, high, subtract=subtract)
+        g.min_slots = min_slots
         assert g.stored == subtract
         trees, n_nodes, n_leaves, leaf, rounds = g.grow(y)
         grown.append((_partition(np.asarray(leaf)), np.asarray(n_leaves), rounds))

@@ -368,6 +368,12 @@ class _Grower:
         self.slots, self.pair, self.min_slots = 0, None, MIN_SLOTS
         if self.stored:
             self.chunks = place(row_chunks(self.bits))
+        # the rounds' leaf refinement tests words on the bitmaps where prepared (one load and
+        # a shift, where an id row takes a binary search); honest growth's confirmation and
+        # the full passes read the id rows
+        self.test_bits = self.bits
+        if self.stored and prep.words is not None:
+            self.test_bits = place(_take(prep.words, idx))
         columns = _columns(self.real, self.action, config)
         self.n_columns = len(columns) if random_cuts else 0  # 0: every partition a candidate
         self.orders0 = None
@@ -451,7 +457,7 @@ class _Grower:
                 cuts = self.place(jax.random.uniform(jax.random.fold_in(key, rounds), shape))
             (trees, n_nodes, n_leaves, leaf, orders, made, aliased, open_segments, born,
              sibling) = _round(
-                trees, n_nodes, n_leaves, leaf, orders, y, self.bits, self.real, self.action,
+                trees, n_nodes, n_leaves, leaf, orders, y, self.test_bits, self.real, self.action,
                 bit, self.tau, self.alpha, self.min_leaf, self.max_leaves, self.action_alpha,
                 self.half, cuts, open_segments,
                 vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,

@@ -1,12 +1,19 @@
-"""Random trees and databases for the oracle tests (fixed shapes: no recompilation)."""
+"""Random trees and databases for the oracle tests (fixed shapes: no recompilation), and the
+hypothesis strategies and settings they share."""
 
 import numpy as np
+from hypothesis import settings
+from hypothesis import strategies as st
 
 from rljc_jax import Percepts, Transitions
 from rljc_jax.tree import ACTION, BIT, REAL, JointTree
 
 N, K, VOCAB, D, A = 48, 4, 12, 2, 2
 CAPACITY = 64
+
+seeds = st.integers(0, 2**31 - 1)
+splits = st.integers(0, 14)  # the splits of a random tree
+SETTINGS = settings(max_examples=25, deadline=None)
 
 
 def random_tree(rng, n_splits: int, kinds=(BIT, REAL, ACTION)) -> JointTree:

@@ -24,9 +24,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _prep
-from .forest_fit import FOREST_CONFIG, _samples
+from .forest_fit import CHOICES, FOREST_CONFIG, SelfLoops, tree_samples
 from .forest_model import ForestStats, RLJCForest
 from .rljc import fit_prepared
 from .tree import JointTree
@@ -62,12 +63,12 @@ def fit_bagged(
     *,
     bootstrap: bool = True,
     subsample: float | None = None,
-    action_low=None,
-    action_high=None,
+    action_low: ArrayLike | None = None,
+    action_high: ArrayLike | None = None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
     workers: int | None = None,
-    self_loops: str = "bootstrap",
+    self_loops: SelfLoops = "bootstrap",
 ) -> RLJCForest:
     """Bagged joint trees: ``n_trees`` fits of :func:`rljc_jax.fit`, each on its own bootstrap
     of ``data`` (the bootstraps of :func:`rljc_jax.fit_forest` for the same seed), averaged.
@@ -106,8 +107,8 @@ def fit_bagged(
     if isinstance(n_trees, bool) or not isinstance(n_trees, (int, np.integer)) or n_trees < 1:
         raise ValueError(f"fit_bagged: n_trees must be an int >= 1, got {n_trees!r}")
     workers = _check_workers(workers)
-    if self_loops not in ("bootstrap", "stay"):  # "repeat" needs the forest's own FQI
-        raise ValueError(f"fit_bagged: self_loops must be 'bootstrap' or 'stay', got "
+    if self_loops not in CHOICES["self_loops"]:
+        raise ValueError(f"fit_bagged: self_loops must be one of {CHOICES['self_loops']}, got "
                          f"{self_loops!r}")  # fmt: skip
     if subsample is not None and (
         isinstance(subsample, bool) or not isinstance(subsample, (int, float))
@@ -120,7 +121,7 @@ def fit_bagged(
         prep, host = _prep.staying(prep, host, config.gamma)
     key = jax.random.key(config.seed)
     if subsample is None:
-        idx = np.asarray(_samples(key, int(n_trees), prep.n, bootstrap))
+        idx = np.asarray(tree_samples(key, int(n_trees), prep.n, bootstrap))
     else:
         idx = _subsamples(key, int(n_trees), prep.n, subsample)
 

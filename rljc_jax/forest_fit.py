@@ -12,11 +12,7 @@ Each FQI iteration ``k`` (``docs/design.md`` §10):
    (section 3.4). The rounds of one growth split every aliased class of every tree at once,
    all trees in one ``vmap``-ped jitted call (:func:`rljc_jax.tree.split_leaves` grows the
    stacked flat arrays on the device);
-3. each leaf's value is the mean target of its samples (optionally shrunk towards its
-   parent's, or lowered by a few standard errors).
-
-Optionally (``honest=True``) a split is chosen on one random half of a tree's interactions and
-kept only if the other half confirms it (``_confirm``).
+3. each leaf's value is the mean target of its samples.
 
 Why re-grow: the structure then follows the current targets, as Extra-Trees and bagged
 regression trees do in FQI, while every cut is still RLJC's significant best cut. Growing one
@@ -27,12 +23,14 @@ value estimates chose; ``docs/policy_quality.md`` measures both.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import partial
+from typing import Literal, NamedTuple, get_args
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _prep
 from .forest import forest_compatible, line_width, max_over_rows, row_order
@@ -46,13 +44,9 @@ from .splits import (
     entry_blocks,
     refine_orders,
     segment_orders,
-    t_test_pvalue,
 )
 from .tree import (
-    ACTION,
-    BIT,
     PAD_KEY,
-    REAL,
     JointTree,
     TreeArrays,
     refine_leaves,
@@ -69,10 +63,18 @@ from .word_store import (
     store_round,
 )
 
-__all__ = ["CHOICES", "FOREST_CONFIG", "fit_forest", "grow_on_targets", "progress_line"]
+__all__ = [
+    "CHOICES",
+    "FOREST_CONFIG",
+    "fit_forest",
+    "grow_on_targets",
+    "progress_line",
+    "tree_samples",
+]
 
-CHOICES = {"cuts": ("best", "random"), "targets": ("joint", "per-tree"),
-           "self_loops": ("bootstrap", "stay", "repeat")}  # fmt: skip
+Cuts = Literal["best", "random"]
+SelfLoops = Literal["bootstrap", "stay"]
+CHOICES = {"cuts": get_args(Cuts), "self_loops": get_args(SelfLoops)}
 """The values of ``fit_forest``'s string options (the first is the default)."""
 
 FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_leaves=16384)
@@ -131,48 +133,6 @@ def _leaf_means(y, leaf, zeros):
     return jax.vmap(one, in_axes=(0, 0, None))(y, leaf, zeros)
 
 
-@partial(jax.jit, static_argnames=("depth",))
-def _leaf_values(trees, y, leaf, zeros, kappa, c, *, depth: int):
-    """Per-tree ``float32[T, Lc]`` leaf values from the targets ``y`` of each leaf's samples:
-    the mean, shrunk towards the parent's mean by ``n / (n + kappa)`` (``kappa = 0``: the
-    mean), minus ``c`` standard errors ``sd / sqrt(n)`` (``c = 0``: none). ``depth`` bounds
-    the tree's depth (the bottom-up sums over the nodes take that many sweeps)."""
-
-    def one(tree, y, leaf):
-        count = zeros.at[leaf].add(1.0)
-        total = zeros.at[leaf].add(y)
-        square = zeros.at[leaf].add(y * y)
-        mean = total / jnp.maximum(count, 1.0)
-        var = jnp.maximum(square / jnp.maximum(count, 1.0) - mean * mean, 0.0)
-        # node sums, bottom-up: a leaf node holds its leaf's, an inner node its children's
-        is_leaf = tree.kind == 0
-        lid = jnp.maximum(tree.leaf_id, 0)
-        base_n = jnp.where(is_leaf, count[lid], 0.0)
-        base_s = jnp.where(is_leaf, total[lid], 0.0)
-        t, f = jnp.maximum(tree.true_child, 0), jnp.maximum(tree.false_child, 0)
-
-        def sweep(_, ns):
-            n, s = ns
-            return (jnp.where(is_leaf, base_n, n[t] + n[f]),
-                    jnp.where(is_leaf, base_s, s[t] + s[f]))  # fmt: skip
-
-        node_n, node_s = jax.lax.fori_loop(0, depth, sweep, (base_n, base_s))
-        nodes = jnp.arange(tree.kind.shape[0], dtype=jnp.int32)
-        inner = ~is_leaf
-        parent = (
-            jnp.zeros_like(nodes).at[jnp.where(inner, t, nodes.shape[0])].set(nodes, mode="drop")
-        )
-        parent = parent.at[jnp.where(inner, f, nodes.shape[0])].set(nodes, mode="drop")
-        p = parent[tree.node_of_leaf]
-        parent_mean = node_s[p] / jnp.maximum(node_n[p], 1.0)
-        # kappa = 0: the weight is 1 and the value the leaf's mean (empty leaves are masked)
-        value = parent_mean + count / jnp.maximum(count + kappa, 1.0) * (mean - parent_mean)
-        value = value - c * jnp.sqrt(var / jnp.maximum(count, 1.0))
-        return jnp.where(count > 0, value, 0.0)
-
-    return jax.vmap(one)(trees, y, leaf)
-
-
 def _residuals(y, leaf, lc: int):
     count = jax.ops.segment_sum(jnp.ones_like(y), leaf, lc)
     mean = jax.ops.segment_sum(y, leaf, lc) / jnp.maximum(count, 1.0)
@@ -195,60 +155,18 @@ def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, open_segments, *, num
     return over_trees(one, y, leaf, entries[0], entries[1], acc, open_segments, batch=batch)
 
 
-def _choosing(leaf, half, lc: int):
-    """The segments of the split choice: each sample's leaf, or (honest growth) the spare
-    segment ``lc`` for the samples of the held-out half, which then take no part in it."""
-    return leaf if half is None else jnp.where(half, leaf, lc)
-
-
-def _confirm(choice, residual, leaf, held, bits, real, action, alpha, action_alpha, lc: int):
-    """Honest growth: is each leaf's chosen split confirmed by the held-out samples
-    (``held bool[n]``)? The two-sample t-test on their residuals, split by the chosen test,
-    at ``alpha`` (``action_alpha`` for action tests, if set; one test per leaf: no
-    Bonferroni), with the mean difference of the same sign as on the choosing half."""
-    kind, index, thr = choice.kind[:lc][leaf], choice.index[:lc][leaf], choice.threshold[:lc][leaf]
-    go = jnp.zeros(leaf.shape, bool)
-    if bits is not None and bits.shape[1]:
-        go = jnp.where(kind == BIT, jnp.any(bits == index[:, None], axis=1), go)
-    if real is not None and real.shape[1]:
-        x = jnp.take_along_axis(real, jnp.clip(index, 0, real.shape[1] - 1)[:, None], axis=1)
-        go = jnp.where(kind == REAL, x[:, 0] < thr, go)
-    if action is not None and action.shape[1]:
-        x = jnp.take_along_axis(action, jnp.clip(index, 0, action.shape[1] - 1)[:, None], axis=1)
-        go = jnp.where(kind == ACTION, x[:, 0] < thr, go)
-
-    def side(mask):
-        w = mask.astype(jnp.float32)
-        n = jax.ops.segment_sum(w, leaf, lc)
-        s = jax.ops.segment_sum(w * residual, leaf, lc)
-        ss = jax.ops.segment_sum(w * residual * residual, leaf, lc)
-        return n, s, jnp.maximum(ss - s * s / jnp.maximum(n, 1.0), 0.0)
-
-    n_t, s_t, w_t = side(held & go)
-    n_f, s_f, w_f = side(held & ~go)
-    diff = s_t / jnp.maximum(n_t, 1.0) - s_f / jnp.maximum(n_f, 1.0)
-    p = t_test_pvalue(n_t, n_f, diff, w_t + w_f)
-    level = alpha
-    if action_alpha is not None:
-        level = jnp.where(choice.kind[:lc] == ACTION, action_alpha, alpha)
-    same = jnp.sign(diff) == jnp.sign(choice.mean_diff[:lc])
-    return (n_t > 0) & (n_f > 0) & same & (p < level)
-
-
 @partial(
     jax.jit,
     static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni", "batch"),
 )
 def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, tau, alpha,
-           min_leaf, max_leaves, action_alpha, half, cuts, open_segments, *, vocab_size: int,
+           min_leaf, max_leaves, action_alpha, cuts, open_segments, *, vocab_size: int,
            percept_splits: bool, action_splits: bool, bonferroni: bool, batch: int):  # fmt: skip
     """One split round of every tree: residuals, split search (t-test inside), the room cap,
     growth of the flat arrays and the refinement of every sample's leaf and of the kept
     threshold orders. Returns the new state, the splits made per tree, the aliased count of the
     next round (which sizes its BIT passes) and the round's ``(born, sibling)``
-    (``word_store.relations``). ``half``: ``None``, or (honest growth)
-    each tree's choosing half ``bool[T, n]``: the split is chosen on it and confirmed on the
-    others (:func:`_confirm`); the orders are then sorted afresh each round (``None``).
+    (``word_store.relations``).
     ``cuts``: ``None``, or (random cuts) ``float32[T, segments, columns]`` uniform in
     ``[0, 1)``, drawn afresh each round: each threshold column's one candidate per class
     (``choose_splits``). ``open_segments``: ``None``, or (fixed targets, every partition a
@@ -257,12 +175,12 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
     did not split has the same data, so the same refused or absent candidate, in every later
     round of the growth: searching only the open ones gives the same trees."""
     lc = trees.node_of_leaf.shape[1]
-    ns = lc if half is None else lc + 1
+    ns = lc
 
-    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit, half, cuts, open_segments):
+    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit, cuts, open_segments):
         residual = _residuals(y, leaf, lc)
         choice = choose_splits(
-            residual, _choosing(leaf, half, lc), bits, real, action, num_segments=ns,
+            residual, leaf, bits, real, action, num_segments=ns,
             vocab_size=vocab_size, tau=tau, alpha=alpha, min_leaf_size=min_leaf,
             percept_splits=percept_splits, action_splits=action_splits, bonferroni=bonferroni,
             bit=bit, orders=orders, action_alpha=action_alpha, cuts=cuts,
@@ -270,9 +188,6 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
         )  # fmt: skip
         ids = jnp.arange(lc, dtype=jnp.int32)
         cand = choice.accept[:lc] & (ids < nl)
-        if half is not None:
-            cand = cand & _confirm(choice, residual, leaf, ~half, bits, real, action, alpha,
-                                   action_alpha, lc)  # fmt: skip
         # the room cap: the best scores first, ties to the lower id (learner.select_best)
         split = _room_cap(cand, choice.score[:lc], max_leaves - nl)
         nl_before = nl
@@ -286,13 +201,11 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
         if open_segments is not None:  # the split leaves (both children), the capped ones
             reopened = cand | ((ids >= nl_before) & (ids < nl))
             open_segments = jnp.zeros((ns,), bool).at[:lc].set(reopened)
-        n_aliased = count_aliased(
-            _residuals(y, new, lc), _choosing(new, half, lc), ns, tau, min_leaf, open_segments
-        )
+        n_aliased = count_aliased(_residuals(y, new, lc), new, ns, tau, min_leaf, open_segments)
         return tree, nn, nl, new, orders, jnp.sum(split), n_aliased, open_segments, born, sibling
 
     return over_trees(one, trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit,
-                      half, cuts, open_segments, batch=batch)  # fmt: skip
+                      cuts, open_segments, batch=batch)  # fmt: skip
 
 
 def _room_cap(cand, score, room):
@@ -319,7 +232,7 @@ def _roots(low, high, n_trees: int, capacity: int) -> TreeArrays:
     )  # fmt: skip
 
 
-def _samples(key, n_trees: int, n: int, bootstrap: bool):
+def tree_samples(key, n_trees: int, n: int, bootstrap: bool) -> jax.Array:
     """``int32[T, n]``: each tree's sample of the database (a bootstrap, or all of it)."""
     if not bootstrap:
         return jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32), (n_trees, n))
@@ -339,7 +252,7 @@ def _placer(sharding):
 class _Grower:
     """The per-tree data of a forest fit and the growth of all trees from the root."""
 
-    def __init__(self, prep, config: RLJCConfig, idx, low, high, sharding=None, half=None,
+    def __init__(self, prep, config: RLJCConfig, idx, low, high, sharding=None,
                  random_cuts: bool = False, action_mask=None,
                  subtract: bool | None = None):  # fmt: skip
         self.prep, self.config = prep, config
@@ -352,14 +265,13 @@ class _Grower:
         self.action = place(self.action)
         self.n_trees, self.n = idx.shape
         self.batch = tree_batch(self.n_trees, self.n, sharded=sharding is not None)
-        self.half = None if half is None else place(half)  # honest growth: the choosing half
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
-        # the BIT search by histogram subtraction (word_store); honest growth searches its
-        # choosing halves by the full passes (_bit_pass), over the entry lists
+        # the BIT search by histogram subtraction (word_store), or by the full passes
+        # (_bit_pass) over the entry lists
         subtract = SUBTRACT if subtract is None else subtract
-        self.stored = self.has_words and half is None and subtract
+        self.stored = self.has_words and subtract
         full = self.has_words and not self.stored
         self.entries = place(_tree_entries(prep.bits, idx)) if full else None
         self.blocks = 1  # one tree at a time on the CPU: its scatter in cache-sized blocks
@@ -369,17 +281,15 @@ class _Grower:
         if self.stored:
             self.chunks = place(row_chunks(self.bits))
         # the rounds' leaf refinement tests words on the bitmaps where prepared (one load and
-        # a shift, where an id row takes a binary search); honest growth's confirmation and
-        # the full passes read the id rows
+        # a shift, where an id row takes a binary search); the full passes read the id rows
         self.test_bits = self.bits
         if self.stored and prep.words is not None:
             self.test_bits = place(_take(prep.words, idx))
         columns = _columns(self.real, self.action, config)
         self.n_columns = len(columns) if random_cuts else 0  # 0: every partition a candidate
         self.orders0 = None
-        # the root's orders: every sample in segment 0, sorted by value (honest growth
-        # sorts afresh each round, its choosing segments not being the leaves)
-        if columns and half is None:
+        # the root's orders: every sample in segment 0, sorted by value
+        if columns:
             root_segment = jnp.zeros((self.n_trees, self.n), jnp.int32)
             self.orders0 = jax.vmap(segment_orders)(jnp.stack(columns, axis=2), root_segment)
             self.orders0 = place(self.orders0)
@@ -422,7 +332,7 @@ class _Grower:
         leaf = self.place(jnp.zeros((t, self.n), jnp.int32))
         orders = self.orders0
         n_aliased, rounds = 1, 0
-        ns = self.lc if self.half is None else self.lc + 1
+        ns = self.lc
         # fixed targets and every partition a candidate: a round searches only the segments
         # the last one made (``_round``); random cuts are drawn afresh for every segment
         open_segments = None
@@ -444,10 +354,9 @@ class _Grower:
                 prev = store
             elif self.has_words:
                 chunk = chunk_for(n_aliased, self.prep.vocab_size, ns)
-                segments = _choosing(leaf, self.half, self.lc)
                 for start in range(0, max(n_aliased, 1), chunk):
                     bit = _bit_pass(
-                        y, segments, self.entries, self.tau, self.min_leaf, np.int32(start),
+                        y, leaf, self.entries, self.tau, self.min_leaf, np.int32(start),
                         bit, open_segments, num_segments=ns, vocab_size=self.prep.vocab_size,
                         chunk=chunk, batch=self.batch, blocks=self.blocks,
                     )  # fmt: skip
@@ -459,7 +368,7 @@ class _Grower:
              sibling) = _round(
                 trees, n_nodes, n_leaves, leaf, orders, y, self.test_bits, self.real, self.action,
                 bit, self.tau, self.alpha, self.min_leaf, self.max_leaves, self.action_alpha,
-                self.half, cuts, open_segments,
+                cuts, open_segments,
                 vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,
                 action_splits=c.action_splits, bonferroni=c.bonferroni, batch=self.batch,
             )  # fmt: skip
@@ -528,43 +437,27 @@ def _next_rows(trees, next_bits, next_real, depth: int, width: int):
 
 
 @jax.jit
-def _targets(reward, done, v_next, gamma, idx, stay=None, own=None):
-    """``float32[T, m]``: the FQI targets on each tree's sample ``idx int32[T, m]``, from the
-    forest's max ``v_next float32[n]`` or the trees' own ``float32[T, n]``. ``stay bool[n]``:
-    the non-terminal self-loops, whose target is ``r / (1 - gamma)`` instead, or, given
-    ``own float32[T, m]`` (each sample's own leaf value in its tree), ``r + gamma own``."""
-    v = v_next if v_next.ndim == 2 else v_next[None]  # [T or 1, n]
-    y = reward[None] + jnp.where(done[None], 0.0, gamma * v)
-    if stay is not None and own is None:
-        y = jnp.where(stay[None], (reward / (1.0 - gamma))[None], y)
-    y = jnp.take_along_axis(jnp.broadcast_to(y, (idx.shape[0], y.shape[1])), idx, axis=1)
-    if own is not None:  # the move repeated: its own class's value, tree by tree
-        y = jnp.where(stay[idx], reward[idx] + gamma * own, y)
-    return y
+def _targets(reward, done, v_next, gamma, idx, stay=None):
+    """``float32[T, m]``: the FQI targets on each tree's sample ``idx int32[T, m]`` from the
+    forest's max ``v_next float32[n]``. ``stay bool[n]``: the non-terminal self-loops, whose
+    target is ``r / (1 - gamma)`` instead."""
+    y = reward + jnp.where(done, 0.0, gamma * v_next)
+    if stay is not None:
+        y = jnp.where(stay, reward / (1.0 - gamma), y)
+    return y[idx]
 
 
-def _alone(tree: TreeArrays) -> TreeArrays:
-    """One tree's arrays (no tree axis) as a forest of that one tree."""
-    return jax.tree.map(lambda x: x[None], tree)
+class _Structure(NamedTuple):
+    """One growth's trees and what the value iterations reuse until the next growth."""
 
-
-@jax.jit
-def _tree_orders(trees: TreeArrays, rows):
-    """``int32[T, n, M]``: :func:`row_order` of each tree alone (per-tree targets)."""
-    return jax.vmap(lambda t, r: row_order(_alone(t), r[None]))(trees, rows)
-
-
-@partial(jax.jit, static_argnames=("line",))
-def _tree_maxes(trees: TreeArrays, values, rows, low, high, order, *, line):
-    """``float32[T, n]``: each tree's own max over the action at the next percepts (its
-    compatible rows ``rows[b]``), :func:`max_over_rows` of a forest of that one tree."""
-
-    def one(t, v, r, o):
-        return max_over_rows(_alone(t), v[None], r[None], low, high, line=line, order=o)[0]
-
-    return jax.vmap(one, in_axes=(0, 0, 0, None if order is None else 0))(
-        trees, values, rows, order
-    )
+    trees: TreeArrays  # stacked, leading axis the trees
+    n_nodes: jax.Array  # int32[T]
+    n_leaves: jax.Array  # int32[T]
+    leaf: jax.Array  # int32[T, m]: each tree's leaf of each of its samples
+    rounds: int  # split rounds of the growth (bounds the depth)
+    rows: jax.Array  # int32[T, n, M]: each tree's compatible leaves at the next percepts
+    line: int | None  # several action components: the boxes on a line (``line_width``)
+    order: jax.Array | None  # one component: the rows' bounds sorted (``row_order``)
 
 
 def fit_forest(
@@ -573,179 +466,142 @@ def fit_forest(
     n_trees: int = 10,
     *,
     iterations: int = 40,
-    bootstrap: bool = True,
-    action_low=None,
-    action_high=None,
     regrow_every: int = 4,
-    shrinkage: float = 0.0,
-    pessimism: float = 0.0,
-    honest: bool = False,
-    cuts: str = "best",
-    targets: str = "joint",
-    self_loops: str = "bootstrap",
-    action_columns=None,
-    sharding=None,
+    bootstrap: bool = True,
+    cuts: Cuts = "best",
+    self_loops: SelfLoops = "bootstrap",
+    action_low: ArrayLike | None = None,
+    action_high: ArrayLike | None = None,
+    action_columns: Sequence[int] | None = None,
+    sharding: jax.sharding.Sharding | None = None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
-):
+) -> RLJCForest:
     """Learn a forest of joint classifiers and its Q function by Fitted Q Iteration with
     trees re-grown as the targets change (module docstring).
 
     Args:
       data: the database, as for :func:`rljc_jax.fit`.
       config: the trees' gate and the discount (default :data:`FOREST_CONFIG`); ``seed``
-        draws the bootstraps, the honest halves and the random cuts; ``max_iterations`` caps
-        the split rounds of one growth.
+        draws the bootstraps and the random cuts; ``max_iterations`` caps the split rounds of
+        one growth.
       n_trees: trees of the forest.
       iterations: FQI iterations.
-      bootstrap: each tree learns from a bootstrap of the database (else from all of it).
       regrow_every: the trees are re-grown on iterations ``0, r, 2r, ...``; in between only
         the leaf values follow the targets (the structure and its compatible sets at the next
         percepts are kept, which makes those iterations cheap).
-      action_low, action_high: the action box (default: the data's range).
-      shrinkage: ``kappa``: a leaf's value is its parent's mean plus ``n / (n + kappa)`` of the
-        difference (0: the leaf's mean).
-      pessimism: ``c``: every leaf value is lowered by ``c`` standard errors of its targets
-        (``sd / sqrt(n)``), in the FQI targets and in the policy (0: none).
-      honest: honest growth: each tree's interactions are halved at random (per interaction
-        of the database, so a bootstrap's copies stay together); a class's split is chosen on
-        one half and kept only if the other half confirms it: the t-test on its residuals,
-        split by the chosen test, at ``alpha`` (``action_alpha`` for action tests, if set),
-        with the same sign. The best of many candidates then earns no significance by its
-        selection (``docs/design.md`` §10).
+      bootstrap: each tree learns from a bootstrap of the database (else from all of it).
       cuts: ``"best"``: every partition of a threshold column is a candidate (RLJC's split
         search); ``"random"``: Extra-Trees' cuts (Geurts et al. 2006): each column's one
         candidate per class is the partition at a uniform random point between the class's
         smallest and largest value, drawn afresh in every round of every growth; the best
         column still faces the gate, and a class it refuses is offered new cuts in the next
-        round (so the gate's level holds per draw, not per class: "a random cut among the
-        significant ones"). Visual words (BIT) are scored as ever. A class has one candidate
-        per column, so Bonferroni's ``m`` (and ``action_alpha / m``) counts columns and
-        words, not partitions.
-      targets: ``"joint"``: every tree's FQI targets are ``r + gamma max_a' mean_b Q_b(s', a')``,
-        the forest's max; ``"per-tree"``: tree ``b``'s are ``r + gamma max_a' Q_b(s', a')``,
-        its own max (each tree its own FQI, as in bagged FQI; the policy is still the max of
-        the mean). A blocked move (``s' = s``) whose percept some trees alias with the far side
-        of a glass wall gets, under joint targets, the aliased trees' optimism in every tree's
-        target, fed back ``1 / (1 - gamma)`` times (``docs/policy_quality.md``, tenth study).
+        round. Visual words are scored as ever. A class has one candidate per column, so
+        Bonferroni's ``m`` counts columns and words, not partitions. The choice for
+        real-valued percepts (``docs/results.md``).
       self_loops: how an interaction whose next percept equals its percept (a move a wall
-        blocked) is valued: ``"bootstrap"``: like any other, ``r + gamma V(s')``, ``s' = s``;
-        ``"stay"``: as the return of repeating it forever, ``r / (1 - gamma)``, which is what
-        a memoryless deterministic policy gets if it ever takes that action there (the same
-        percept, the same action). With a fully observed state and deterministic moves it
-        changes no greedy action wherever ``V(s) >= r / (1 - gamma)``; where the percept
-        aliases the two sides of a glass wall, a blocked move no longer feeds the aliased
-        class's own value back into its target (``docs/policy_quality.md``, tenth study).
-        With noisy moves a move blocked only some of the time is undervalued. ``"repeat"``:
-        as the move repeated, ``r + gamma Q_b(s, a)``, its own class's value in each tree
-        ``b`` (what a memoryless policy gets from taking it again at the same percept): a
-        move that is always blocked still converges to ``r / (1 - gamma)``, and one blocked a
-        fraction ``p`` of the time to ``(1 - p) gamma V' / (1 - p gamma)``, its value under
-        noise (``docs/policy_quality.md``, eleventh study).
-      action_columns: the action components the trees may test (a sequence of component
-        ids; ``None``: all of them). The others are never tested, so the forest's Q does not
-        depend on them (its greedy action puts them at the middle of their range);
-        :func:`rljc_jax.screen_actions` finds the components that matter.
+        blocked) is valued: ``"bootstrap"``: like any other, ``r + gamma V(s')``;
+        ``"stay"``: as the return of repeating it forever, ``r / (1 - gamma)``, what a
+        memoryless deterministic policy gets if it ever takes that action there. Where the
+        percept aliases the two sides of a glass wall, a blocked move then no longer feeds the
+        aliased class's own value back into its target; with noisy moves a move blocked only
+        some of the time is undervalued.
+      action_low, action_high: the action box (default: the data's range).
+      action_columns: the action components the trees may test (``None``: all of them). The
+        others are never tested, so the forest's Q does not depend on them (its greedy action
+        puts them at the middle of their range); :func:`rljc_jax.screen_actions` finds the
+        components that matter.
       sharding: a ``jax.sharding.Sharding`` of the tree axis, e.g.
         ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
-        per-tree array (its sample, structure, leaf assignment, targets) is placed with it, so
-        each device grows its share of the trees; the database is replicated. ``n_trees``
-        must be a multiple of its device count. The result equals the one-device forest.
+        per-tree array is placed with it, so each device grows its share of the trees; the
+        database is replicated. ``n_trees`` must be a multiple of its device count. The result
+        equals the one-device forest.
       verbose: one progress line per FQI iteration.
       callback: called with each iteration's :class:`ForestStats`.
     Returns:
       an :class:`~rljc_jax.forest_model.RLJCForest`.
     """
     config = FOREST_CONFIG if config is None else config
+    _check_options(config, n_trees, iterations, regrow_every, cuts, self_loops, sharding)
+    n_trees, place = int(n_trees), _placer(sharding)
+    prep, host = _prep.prepare(data, discrete=False)
+    low, high = _prep.check_action_bounds(host.action, action_low, action_high)
+    columns, mask = _action_mask(action_columns, low.shape[0], n_trees)
+    key = jax.random.key(config.seed)
+    idx = place(tree_samples(key, n_trees, prep.n, bootstrap))
+    grower = _Grower(prep, config, idx, low, high, sharding, random_cuts=cuts == "random",
+                     action_mask=mask)  # fmt: skip
+    stay = _prep.self_loops(prep) & ~prep.done if self_loops == "stay" else None
+    gamma, low_d, high_d = jnp.float32(config.gamma), jnp.asarray(low), jnp.asarray(high)
+    zeros = jnp.zeros((grower.lc,), jnp.float32)
+
+    y_b = place(prep.reward[idx])  # float32[T, m]: each tree's targets on its sample
+    v_prev, width, history = None, 16, []
+    for k in range(int(iterations)):
+        t0 = time.perf_counter()
+        regrown = k % int(regrow_every) == 0
+        if regrown:
+            s, width = _grow(grower, y_b, jax.random.fold_in(jax.random.fold_in(key, 2), k),
+                             low.shape[0], width)  # fmt: skip
+        values = _leaf_means(y_b, s.leaf, zeros)
+        v_next = max_over_rows(s.trees, values, s.rows, low_d, high_d, line=s.line,
+                               order=s.order)[0]  # fmt: skip
+        stats = _iteration_stats(k, s, regrown, y_b, values, v_next, v_prev, t0)
+        history.append(stats)
+        if verbose:
+            print(progress_line(stats), flush=True)
+        if callback is not None:
+            callback(stats)
+        v_prev = v_next
+        if k + 1 < iterations:
+            y_b = place(_targets(prep.reward, prep.done, v_next, gamma, idx, stay))
+
+    return RLJCForest.from_device(
+        s.trees, values, s.n_nodes, s.n_leaves, config=config, action_low=low, action_high=high,
+        vocab_size=prep.vocab_size, real_dim=prep.real_dim, has_bits=prep.bits is not None,
+        history=history, n_samples=prep.n, bootstrap=bootstrap, cuts=cuts, self_loops=self_loops,
+        action_columns=columns,
+    )  # fmt: skip
+
+
+def _check_options(config, n_trees, iterations, regrow_every, cuts, self_loops, sharding):
+    """``fit_forest``'s arguments, each refused with one line naming it."""
     if not isinstance(config, RLJCConfig):
         raise TypeError(f"config must be an RLJCConfig, got {type(config).__name__}")
     for name, v in (("n_trees", n_trees), ("iterations", iterations),
                     ("regrow_every", regrow_every)):  # fmt: skip
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"fit_forest: {name} must be an int >= 1, got {v!r}")
-    place = _placer(sharding)
-    if sharding is not None:
-        devices = len(sharding.device_set)
-        if n_trees % devices:
-            raise ValueError(f"fit_forest: n_trees ({n_trees}) must be a multiple of the "
-                             f"sharding's {devices} devices")  # fmt: skip
-    for name, v in (("cuts", cuts), ("targets", targets), ("self_loops", self_loops)):
+    for name, v in (("cuts", cuts), ("self_loops", self_loops)):
         if v not in CHOICES[name]:
             raise ValueError(f"fit_forest: {name} must be one of {CHOICES[name]}, got {v!r}")
-    per_tree = targets == "per-tree"
-    for name, v in (("shrinkage", shrinkage), ("pessimism", pessimism)):
-        if not (np.isfinite(v) and v >= 0):
-            raise ValueError(f"fit_forest: {name} must be a finite number >= 0, got {v!r}")
-    kappa, c = jnp.float32(shrinkage), jnp.float32(pessimism)
-    prep, host = _prep.prepare(data, discrete=False)
-    low, high = _prep.check_action_bounds(host.action, action_low, action_high)
-    columns, mask = _action_mask(action_columns, low.shape[0], int(n_trees))
-    key = jax.random.key(config.seed)
-    idx = place(_samples(key, int(n_trees), prep.n, bootstrap))
-    half = None
-    if honest:
-        chooser = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.5, (int(n_trees), prep.n))
-        half = jnp.take_along_axis(chooser, idx, axis=1)
-    grower = _Grower(prep, config, idx, low, high, sharding, half, random_cuts=cuts == "random",
-                     action_mask=mask)  # fmt: skip
-    gamma = jnp.float32(config.gamma)
-    stay = None
-    if self_loops in ("stay", "repeat"):  # bool[n]: the non-terminal moves with s' = s
-        stay = _prep.self_loops(prep) & ~prep.done
-    low_d, high_d = jnp.asarray(low), jnp.asarray(high)
-    zeros = jnp.zeros((grower.lc,), jnp.float32)
+    if sharding is not None and n_trees % len(sharding.device_set):
+        raise ValueError(f"fit_forest: n_trees ({n_trees}) must be a multiple of the "
+                         f"sharding's {len(sharding.device_set)} devices")  # fmt: skip
 
-    y_b = place(prep.reward[idx])
-    v_prev, width, history = None, 16, []
-    for k in range(int(iterations)):
-        t0 = time.perf_counter()
-        regrown = k % int(regrow_every) == 0
-        if regrown:
-            trees, n_nodes, n_leaves, leaf, rounds = grower.grow(
-                y_b, jax.random.fold_in(jax.random.fold_in(key, 2), k)
-            )
-            rows, width = _next_rows(trees, prep.walk_next_bits, prep.next_real, rounds + 1, width)
-            line = line_width(trees, low.shape[0], rounds + 1) if low.shape[0] > 1 else None
-            if low.shape[0] > 1:
-                order = None
-            else:  # sorted once per growth
-                order = _tree_orders(trees, rows) if per_tree else row_order(trees, rows)
-        if shrinkage or pessimism:
-            values = _leaf_values(trees, y_b, leaf, zeros, kappa, c, depth=rounds + 1)
-        else:
-            values = _leaf_means(y_b, leaf, zeros)
-        if per_tree:  # float32[T, n]: each tree's own max
-            v_next = _tree_maxes(trees, values, rows, low_d, high_d, order, line=line)
-        else:  # float32[n]
-            v_next = max_over_rows(trees, values, rows, low_d, high_d, line=line, order=order)[0]
-        change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
-        v_prev = v_next
-        resvar = float(jnp.mean(jnp.var(y_b - jnp.take_along_axis(values, leaf, axis=1), axis=1)))
-        stats = ForestStats(
-            iteration=k,
-            mean_leaves=float(jnp.mean(n_leaves)),
-            rounds=rounds if regrown else 0,
-            residual_variance=resvar,
-            value_change=change,
-            seconds=time.perf_counter() - t0,
-        )
-        history.append(stats)
-        if verbose:
-            print(progress_line(stats), flush=True)
-        if callback is not None:
-            callback(stats)
-        if k + 1 < iterations:
-            own = None
-            if self_loops == "repeat":  # float32[T, m]: each sample's own leaf value
-                own = jnp.take_along_axis(values, leaf, axis=1)
-            y_b = place(_targets(prep.reward, prep.done, v_next, gamma, idx, stay, own))
 
-    return RLJCForest.from_device(
-        trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,
-        vocab_size=prep.vocab_size, real_dim=prep.real_dim, has_bits=prep.bits is not None,
-        history=history, n_samples=prep.n, bootstrap=bootstrap, honest=bool(honest), cuts=cuts,
-        targets=targets, self_loops=self_loops, action_columns=columns,
-    )  # fmt: skip
+def _grow(grower: _Grower, y, key, action_dim: int, width: int) -> tuple[_Structure, int]:
+    """Every tree grown again on its targets ``y float32[T, m]``, with the next percepts'
+    compatible rows (``width``: the rows' starting width, returned widened as needed)."""
+    prep = grower.prep
+    trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y, key)
+    rows, width = _next_rows(trees, prep.walk_next_bits, prep.next_real, rounds + 1, width)
+    line = line_width(trees, action_dim, rounds + 1) if action_dim > 1 else None
+    order = row_order(trees, rows) if action_dim == 1 else None  # sorted once per growth
+    return _Structure(trees, n_nodes, n_leaves, leaf, rounds, rows, line, order), width
+
+
+def _iteration_stats(k: int, s: _Structure, regrown: bool, y, values, v_next, v_prev, t0):
+    change = float(jnp.max(jnp.abs(v_next - v_prev))) if v_prev is not None else float("nan")
+    resvar = float(jnp.mean(jnp.var(y - jnp.take_along_axis(values, s.leaf, axis=1), axis=1)))
+    return ForestStats(
+        iteration=k,
+        mean_leaves=float(jnp.mean(s.n_leaves)),
+        rounds=s.rounds if regrown else 0,
+        residual_variance=resvar,
+        value_change=change,
+        seconds=time.perf_counter() - t0,
+    )
 
 
 def _action_mask(action_columns, a: int, n_trees: int):

@@ -8,7 +8,7 @@ import pytest
 from helpers import step_data, with_self_loops
 
 import rljc_jax as rj
-from rljc_jax.forest_fit import _samples
+from rljc_jax.forest_fit import tree_samples
 
 CONF = rj.RLJCConfig(min_leaf_size=3, alpha=0.2, bonferroni=False, max_leaves=256)
 
@@ -19,7 +19,7 @@ def test_each_tree_is_rj_fit_on_its_bootstrap_and_q_is_their_mean():
     data = step_data()
     forest = rj.fit_bagged(data, CONF, 3, action_low=[0.0], action_high=[1.0])
     assert forest.growth == "fixed-point" and forest.n_trees == 3 and len(forest.history) == 3
-    idx = np.asarray(_samples(jax.random.key(CONF.seed), 3, data.n, True))
+    idx = np.asarray(tree_samples(jax.random.key(CONF.seed), 3, data.n, True))
     models = [rj.fit(data.take(idx[b]), CONF, action_low=[0.0], action_high=[1.0])
               for b in range(3)]  # fmt: skip
     for b, model in enumerate(models):
@@ -129,7 +129,7 @@ def test_word_percepts_trees_equal_rj_fit_though_shapes_are_the_databases():
         return ids
 
     bits, next_bits = words(pos), words(nxt)
-    idx = np.asarray(_samples(jax.random.key(CONF.seed), 3, n, True))
+    idx = np.asarray(tree_samples(jax.random.key(CONF.seed), 3, n, True))
     r = int(np.setdiff1d(np.arange(n), idx[0])[0])  # a row the first bootstrap misses
     bits[r] = next_bits[r] = np.arange(k, dtype=np.int32) + vocab  # the widest, largest ids
     action = rng.uniform(0, 1, (n, 1)).astype(np.float32)
@@ -178,7 +178,7 @@ def test_staying_self_loops_are_terminal_moves_of_the_stay_return(tmp_path):
                           data.next_obs, done | stays)  # fmt: skip
     forest = rj.fit_bagged(data, CONF, 2, self_loops="stay", action_low=[0.0], action_high=[1.0])
     assert forest.self_loops == "stay"
-    idx = np.asarray(_samples(jax.random.key(CONF.seed), 2, data.n, True))
+    idx = np.asarray(tree_samples(jax.random.key(CONF.seed), 2, data.n, True))
     for b in range(2):
         model = rj.fit(made.take(idx[b]), CONF, action_low=[0.0], action_high=[1.0])
         tree = forest.tree(b)
@@ -192,6 +192,6 @@ def test_staying_self_loops_are_terminal_moves_of_the_stay_return(tmp_path):
     assert not np.allclose(plain.values, forest.values)
     forest.save(tmp_path / "f.npz")
     assert rj.load(tmp_path / "f.npz").self_loops == "stay"
-    for bad in ("skip", "repeat"):  # "repeat" needs the re-grown forest's joint FQI
-        with pytest.raises(ValueError, match="self_loops must be 'bootstrap' or 'stay'"):
+    for bad in ("skip", "repeat"):
+        with pytest.raises(ValueError, match="self_loops must be one of"):
             rj.fit_bagged(data, CONF, 2, self_loops=bad)

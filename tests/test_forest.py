@@ -343,39 +343,16 @@ def test_kept_structure_between_regrowths_is_fqi_on_that_structure():
     assert [h.rounds > 0 for h in forest.history] == [True, False, False]
 
 
-def test_per_tree_targets_are_each_trees_own_fqi_on_its_structure(tmp_path):
-    """``targets="per-tree"``: with the structure kept after the first growth (on the rewards,
-    the same in both modes), tree ``b``'s values are FQI on its own max; the oracle loops over
-    the trees, samples and compatible leaves. The joint targets give other values."""
-    data = step_data()
-    kw = dict(iterations=4, bootstrap=False, regrow_every=4, cuts="random",
-              action_low=[0.0], action_high=[1.0])  # fmt: skip
-    forest = rj.fit_forest(data, CONF, 3, targets="per-tree", **kw)
-    joint = rj.fit_forest(data, CONF, 3, **kw)
-    assert forest.targets == "per-tree" and joint.targets == "joint"
-    for b in range(3):
-        tree = forest.tree(b)
-        assert tree.n_leaves == joint.tree(b).n_leaves  # the same first growth
-        leaf = reference.assign_leaves(tree, None, data.obs.real, data.action)
-        compat = reference.compatible_leaves(tree, None, data.next_obs.real)
-        y = data.reward.astype(np.float64)
-        for k in range(4):
-            means = np.array([y[leaf == i].mean() if np.any(leaf == i) else 0.0
-                              for i in range(tree.n_leaves)])  # fmt: skip
-            if k < 3:
-                v_next = np.array([max(means[i] for i in c) for c in compat])
-                y = data.reward + CONF.gamma * (~data.done) * v_next
-        np.testing.assert_allclose(forest.values[b, : tree.n_leaves], means, rtol=1e-5,
-                                   atol=1e-5)  # fmt: skip
-    assert not np.allclose(forest.values, joint.values, atol=1e-3)
+def test_an_unknown_setting_in_a_forest_file_is_a_one_line_error(tmp_path):
+    forest = rj.fit_forest(step_data(), CONF, 2, iterations=1, self_loops="stay")
     forest.save(tmp_path / "f.npz")
-    assert rj.load(tmp_path / "f.npz").targets == "per-tree"
-    with np.load(tmp_path / "f.npz") as z:  # an unknown setting in the file: a one-line error
+    assert rj.load(tmp_path / "f.npz").self_loops == "stay"
+    with np.load(tmp_path / "f.npz") as z:
         arrays = {k: z[k] for k in z.files}
     meta = json.loads(str(arrays.pop("__meta__")))
-    np.savez(tmp_path / "g.npz", __meta__=np.array(json.dumps({**meta, "targets": "mean"})),
+    np.savez(tmp_path / "g.npz", __meta__=np.array(json.dumps({**meta, "self_loops": "skip"})),
              **arrays)  # fmt: skip
-    with pytest.raises(ValueError, match="corrupt metadata .targets 'mean'"):
+    with pytest.raises(ValueError, match="corrupt metadata .self_loops 'skip'"):
         rj.load(tmp_path / "g.npz")
 
 
@@ -404,50 +381,42 @@ def test_self_loops_compare_rows_trimmed_to_other_widths():
     np.testing.assert_array_equal(np.asarray(_prep.self_loops(prep)), [True, False, True])
 
 
-@pytest.mark.parametrize("self_loops", ["stay", "repeat"])
-def test_staying_self_loops_against_a_loop_over_trees_and_leaves(self_loops):
-    """``self_loops="stay"`` / ``"repeat"`` with rewards on the self-loops and terminal
-    self-loops among them: on a kept structure, each tree's values (per-tree targets) are FQI
-    whose non-terminal self-loops take ``r / (1 - gamma)`` (stay) or ``r + gamma`` their own
-    leaf's value (repeat) and whose terminal ones take ``r``; the oracle loops."""
+def test_staying_self_loops_against_a_loop_over_leaves():
+    """``self_loops="stay"`` with rewards on the self-loops and terminal self-loops among
+    them: on a kept structure, the tree's values are FQI whose non-terminal self-loops take
+    ``r / (1 - gamma)`` and whose terminal ones take ``r``; the oracle loops over the samples
+    and the compatible leaves (one tree: the forest's max is the tree's)."""
     data, loop = with_self_loops(step_data())
     rng = np.random.default_rng(1)
     reward = np.where(loop, rng.uniform(-0.5, 0.5, data.n), data.reward).astype(np.float32)
     done = data.done | (loop & (np.arange(data.n) % 8 == 0))  # some self-loops end the episode
     data = rj.Transitions(data.obs, data.action, reward, data.next_obs, done)
-    forest = rj.fit_forest(data, CONF, 3, iterations=4, bootstrap=False, regrow_every=4,
-                           cuts="random", targets="per-tree", self_loops=self_loops,
-                           action_low=[0.0], action_high=[1.0])  # fmt: skip
-    assert forest.self_loops == self_loops
+    forest = rj.fit_forest(data, CONF, 1, iterations=4, bootstrap=False, regrow_every=4,
+                           cuts="random", self_loops="stay", action_low=[0.0],
+                           action_high=[1.0])  # fmt: skip
+    assert forest.self_loops == "stay"
     stays = loop & ~done
     assert stays.sum() > 10 and (loop & done).sum() > 5
-    for b in range(3):
-        tree = forest.tree(b)
-        leaf = reference.assign_leaves(tree, None, data.obs.real, data.action)
-        compat = reference.compatible_leaves(tree, None, data.next_obs.real)
-        y = reward.astype(np.float64)
-        for k in range(4):
-            means = np.array([y[leaf == i].mean() if np.any(leaf == i) else 0.0
-                              for i in range(tree.n_leaves)])  # fmt: skip
-            if k < 3:
-                v_next = np.array([max(means[i] for i in c) for c in compat])
-                y = reward + CONF.gamma * (~done) * v_next
-                if self_loops == "stay":
-                    y[stays] = reward[stays] / (1.0 - CONF.gamma)
-                else:
-                    y[stays] = reward[stays] + CONF.gamma * means[leaf[stays]]
-        np.testing.assert_allclose(forest.values[b, : tree.n_leaves], means, rtol=1e-5,
-                                   atol=1e-5)  # fmt: skip
+    tree = forest.tree(0)
+    leaf = reference.assign_leaves(tree, None, data.obs.real, data.action)
+    compat = reference.compatible_leaves(tree, None, data.next_obs.real)
+    y = reward.astype(np.float64)
+    for k in range(4):
+        means = np.array([y[leaf == i].mean() if np.any(leaf == i) else 0.0
+                          for i in range(tree.n_leaves)])  # fmt: skip
+        if k < 3:
+            v_next = np.array([max(means[i] for i in c) for c in compat])
+            y = reward + CONF.gamma * (~done) * v_next
+            y[stays] = reward[stays] / (1.0 - CONF.gamma)
+    np.testing.assert_allclose(forest.values[0, : tree.n_leaves], means, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("targets", ["joint", "per-tree"])
-def test_staying_self_loops_with_no_reward_are_terminal_moves_of_no_reward(targets):
+def test_staying_self_loops_with_no_reward_are_terminal_moves_of_no_reward():
     """``self_loops="stay"`` values a move with ``s' = s`` as ``r / (1 - gamma)``: with
     ``r = 0``, exactly a terminal move of reward 0 (same trees, same values); the default
     bootstraps it, which differs."""
     data, loop = with_self_loops(step_data())
-    kw = dict(iterations=6, regrow_every=3, action_low=[0.0], action_high=[1.0],
-              targets=targets)  # fmt: skip
+    kw = dict(iterations=6, regrow_every=3, action_low=[0.0], action_high=[1.0])
     stay = rj.fit_forest(data, CONF, 3, self_loops="stay", **kw)
     terminal = rj.Transitions(data.obs, data.action, data.reward, data.next_obs,
                               data.done | loop)  # fmt: skip
@@ -456,46 +425,6 @@ def test_staying_self_loops_with_no_reward_are_terminal_moves_of_no_reward(targe
     np.testing.assert_array_equal(stay.values, want.values)
     assert stay.self_loops == "stay"
     assert not np.array_equal(rj.fit_forest(data, CONF, 3, **kw).values, stay.values)
-
-
-def _subtree_leaves(tree, node):
-    """The leaf ids under ``node`` (a loop: the oracle)."""
-    if tree.kind[node] == 0:
-        return [int(tree.leaf_id[node])]
-    return _subtree_leaves(tree, tree.true_child[node]) + _subtree_leaves(
-        tree, tree.false_child[node]
-    )
-
-
-@pytest.mark.parametrize("kappa, c", [(3.0, 0.0), (0.0, 1.5), (2.0, 0.5)])
-def test_shrinkage_and_pessimism_against_a_loop_over_leaves(kappa, c):
-    data = step_data()
-    noisy = data.reward + np.random.default_rng(5).normal(0, 0.5, data.n).astype(np.float32)
-    terminal = rj.Transitions(data.obs, data.action, noisy, data.next_obs,
-                              np.ones(data.n, bool))  # fmt: skip
-    kw = dict(iterations=1, bootstrap=False, action_low=[0.0], action_high=[1.0])
-    conf = CONF.replace(min_leaf_size=2, alpha=0.5)  # deep: siblings that are subtrees
-    plain = rj.fit_forest(terminal, conf, 1, **kw)
-    forest = rj.fit_forest(terminal, conf, 1, shrinkage=kappa, pessimism=c, **kw)
-    tree = forest.tree(0)
-    assert tree.n_leaves > 8
-    leaf = np.asarray(assign_leaves(tree.as_arrays(), None, jnp.asarray(data.obs.real),
-                                    jnp.asarray(data.action)))  # fmt: skip
-    y = np.asarray(noisy, np.float64)
-    parent = {}
-    for node in range(tree.n_nodes):
-        if tree.kind[node] != 0:
-            parent[int(tree.true_child[node])] = parent[int(tree.false_child[node])] = node
-    expect = []
-    for i in range(tree.n_leaves):
-        node = int(tree.node_of_leaf[i])
-        mine = y[leaf == i]
-        up = y[np.isin(leaf, _subtree_leaves(tree, parent.get(node, 0)))]
-        n = mine.size
-        v = up.mean() + n / (n + kappa) * (mine.mean() - up.mean()) if kappa else mine.mean()
-        expect.append(v - c * mine.std() / np.sqrt(n))
-    np.testing.assert_allclose(forest.values[0, : tree.n_leaves], expect, rtol=1e-4, atol=1e-4)
-    np.testing.assert_array_equal(forest.arrays["threshold"], plain.arrays["threshold"])
 
 
 def test_deterministic_under_the_seed_and_the_seed_matters(tmp_path):
@@ -537,10 +466,7 @@ def test_forest_policy_acts_inside_the_box_and_attains_its_value():
         ({"n_trees": 0}, "n_trees"),
         ({"iterations": 0}, "iterations"),
         ({"regrow_every": 0}, "regrow_every"),
-        ({"shrinkage": -1.0}, "shrinkage"),
-        ({"pessimism": float("nan")}, "pessimism"),
         ({"cuts": "extra"}, "cuts"),
-        ({"targets": "mean"}, "targets"),
         ({"self_loops": "skip"}, "self_loops"),
     ],
 )
@@ -572,29 +498,6 @@ def test_the_stricter_action_gate_reaches_the_forest_trees():
     strict = rj.fit_forest(data, CONF.replace(action_alpha=1e-30), 2, **kw)
     assert np.any(loose.arrays["kind"] == ACTION)
     assert not np.any(strict.arrays["kind"] == ACTION) and np.any(strict.arrays["kind"] == REAL)
-
-
-@pytest.mark.slow  # several forest fits
-def test_honest_growth_keeps_the_true_splits_and_drops_the_noise(tmp_path):
-    """Reward = a percept step + an action step on component 0 + noise; components 1 and 2
-    change nothing. Grown to leaves of 2 at alpha 0.5, a tree splits the noise over and over
-    (mostly on the ignored components); honest growth (chosen on one half, confirmed on the
-    other) finds the four true classes and stops."""
-    data = _steps(4000, 3, effect=0.3, noise=0.3)
-    kw = dict(iterations=1, bootstrap=False, action_low=[0.0] * 3, action_high=[1.0] * 3)
-    loose = rj.fit_forest(data, None, 1, **kw).tree(0)
-    model = rj.fit_forest(data, None, 1, honest=True, **kw)
-    honest = model.tree(0)
-
-    def tests(t):
-        k, i = t.kind[: t.n_nodes], t.index[: t.n_nodes]
-        return [int(np.sum(k == REAL))] + [int(np.sum((k == ACTION) & (i == c))) for c in range(3)]
-
-    assert loose.n_leaves > 500 and sum(tests(loose)[2:]) > 200
-    assert honest.n_leaves == 4 and tests(honest) == [1, 2, 0, 0]
-    model.save(tmp_path / "honest.npz")
-    assert model.honest and rj.load(tmp_path / "honest.npz").honest
-    np.testing.assert_allclose(honest.threshold[0], 0.5, atol=0.02)
 
 
 def test_random_cuts_fit_the_same_step_with_other_thresholds(tmp_path):

@@ -187,17 +187,17 @@ FOREST_SCRIPT = textwrap.dedent(
     single_r = rj.fit_forest(data, config, 4, cuts="random", **kw)
     multi_r = rj.fit_forest(data, config, 4, cuts="random", sharding=sharding, **kw)
     growths = list(placed)  # of the four fits above
-    # blocked moves (s' = s, reward 0, not terminal) valued as staying or as repeated, with
-    # per-tree targets: every other interaction terminal
+    # blocked moves (s' = s, reward 0, not terminal) valued as staying: every other
+    # interaction terminal
     loop = np.arange(n) % 4 == 0
     blocked = rj.Percepts(bits=np.where(loop[:, None], obs.bits, next_obs.bits),
                           real=np.where(loop[:, None], obs.real, next_obs.real))
     looped = rj.Transitions(obs, action, np.where(loop, 0.0, reward).astype(np.float32),
                             blocked, ~loop)
     options = {}
-    for loops in ("stay", "repeat"):
-        one, two = (rj.fit_forest(looped, config, 4, self_loops=loops, targets="per-tree",
-                                  sharding=sh, **kw) for sh in (None, sharding))
+    for loops in ("stay",):
+        one, two = (rj.fit_forest(looped, config, 4, self_loops=loops, sharding=sh, **kw)
+                    for sh in (None, sharding))
         options[loops] = {
             "arrays_equal": all(np.array_equal(one.arrays[k], two.arrays[k]) for k in one.arrays),
             "values": [one.values.tolist(), two.values.tolist()],
@@ -236,7 +236,7 @@ def test_forest_sharded_over_trees_equals_the_one_device_forest():
     assert all(out["random_equal"].values()), out["random_equal"]
     np.testing.assert_allclose(np.asarray(out["random_values"][1]),
                                np.asarray(out["random_values"][0]), rtol=0, atol=1e-5)  # fmt: skip
-    for loops, got in out["options"].items():  # the self-loop options, per-tree targets
+    for loops, got in out["options"].items():  # the self-loop option
         assert got["arrays_equal"], loops
         np.testing.assert_allclose(np.asarray(got["values"][1]), np.asarray(got["values"][0]),
                                    rtol=0, atol=1e-5)  # fmt: skip

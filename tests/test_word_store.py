@@ -128,13 +128,13 @@ def test_a_growth_by_subtraction_grows_the_full_passes_trees(seed, min_slots):
     from helpers import random_data
 
     from rljc_jax import FOREST_CONFIG, _prep
-    from rljc_jax.forest_fit import _Grower, _samples
+    from rljc_jax.forest_fit import _Grower, tree_samples
 
     rng = np.random.default_rng(seed)
     data = random_data(rng, n=300)
     prep, host = _prep.prepare(data, discrete=False)
     low, high = _prep.check_action_bounds(host.action, None, None)
-    idx = _samples(jax.random.key(seed), 3, prep.n, True)
+    idx = tree_samples(jax.random.key(seed), 3, prep.n, True)
     y = jnp.asarray(rng.normal(0, 2, (3, prep.n)), jnp.float32)
     y = y + 3.0 * jnp.asarray(np.asarray(prep.bits)[np.asarray(idx)] == 2).any(2)
     config = FOREST_CONFIG.replace(min_leaf_size=3, action_splits=bool(seed % 2))

@@ -4,11 +4,12 @@
 ``value``, ``act``, the pure ``value_fn`` / ``policy_fn`` for ``jit``, ``save`` and
 :func:`rljc_jax.load`. Its arrays are the stacked trees (``tree_*``, leading axis ``T``) and
 the values ``float32[T, C // 2]``, written like the single-tree models (atomic ``.npz`` with a
-checksum; :mod:`rljc_jax.models`).
+checksum, the same bytes for the same forest, no timings; :mod:`rljc_jax.models`).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 import jax.numpy as jnp
@@ -16,7 +17,7 @@ import numpy as np
 
 from . import _prep
 from .forest import compatible_width, forest_max, forest_q, line_width
-from .models import _checksum, _load_npz, _save_npz, register_format
+from .models import FORMAT_VERSION, history_entry, load_npz, register_format, save_npz
 from .tree import (
     ACTION,
     BIT,
@@ -43,7 +44,7 @@ class ForestStats:
     residual_variance: float  # mean within-leaf variance of the targets
     value_change: float  # max |V_k - V_{k-1}| at the next percepts (NaN at k = 0; per-tree
     # targets: over every tree's own V)
-    seconds: float
+    seconds: float = field(default=math.nan, compare=False)  # wall clock: not saved (NaN loaded)
 
 
 @dataclass
@@ -214,12 +215,12 @@ class RLJCForest:
         }
         meta = {
             "format": FOREST_FORMAT,
-            "version": 1,
+            "version": FORMAT_VERSION,
             "config": asdict(self.config),
             "vocab_size": self.vocab_size,
             "real_dim": self.real_dim,
             "has_bits": self.has_bits,
-            "history": [asdict(h) for h in self.history],
+            "history": [history_entry(h) for h in self.history],
             "n_samples": self.n_samples,
             "bootstrap": self.bootstrap,
             "complete": self.complete,
@@ -229,13 +230,12 @@ class RLJCForest:
             "targets": self.targets,
             "self_loops": self.self_loops,
             "action_columns": None if self.action_columns is None else list(self.action_columns),
-            "checksum": _checksum(arrays),
         }
-        _save_npz(path, arrays, meta)
+        save_npz(path, arrays, meta)
 
 
 def _load(path) -> RLJCForest:
-    arrays, meta = _load_npz(path, FOREST_FORMAT)
+    arrays, meta = load_npz(path, FOREST_FORMAT)
     known_values = {"targets": ("joint", "per-tree"), "self_loops": ("bootstrap", "stay", "repeat")}
     for key, known in known_values.items():
         if meta.get(key, known[0]) not in known:

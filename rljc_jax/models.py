@@ -7,22 +7,23 @@
 File format: one ``.npz`` per model (``save`` / :func:`load`), written atomically
 (:mod:`rljc_jax.io`). Arrays: the tree's nine ``tree_*`` fields (``tree.py``), the values, and
 the model's own arrays; ``__meta__`` is a JSON string with the format name and version, the
-config, the structure counters, the history and a SHA-256 checksum of every array. A file that
-is truncated, altered or of another kind is refused with a one-line ``ValueError``.
+config, the structure counters, the history less its timings and a SHA-256 checksum of every
+array. The same model writes the same bytes (two fits of the same seed and data, the same
+file): a loaded model's history has NaN ``seconds`` and empty ``stage_seconds``, which a run's
+metrics hold instead. A file that is truncated, altered or of another kind is refused with a
+one-line ``ValueError``; files of format version 1 (with the timings) are still read.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import zipfile
 from dataclasses import asdict, dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
 
 from . import _prep
-from .io import atomic_write
+from .io import checksum, read_npz, write_npz
 from .tree import (
     ACTION,
     BIT,
@@ -36,11 +37,25 @@ from .tree import (
 )
 from .types import IterationStats, RLJCConfig
 
-__all__ = ["RLJCModel", "RLVCModel", "TreeModel", "load", "register_format", "FORMAT_VERSION"]
+__all__ = [
+    "RLJCModel",
+    "RLVCModel",
+    "TreeModel",
+    "load",
+    "register_format",
+    "save_npz",
+    "load_npz",
+    "history_entry",
+    "FORMAT_VERSION",
+]
 
 RLJC_FORMAT = "rljc_jax.RLJCModel"
 RLVC_FORMAT = "rljc_jax.RLVCModel"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: no timings in the history (1: with them; still read)
+READ_VERSIONS = (1, 2)
+TIMING_FIELDS = ("seconds", "stage_seconds")
+"""History fields that are wall-clock timings: kept in memory, never written (they would make
+two fits of the same seed and data write different files; a run's metrics hold them)."""
 _LOADERS: dict = {}  # other model formats (the forest's), registered by their modules
 
 
@@ -88,16 +103,15 @@ class TreeModel:
             "n_nodes": self.tree.n_nodes,
             "n_leaves": self.tree.n_leaves,
             "complete": self.complete,
-            "history": [asdict(h) for h in self.history],
+            "history": [history_entry(h) for h in self.history],
             **meta,
         }
-        meta["checksum"] = _checksum(arrays)
-        _save_npz(path, arrays, meta)
+        save_npz(path, arrays, meta)
 
 
 def _read(path, fmt: str, full_low=None, full_high=None):
     """``(arrays, tree, common model fields)`` of a file written by ``TreeModel._write``."""
-    arrays, meta = _load_npz(path, fmt)
+    arrays, meta = load_npz(path, fmt)
     tree = JointTree(
         **{k: arrays[f"tree_{k}"] for k in JointTree.ARRAY_FIELDS},
         full_low=arrays["full_low"] if full_low is None else full_low,
@@ -239,44 +253,44 @@ class RLJCModel(TreeModel):
         )
 
 
-def _checksum(arrays: dict) -> str:
-    h = hashlib.sha256()
-    for k in sorted(arrays):
-        a = np.ascontiguousarray(arrays[k])
-        h.update(k.encode())
-        h.update(str(a.dtype).encode())
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
+def history_entry(stats) -> dict:
+    """A history entry (``IterationStats``, ``ForestStats``) as the file holds it: its fields
+    less the timings (:data:`TIMING_FIELDS`)."""
+    return {k: v for k, v in asdict(stats).items() if k not in TIMING_FIELDS}
 
 
-def _save_npz(path, arrays: dict, meta: dict) -> None:
-    with atomic_write(path, "wb") as f:  # an interrupted save never leaves half a file
-        np.savez(f, __meta__=np.array(json.dumps(meta)), **arrays)
+def save_npz(path, arrays: dict, meta: dict) -> None:
+    """Write a model file: ``arrays`` and ``meta`` (JSON, with the arrays' checksum added) as
+    an ``.npz``, atomically and byte for byte the same for the same content
+    (:func:`rljc_jax.io.write_npz`)."""
+    meta = {**meta, "checksum": checksum(arrays)}
+    write_npz(path, __meta__=np.array(json.dumps(meta)), **arrays)
 
 
-def _load_npz(path, expected_format: str):
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:
-        raise ValueError(f"{path}: not a readable rljc_jax model file ({e})") from e
+def load_npz(path, expected_format: str | None):
+    """``(arrays, meta)`` of a model file of ``expected_format`` (None: any known format).
+
+    Raises a one-line ``ValueError`` naming ``path`` for a file that is not a readable model
+    file, of another format or version, or corrupt (checksum); ``FileNotFoundError`` where
+    there is no file.
+    """
+    arrays = read_npz(path, "rljc_jax model file")
     if "__meta__" not in arrays:
         raise ValueError(f"{path}: not an rljc_jax model file (no metadata)")
     try:
         meta = json.loads(str(arrays.pop("__meta__")))
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: corrupt metadata ({e})") from e
+    except (json.JSONDecodeError, UnicodeError):
+        raise ValueError(f"{path}: not a readable rljc_jax model file (corrupt metadata)") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: not a readable rljc_jax model file (corrupt metadata)")
     known = (RLJC_FORMAT, RLVC_FORMAT, *_LOADERS) if expected_format is None else (expected_format,)
     if meta.get("format") not in known:
         raise ValueError(
             f"{path}: expected a {' or '.join(known)} file, found {meta.get('format')!r}"
         )
-    if meta.get("version") != FORMAT_VERSION:
+    if meta.get("version") not in READ_VERSIONS:
         raise ValueError(f"{path}: unsupported format version {meta.get('version')}")
-    if _checksum(arrays) != meta.get("checksum"):
+    if checksum(arrays) != meta.get("checksum"):
         raise ValueError(f"{path}: checksum mismatch, the file is corrupt")
     return arrays, meta
 
@@ -354,7 +368,7 @@ class RLVCModel(TreeModel):
 
 def load(path):
     """Read a model written by ``RLJCModel.save``, ``RLVCModel.save`` or ``RLJCForest.save``."""
-    _, meta = _load_npz(path, None)
+    _, meta = load_npz(path, None)
     if meta["format"] in _LOADERS:
         return _LOADERS[meta["format"]](path)
     if meta["format"] == RLVC_FORMAT:

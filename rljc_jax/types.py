@@ -3,7 +3,9 @@
 Shapes (documented once, here):
 
 - ``Percepts.bits: int32[n, k]``  ids of the binary perceptual features (visual words) present in
-  each percept; ``-1`` is padding. Ids need not be sorted; duplicates in a row are harmless.
+  each percept, in ``[0, 2**31 - 1)``; ``-1`` is padding. Ids need not be sorted; duplicates in
+  a row are harmless. Any integer dtype is accepted; ids outside that range are refused, never
+  wrapped.
 - ``Percepts.real: float32[n, d]`` continuous percept components.
 - ``Transitions.action: float32[n, a]`` (RLJC) or ``int32[n]`` (RLVC, discrete action index).
 - ``Transitions.reward: float32[n]``, ``Transitions.done: bool[n]`` (terminal: no bootstrap).
@@ -181,8 +183,15 @@ class IterationStats:
     fqi_delta: float  # last max |r_{i+1} - r_i|
     residual_variance: float  # pooled within-segment variance of the residuals
     n_groups: int  # distinct compatible sets among the next percepts
-    seconds: float
-    stage_seconds: dict = field(default_factory=dict)  # step, grow, assign
+    # wall-clock timings: not part of the model (ignored by ==, not saved; NaN when loaded)
+    seconds: float = field(default=math.nan, compare=False)
+    stage_seconds: dict = field(default_factory=dict, compare=False)  # step, grow, assign
+
+
+INT32_MIN, INT32_MAX = int(np.iinfo(np.int32).min), int(np.iinfo(np.int32).max)
+MAX_WORD_ID = INT32_MAX - 1
+"""The largest word id: ``int32``'s largest value is the canonical rows' padding key
+(``tree.PAD_KEY``), and a vocabulary of ``1 + id`` words must be an ``int32`` too."""
 
 
 def _as_array(x, name: str, kind: str, ndim: int) -> np.ndarray:
@@ -195,6 +204,11 @@ def _as_array(x, name: str, kind: str, ndim: int) -> np.ndarray:
     if kind == "i":
         if arr.dtype.kind not in "iu":
             raise TypeError(f"{name} must have an integer dtype, got {arr.dtype}")
+        if arr.dtype.itemsize >= 4 and arr.dtype != np.int32 and arr.size:  # refused, not wrapped
+            low, high = int(arr.min()), int(arr.max())
+            if low < INT32_MIN or high > INT32_MAX:
+                bad = low if low < INT32_MIN else high
+                raise ValueError(f"{name}: {bad} does not fit in int32")
         return arr.astype(np.int32)
     if kind == "f":
         if arr.dtype.kind not in "fiu" or arr.dtype == np.bool_:
@@ -211,15 +225,26 @@ def _as_array(x, name: str, kind: str, ndim: int) -> np.ndarray:
     raise AssertionError(kind)
 
 
+def _word_ids(x, name: str) -> np.ndarray:
+    """``int32`` word ids in ``[0, MAX_WORD_ID]`` and padding ``-1``; others refused before the
+    cast (an ``int64`` id past ``int32`` would wrap: ``2**32 - 1`` to the padding)."""
+    arr = np.asarray(x)
+    if arr.dtype.kind in "iu" and arr.ndim == 2 and arr.size:
+        low, high = int(arr.min()), int(arr.max())
+        if low < -1:
+            raise ValueError(f"{name}: ids must be >= -1 (-1 is padding), found {low}")
+        if high > MAX_WORD_ID:
+            raise ValueError(f"{name}: ids must be <= {MAX_WORD_ID}, found {high}")
+    return _as_array(arr, name, "i", 2)
+
+
 def validate_percepts(p: Percepts, name: str = "obs", n: int | None = None) -> Percepts:
     """Check a ``Percepts`` batch and return a host (NumPy) copy with canonical dtypes."""
     if not isinstance(p, Percepts):
         raise TypeError(f"{name} must be a Percepts, got {type(p).__name__}")
     bits = real = None
     if p.bits is not None:
-        bits = _as_array(p.bits, f"{name}.bits", "i", 2)
-        if bits.size and bits.min() < -1:
-            raise ValueError(f"{name}.bits: ids must be >= -1 (-1 is padding), found {bits.min()}")
+        bits = _word_ids(p.bits, f"{name}.bits")
     if p.real is not None:
         real = _as_array(p.real, f"{name}.real", "f", 2)
     rows = {a.shape[0] for a in (bits, real) if a is not None}

@@ -3,9 +3,10 @@ a bootstrap of the database to its own FQI fixed point; ``Q(s, a) = mean_b Q_b(s
 
 The other forest learner, :func:`rljc_jax.fit_forest`, runs one FQI over the whole forest and
 re-grows every tree from the root on the current targets. With visual percepts that re-growth is
-what costs the value map (``docs/policy_quality.md``, sixth study: with the paper's gate, one
-re-grown tree has value correlation 0.84 where ``rj.fit``'s tree has 0.94; ten bagged ``rj.fit``
-trees 0.90 where ten re-grown ones have 0.85), while averaging lifts the score in both. Bagging
+what costs the value map (``docs/studies/forests.md``, where the visual forest's value error
+comes from: with the paper's gate, one re-grown tree has value correlation 0.84 where
+``rj.fit``'s tree has 0.94; ten bagged ``rj.fit`` trees 0.90 where ten re-grown ones have
+0.85), while averaging lifts the score in both. Bagging
 keeps each tree's criterion the paper's: a class is split where the Bellman residuals of its
 own fixed point vary.
 
@@ -37,7 +38,8 @@ __all__ = ["BAGGED_CONFIG", "fit_bagged"]
 
 BAGGED_CONFIG = FOREST_CONFIG.replace(min_leaf_size=5)
 """The default gate of the bagged trees: the forest's (alpha 0.5, no Bonferroni) with classes
-of at least 5 (leaves of 2 cost the value map: ``docs/policy_quality.md``, sixth study)."""
+of at least 5 (leaves of 2 cost the value map: ``docs/studies/forests.md``, where the visual
+forest's value error comes from)."""
 
 
 def _check_workers(workers) -> int:
@@ -97,7 +99,8 @@ def fit_bagged(
         whose next percept equals its percept like any other; ``"stay"`` gives it the target
         ``r / (1 - gamma)`` in every tree's FQI (the move made terminal with that reward,
         :func:`rljc_jax._prep.staying`), so a blocked move no longer feeds its class's own value
-        back into its target (``docs/policy_quality.md``, eleventh study).
+        back into its target (``docs/studies/forests.md``, blocked moves staying for the bagged
+        trees).
     Returns:
       an :class:`~rljc_jax.forest_model.RLJCForest` (``growth == "fixed-point"``).
     """

@@ -17,7 +17,7 @@ Each FQI iteration ``k`` (``docs/design.md`` §10):
 Why re-grow: the structure then follows the current targets, as Extra-Trees and bagged
 regression trees do in FQI, while every cut is still RLJC's significant best cut. Growing one
 tree once, on its own fixed point (``rljc.fit``), keeps the structure that the first, poorer
-value estimates chose; ``docs/policy_quality.md`` measures both.
+value estimates chose; ``docs/studies/forests.md`` measures both.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ CHOICES = {"cuts": get_args(Cuts), "self_loops": get_args(SelfLoops)}
 
 FOREST_CONFIG = RLJCConfig(min_leaf_size=2, alpha=0.5, bonferroni=False, max_leaves=16384)
 """The default gate of a forest's trees: small leaves, a loose test (averaging over trees and
-bootstraps pays for the variance of each; ``docs/policy_quality.md``)."""
+bootstraps pays for the variance of each; ``docs/studies/forests.md``)."""
 
 
 SUBTRACT = True
@@ -322,7 +322,7 @@ class _Grower:
         """Trees grown from the root on targets ``y float32[T, n]``: ``(trees, n_nodes,
         n_leaves, leaf int32[T, n], rounds)``. ``key`` draws the random cuts (if any) of
         this growth, afresh each round: a class that a round leaves unsplit is offered new
-        cuts in the next (measured against one draw per node in ``docs/policy_quality.md``)."""
+        cuts in the next (measured against one draw per node in ``docs/studies/forests.md``)."""
         t, c = self.n_trees, self.config
         if self.n_columns and key is None:
             raise ValueError("_Grower.grow: random cuts need a key")
@@ -498,7 +498,7 @@ def fit_forest(
         column still faces the gate, and a class it refuses is offered new cuts in the next
         round. Visual words are scored as ever. A class has one candidate per column, so
         Bonferroni's ``m`` counts columns and words, not partitions. The choice for
-        real-valued percepts (``docs/results.md``).
+        real-valued percepts (``docs/studies/forests.md``, random cuts).
       self_loops: how an interaction whose next percept equals its percept (a move a wall
         blocked) is valued: ``"bootstrap"``: like any other, ``r + gamma V(s')``;
         ``"stay"``: as the return of repeating it forever, ``r / (1 - gamma)``, what a

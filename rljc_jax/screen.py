@@ -2,10 +2,10 @@
 
 A forest's loose gate grows classes down to a few samples, where the best candidate test is
 noise on whichever column; on a task whose dynamics ignore some action components, about one
-in four of its action tests lands on them (``docs/results.md``). Each such test is chosen
-among many, so no per-class gate tells noise from signal there without also stopping the
-relevant deep tests. Whether a component matters *at all* is a different, global question,
-and it has a clean test:
+in four of its action tests lands on them (``docs/studies/action_dimensionality.md``). Each
+such test is chosen among many, so no per-class gate tells noise from signal there without
+also stopping the relevant deep tests. Whether a component matters *at all* is a different,
+global question, and it has a clean test:
 
 1. fit the paper's strict tree (``rj.fit``: the pilot) and take its fixed-point targets
    ``y = r + gamma (1 - done) V(s')``;

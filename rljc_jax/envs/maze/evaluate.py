@@ -18,7 +18,7 @@ greedy heading loses at most one step against the fine reference,
 ``failure_ends(policy)`` replays the same episodes and says where the failed ones end and
 whether they ended *blocked* (moved less than ``blocked_distance`` in their last
 ``blocked_moves`` moves, i.e. pushing into a wall): the measurement of
-``docs/policy_quality.md``'s seventh study.
+``docs/studies/forests.md`` (what holds the visual forest under the 40k targets).
 
 The random and reference numbers are cached in memory per (maze, seed, n_starts, horizon, gamma,
 reference settings), so repeated calls only roll out the policy under test.

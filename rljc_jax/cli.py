@@ -10,7 +10,8 @@
 - ``refit-final``: a finished refined ``train`` run's last forest fitted again with more trees
   (its ``--final-trees`` twin, without collecting again).
 
-Each command's options: ``rljc COMMAND --help``.
+Each command's options: ``rljc COMMAND --help``; ``rljc --version`` prints the version. A
+refused command line is one line on stderr naming the flag, and exit status 2.
 """
 
 from __future__ import annotations
@@ -30,21 +31,40 @@ COMMANDS = {
 
 
 def _usage() -> str:
-    first = __doc__.split("\n\n")[1]
-    return f"usage: rljc {{{','.join(COMMANDS)}}} [options]\n\n{first}\n"
+    first = __doc__.split("\n\n")[1].replace("``", "")
+    return (f"usage: rljc COMMAND [options]   (rljc COMMAND --help; rljc --version)\n\n"
+            f"{first}\n")  # fmt: skip
+
+
+def _version() -> str:
+    from rljc_jax import __version__
+
+    return f"rljc {__version__}"
 
 
 def main(argv=None) -> int:
-    """Console entry point; returns the exit status."""
+    """Console entry point; returns the exit status (0, 2 for a refused command line, 130
+    for an interrupted run)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
+    if not argv:
+        print(f"rljc: error: name a command, one of {', '.join(COMMANDS)} (rljc --help)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if argv[0] in ("-h", "--help"):
         print(_usage(), end="")
-        return 0 if argv else 2
+        return 0
+    if argv[0] in ("-V", "--version"):
+        print(_version())
+        return 0
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
-        print(f"rljc: unknown command {command!r}; one of {', '.join(COMMANDS)}", file=sys.stderr)
+        print(f"rljc: error: unknown command {command!r}; one of {', '.join(COMMANDS)}",
+              file=sys.stderr)  # fmt: skip
         return 2
-    status = importlib.import_module(COMMANDS[command]).main(rest)
+    try:
+        status = importlib.import_module(COMMANDS[command]).main(rest)
+    except SystemExit as e:  # --help
+        return e.code if isinstance(e.code, int) else 0
     return status if isinstance(status, int) else 0
 
 

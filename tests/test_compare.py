@@ -48,7 +48,7 @@ def test_compare_writes_rows_plots_and_resumes(tmp_path, monkeypatch, capsys):
     assert C.main([*best, "--resume"]) == 0  # read as the default: nothing to run
     assert json.loads((out / "results.json").read_text())["runs"] == rows
     assert C.main([*args, "--resume"]) == 2  # not the default: other settings
-    assert "forest_cuts" in capsys.readouterr().err
+    assert "--forest-cuts" in capsys.readouterr().err
     assert s["window"] == 192  # the sensor's window is a setting too (--window)
     assert C.main([*best, "--window", "256", "--resume"]) == 2
     assert "window" in capsys.readouterr().err
@@ -63,7 +63,7 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys, monkeypatch):
     assert C.main([*TINY, "--window", "0", "--out", str(tmp_path / "y")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(line.startswith("rljc compare: error:") for line in err)
-    assert "forest_alpha" in err[1] and "window" in err[2]
+    assert "--forest-alpha" in err[1] and "--window" in err[2]
 
 
 def _run(learner, percepts, n, seed, score, leaves=100):

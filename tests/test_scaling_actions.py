@@ -132,8 +132,7 @@ def test_cli_errors_and_chain_dispatch(tmp_path, capsys):
     assert cli(["scaling-actions", "--family", "cube", "--dims", "0", "--out",
                 str(tmp_path / "c")]) == 2  # fmt: skip
     assert "dims must be >= 1" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        cli(["scaling-actions", "--family", "cube", "--learners", "nope"])
+    assert cli(["scaling-actions", "--family", "cube", "--learners", "nope"]) == 2
     assert cli(["scaling-actions", "--family", "chain", "--dims", "1", "2", "--n", "600",
                 "--no-warm", "--out", str(tmp_path / "chain")]) == 0  # fmt: skip
     saved = json.loads((tmp_path / "chain" / "results.json").read_text())

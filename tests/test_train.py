@@ -244,10 +244,8 @@ def test_cli_help_and_validation():
         TrainConfig(forest_cuts="extra")
     with pytest.raises(ValueError, match="forest_alpha"):
         TrainConfig(forest_alpha=0.0)
-    with pytest.raises(ValueError, match="forest_targets must be"):
-        TrainConfig(forest_targets="mean")
-    with pytest.raises(ValueError, match="their own targets"):
-        TrainConfig(forest_growth="fixed-point", forest_targets="per-tree")
+    with pytest.raises(TypeError, match="forest_targets"):  # per-tree targets: fit_bagged's
+        TrainConfig(forest_targets="per-tree")
     with pytest.raises(ValueError, match="forest_self_loops must be"):
         TrainConfig(forest_self_loops="skip")
     TrainConfig(forest_growth="fixed-point", forest_self_loops="stay")  # both growths take it
@@ -255,8 +253,8 @@ def test_cli_help_and_validation():
         TrainConfig(forest=True, rounds=1, final_trees=0)
     with pytest.raises(ValueError, match="needs --rounds"):
         TrainConfig(forest=True, final_trees=20)
-    with pytest.raises(ValueError, match="'repeat' needs the re-grown"):
-        TrainConfig(forest_growth="fixed-point", forest_self_loops="repeat")
+    with pytest.raises(ValueError, match="forest_self_loops must be"):  # no longer a choice
+        TrainConfig(forest_self_loops="repeat")
 
 
 def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):
@@ -267,7 +265,7 @@ def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):
     saved.pop("bonferroni")  # written before the option existed
     (tmp_path / STATE).write_text(json.dumps({"config": saved}))
     check_resume_settings(TrainConfig(), tmp_path)  # the default: same run
-    with pytest.raises(SystemExit, match="bonferroni"):
+    with pytest.raises(ValueError, match="bonferroni"):
         check_resume_settings(TrainConfig().replace(bonferroni=False), tmp_path)
 
 

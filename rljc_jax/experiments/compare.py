@@ -11,7 +11,8 @@ budget ``n`` in total: ``n // (rounds + 1)`` random interactions, then ``rounds`
 closed-loop collection (``rljc_jax.experiments.refine``) that bring it to ``n``.
 
 Every run is scored like ``rljc train`` and appended to ``results.json`` (``{"settings":
-..., "runs": [...]}``) as it finishes; ``--resume`` skips the runs already there. Two plots:
+..., "runs": [...]}``) as it finishes; ``--resume`` skips the runs already there, and a fresh
+comparison into a folder that holds another is refused unless ``--overwrite``. Two plots:
 ``score.png`` (score against interactions) and ``size.png`` (score against the model's
 leaves), one line per learner, one panel per percept kind.
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -33,17 +35,27 @@ from rljc_jax.cache import enable_compilation_cache, release_compiled
 from rljc_jax.envs import collect_discrete, collect_policy, get_maze
 from rljc_jax.envs.maze.evaluate import baselines
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS, fine_reference
-from rljc_jax.experiments import compare_report
+from rljc_jax.experiments import compare_report, usage
 from rljc_jax.experiments import refine as refinement
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.compare_report import LEARNERS, plot, table
 from rljc_jax.experiments.config import FOREST_CHOICES, TrainConfig
 from rljc_jax.experiments.data_scaling import PERCEPTS, _load, closed_loop_of, datasets
-from rljc_jax.io import check_writable, write_json
+from rljc_jax.io import write_json
 
 __all__ = ["LEARNERS", "run", "plot", "main", "table"]
 
 PROG = "rljc compare"
+DESCRIPTION = (
+    "Compare every learner of the maze on the same random interactions and the same "
+    "closed-loop evaluation: the paper's RLJC, the RLJC forest, the forest refined by "
+    "closed-loop rounds, FQI + Extra-Trees, RLVC, and the random and reference policies that "
+    "fix the normalized score's 0 and 1. Each run is appended to OUT/results.json as it "
+    "finishes; OUT/table.md, OUT/score.png and OUT/size.png summarize them. With --report, "
+    "nothing is fitted: the table and plots are made from earlier results files."
+)
+RUN_FILES = ("results.json", "table.md", "score.png", "size.png")
+"""The files of a comparison in its output folder."""
 
 
 class _Task:
@@ -133,30 +145,52 @@ def run_learner(task: _Task, cfg: TrainConfig, learner: str, percepts: str, data
 
 def _settings(base: TrainConfig, rounds: int) -> dict:
     d = {k: v for k, v in base.flat().items() if k not in ("n_interactions", "seed", "out",
-                                                          "resume", "compile_cache",
+                                                          "resume", "overwrite",
+                                                          "compile_cache",
                                                           "forest_workers")}  # fmt: skip
     return {**d, "refine_rounds": rounds}
 
 
 def run(sizes, percepts=PERCEPTS, seeds=(0,), learners=LEARNERS, out="out/compare",
-        resume: bool = False, base: TrainConfig | None = None,
-        rounds: int = 3) -> list[dict]:  # fmt: skip
-    """Every (seed, size, percepts, learner) run, appended to ``out/results.json``."""
+        resume: bool = False, base: TrainConfig | None = None, rounds: int = 3,
+        overwrite: bool = False, compile_cache: bool = False) -> list[dict]:  # fmt: skip
+    """Every (seed, size, percepts, learner) run, appended to ``out/results.json``.
+
+    Refuses (``usage.UsageError``, before writing anything) bad sizes, seeds, percepts,
+    learners or rounds, an ``out`` it cannot write, a fresh comparison into a folder that
+    holds another (unless ``overwrite``) and a ``resume`` of a file made with other settings.
+    ``compile_cache``: keep compiled kernels on disk (``rljc_jax.cache``)."""
     for p in percepts:
         if p not in PERCEPTS:
-            raise ValueError(f"unknown percepts {p!r}; known {PERCEPTS}")
+            raise usage.UsageError(f"--percepts: unknown percepts {p!r}; known {PERCEPTS}")
     for learner in learners:
         if learner not in LEARNERS:
-            raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
+            raise usage.UsageError(f"--learners: unknown learner {learner!r}; known {LEARNERS}")
     if not sizes or min(sizes) < 1:
-        raise ValueError(f"sizes must be positive interaction counts, got {sizes}")
+        raise usage.UsageError(f"--sizes must be positive interaction counts, got {list(sizes)}")
+    if not seeds or not all(0 <= s < usage.SEED_LIMIT for s in seeds):
+        raise usage.UsageError(f"--seeds must lie in [0, 2**32), got {list(seeds)}")
     if rounds < 1:
-        raise ValueError(f"rounds must be >= 1, got {rounds}")
+        raise usage.UsageError(f"--rounds must be >= 1, got {rounds}")
+    if "fqi-extra-trees" in learners:
+        try:
+            import sklearn  # noqa: F401
+        except ImportError:
+            raise usage.UsageError(
+                "--learners fqi-extra-trees needs scikit-learn (the "
+                "baselines extra: pip install -e '.[baselines]')"
+            ) from None
+    sizes, seeds = list(dict.fromkeys(sizes)), list(dict.fromkeys(seeds))
     base = TrainConfig() if base is None else base
-    folder = check_writable(out)
+    folder = usage.check_out(out)
     path = folder / "results.json"
     settings = _settings(base, rounds)
     rows = _load(path, settings, _settings(TrainConfig(), rounds)) if resume else []
+    if not resume:
+        usage.check_fresh(folder, RUN_FILES, overwrite, resumable=True)
+    folder = usage.make_out(folder, RUN_FILES, overwrite)
+    if compile_cache:
+        enable_compilation_cache()
     done = {(r["learner"], r["percepts"], r["n"], r["seed"]) for r in rows}
     task = _Task(base)
     for seed in seeds:
@@ -180,75 +214,141 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), learners=LEARNERS, out="out/compar
     return rows
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    p.add_argument("--sizes", type=int, nargs="+", default=[10000, 40000])
-    p.add_argument("--percepts", nargs="+", default=list(PERCEPTS), choices=PERCEPTS)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--learners", nargs="+", default=list(LEARNERS), choices=LEARNERS)
-    p.add_argument("--rounds", type=int, default=3, help="refinement rounds of the refined forest")
-    p.add_argument("--round-epsilon", type=float, default=0.2)
-    p.add_argument("--forest-trees", type=int, default=TrainConfig.forest_trees)
-    p.add_argument("--forest-iterations", type=int, default=TrainConfig.forest_iterations)
-    p.add_argument("--forest-regrow-every", type=int, default=TrainConfig.forest_regrow_every)
-    for name in ("forest_cuts", "forest_targets", "forest_self_loops"):
-        p.add_argument("--" + name.replace("_", "-"), choices=FOREST_CHOICES[name],
-                       default=getattr(TrainConfig, name))  # fmt: skip
-    p.add_argument("--forest-bootstrap", action=argparse.BooleanOptionalAction,
-                   default=TrainConfig.forest_bootstrap)  # fmt: skip
-    p.add_argument("--forest-alpha", type=float, default=TrainConfig.forest_alpha)
-    p.add_argument("--forest-min-leaf", type=int, default=TrainConfig.forest_min_leaf,
-                   help="default 2 re-grown, 5 fixed-point")  # fmt: skip
-    p.add_argument("--forest-growth", choices=FOREST_CHOICES["forest_growth"],
-                   default=TrainConfig.forest_growth)  # fmt: skip
-    p.add_argument("--extra-trees-trees", type=int, default=50)
-    p.add_argument("--extra-trees-iterations", type=int, default=50)
+def parser() -> usage.Parser:
+    """The options of ``rljc compare``."""
+    p = usage.Parser(PROG, DESCRIPTION)
+    d = TrainConfig()
     p.add_argument(
+        "--sizes",
+        type=usage.integer(1),
+        nargs="+",
+        default=[10000, 40000],
+        metavar="N",
+        help="interaction budgets, one run of each per learner",
+    )
+    p.add_argument(
+        "--percepts",
+        nargs="+",
+        default=list(PERCEPTS),
+        choices=PERCEPTS,
+        metavar="KIND",
+        help="percept kinds (default: both, visual and position)",
+    )
+    p.add_argument("--seeds", type=usage.seed, nargs="+", default=[0, 1, 2], metavar="SEED",
+                   help="data seeds")  # fmt: skip
+    p.add_argument(
+        "--learners",
+        nargs="+",
+        default=list(LEARNERS),
+        choices=LEARNERS,
+        metavar="LEARNER",
+        help=f"learners to run (default: all of {', '.join(LEARNERS)})",
+    )
+    p.add_argument("--rounds", type=usage.integer(1), default=3,
+                   help="refinement rounds of the refined forest")  # fmt: skip
+    forest = p.add_argument_group("the forests (as rljc train's options of the same names)")
+    forest.add_argument(
+        "--round-epsilon",
+        type=float,
+        default=d.round_epsilon,
+        help="epsilon of the refinement rounds' epsilon-greedy policy",
+    )
+    forest.add_argument("--forest-trees", type=int, default=d.forest_trees,
+                        help="trees of the forests")  # fmt: skip
+    forest.add_argument("--forest-iterations", type=int, default=d.forest_iterations,
+                        help="FQI iterations of the re-grown forests")  # fmt: skip
+    forest.add_argument("--forest-regrow-every", type=int, default=d.forest_regrow_every,
+                        help="the re-grown forests' trees are re-grown every this many "
+                             "iterations")  # fmt: skip
+    forest.add_argument(
+        "--forest-cuts",
+        choices=FOREST_CHOICES["forest_cuts"],
+        default=d.forest_cuts,
+        help="threshold candidates of the forests' "
+        "trees: 'best' (every partition) or 'random' (Extra-Trees' cuts)",
+    )
+    forest.add_argument(
+        "--forest-self-loops",
+        choices=FOREST_CHOICES["forest_self_loops"],
+        default=d.forest_self_loops,
+        help="how the forests value a blocked "
+        "move: 'bootstrap' (r + gamma V(s)) or 'stay' (r / (1 - gamma))",
+    )
+    forest.add_argument("--forest-bootstrap", action=argparse.BooleanOptionalAction,
+                        default=d.forest_bootstrap, help="each forest tree learns from a "
+                        "bootstrap of the data (else from all of it)")  # fmt: skip
+    forest.add_argument("--forest-alpha", type=float, default=d.forest_alpha,
+                        help="t-test level of the forest trees' gate")  # fmt: skip
+    forest.add_argument("--forest-min-leaf", type=int, default=d.forest_min_leaf,
+                        help="smallest class the forest trees' gate keeps (default 2 "
+                             "re-grown, 5 fixed-point)")  # fmt: skip
+    forest.add_argument(
+        "--forest-growth",
+        choices=FOREST_CHOICES["forest_growth"],
+        default=d.forest_growth,
+        help="'regrown' (one FQI, every tree re-grown "
+        "on its targets) or 'fixed-point' (each tree to its own fixed point)",
+    )
+    forest.add_argument("--extra-trees-trees", type=int, default=d.extra_trees_trees,
+                        help="trees of FQI + Extra-Trees")  # fmt: skip
+    forest.add_argument("--extra-trees-iterations", type=int, default=d.extra_trees_iterations,
+                        help="FQI iterations of FQI + Extra-Trees")  # fmt: skip
+    task = p.add_argument_group("the sensor and the evaluation")
+    task.add_argument(
         "--window",
         type=int,
-        default=TrainConfig.window,
-        help="the visual sensor's window side in pixels",
+        default=d.window,
+        help="side of the sensor's square window, in tapestry pixels",
     )
-    p.add_argument("--n-eval-starts", type=int, default=1000)
-    p.add_argument("--horizon", type=int, default=100)
-    p.add_argument("--reference-grid", type=int, default=100)
-    p.add_argument("--value-grid", type=int, default=50)
-    p.add_argument("--resume", action="store_true", help="skip the runs already in results.json")
-    p.add_argument("--out", default="out/compare", help="output folder")
+    task.add_argument("--n-eval-starts", type=int, default=d.n_eval_starts,
+                      help="start positions of the closed-loop evaluation")  # fmt: skip
+    task.add_argument("--horizon", type=int, default=d.horizon,
+                      help="maximum moves per evaluation episode")  # fmt: skip
+    task.add_argument(
+        "--reference-grid",
+        type=int,
+        default=d.reference_grid,
+        help="grid points per axis of the fine continuous reference",
+    )
+    task.add_argument("--value-grid", type=int, default=d.value_grid,
+                      help="grid points per axis of the value correlation")  # fmt: skip
+    usage.add_out_arguments(p, "out/compare", resume="skip the runs already in "
+                            "OUT/results.json (made with the same settings)")  # fmt: skip
     p.add_argument("--report", nargs="+", metavar="FILE",
                    help="fit nothing: one table.md, score.png and size.png in --out from "
                         "these rljc compare results.json / rljc train metrics.json files "
                         "(FILE#learner,learner: only those learners), each run labelled with "
-                        "its recipe (rljc_jax.experiments.compare_report)")  # fmt: skip
-    args = p.parse_args(argv)
+                        "its recipe (default: none, fit)")  # fmt: skip
+    return p
+
+
+def main(argv=None) -> int:
+    """``rljc compare [options]``; returns the exit status (2: a refused command line, one
+    line on stderr naming the flag)."""
+    return usage.command(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    args = parser().parse_args(argv)
+    usage.check_resume_overwrite(args)
     if args.report:
-        try:
-            rows = compare_report.report(args.report, args.out)
-        except ValueError as e:
-            print(f"{PROG}: error: {e}", file=sys.stderr)
-            return 2
+        rows = compare_report.report(args.report, args.out, overwrite=args.overwrite)
         print(f"{len(rows)} runs from {len(args.report)} files: wrote {args.out}/table.md, "
               f"score.png and size.png", flush=True)  # fmt: skip
         return 0
-    try:
-        base = TrainConfig(
-            forest_trees=args.forest_trees, forest_iterations=args.forest_iterations,
-            forest_regrow_every=args.forest_regrow_every, round_epsilon=args.round_epsilon,
-            forest_cuts=args.forest_cuts, forest_bootstrap=args.forest_bootstrap,
-            forest_alpha=args.forest_alpha, forest_min_leaf=args.forest_min_leaf,
-            forest_growth=args.forest_growth, forest_targets=args.forest_targets,
-            forest_self_loops=args.forest_self_loops,
-            extra_trees_trees=args.extra_trees_trees,
-            extra_trees_iterations=args.extra_trees_iterations, n_eval_starts=args.n_eval_starts,
-            horizon=args.horizon, reference_grid=args.reference_grid, value_grid=args.value_grid,
-            window=args.window,
-        )  # fmt: skip
-        enable_compilation_cache()
-        run(args.sizes, args.percepts, args.seeds, args.learners, args.out, args.resume, base,
-            args.rounds)  # fmt: skip
-    except (ValueError, ImportError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+    base = TrainConfig(
+        forest_trees=args.forest_trees, forest_iterations=args.forest_iterations,
+        forest_regrow_every=args.forest_regrow_every, round_epsilon=args.round_epsilon,
+        forest_cuts=args.forest_cuts, forest_bootstrap=args.forest_bootstrap,
+        forest_alpha=args.forest_alpha, forest_min_leaf=args.forest_min_leaf,
+        forest_growth=args.forest_growth, forest_self_loops=args.forest_self_loops,
+        extra_trees_trees=args.extra_trees_trees,
+        extra_trees_iterations=args.extra_trees_iterations, n_eval_starts=args.n_eval_starts,
+        horizon=args.horizon, reference_grid=args.reference_grid, value_grid=args.value_grid,
+        window=args.window,
+    )  # fmt: skip
+    run(args.sizes, args.percepts, args.seeds, args.learners, Path(args.out), args.resume, base,
+        args.rounds, overwrite=args.overwrite, compile_cache=True)  # fmt: skip
     print(f"wrote {args.out}/results.json, table.md, score.png and size.png", flush=True)
     return 0
 

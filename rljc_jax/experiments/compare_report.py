@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rljc_jax.experiments.config import TrainConfig
+from rljc_jax.experiments import usage
+from rljc_jax.experiments.config import RETIRED, TrainConfig
 from rljc_jax.experiments.data_scaling import PERCEPTS
-from rljc_jax.io import check_writable
 
 __all__ = ["LEARNERS", "label_of", "load_runs", "plot", "report", "table"]
 
@@ -59,9 +59,11 @@ _METRICS = ("normalized_score", "success_rate", "mean_return", "value_correlatio
 
 
 def defaults() -> dict:
-    """The settings of a default ``rljc compare`` run (``refine_rounds`` 3)."""
+    """The settings of a default ``rljc compare`` run (``refine_rounds`` 3), with the retired
+    settings at the values this version's runs match (an older file's runs at another value
+    are labelled with it)."""
     d = TrainConfig().flat()
-    return {**d, "refine_rounds": 3}
+    return {**RETIRED, **d, "refine_rounds": 3}
 
 
 def label_of(learner: str, percepts: str, settings: dict) -> str:
@@ -225,10 +227,17 @@ def plot(rows: list[dict], folder: Path):
         plt.close(fig)
 
 
-def report(paths, out) -> list[dict]:
-    """``table.md``, ``score.png`` and ``size.png`` of the runs in ``paths``, in ``out``."""
+REPORT_FILES = ("table.md", "score.png", "size.png")
+"""The files a report writes."""
+
+
+def report(paths, out, overwrite: bool = False) -> list[dict]:
+    """``table.md``, ``score.png`` and ``size.png`` of the runs in ``paths``, in ``out``; a
+    folder that holds them already is refused unless ``overwrite``."""
     rows, dropped = load_runs(paths)
-    folder = check_writable(out)
+    folder = usage.check_out(out)
+    usage.check_fresh(folder, REPORT_FILES, overwrite, resumable=False)
+    folder = usage.make_out(folder)
     for line in dropped:
         print(f"rljc compare --report: skipped {line}", flush=True)
     plot(rows, folder)

@@ -3,7 +3,8 @@
 :class:`TrainConfig` holds the run's settings and, in ``rljc``, the engine's
 :class:`~rljc_jax.RLJCConfig`. Every field of both becomes one ``--option`` (underscores as
 dashes; the engine's ``seed`` is the run's ``--seed``) whose help is the field's documentation;
-booleans become ``--flag / --no-flag``.
+booleans become ``--flag / --no-flag``. The dataclasses validate every value; the CLI reports a
+refused one under its flag (``--n-interactions must be >= 1, got -5``, ``usage.flagged``).
 """
 
 from __future__ import annotations
@@ -19,9 +20,18 @@ from dataclasses import dataclass, field
 from rljc_jax import RLJCConfig
 from rljc_jax.envs import MAZES
 from rljc_jax.envs.maze.evaluate import ReferenceSettings
+from rljc_jax.experiments import usage
 from rljc_jax.forest_fit import CHOICES
 
-__all__ = ["FOREST_CHOICES", "TrainConfig", "build_parser", "config_from_args", "NON_RESULT_FIELDS"]
+__all__ = [
+    "FOREST_CHOICES",
+    "RETIRED",
+    "TrainConfig",
+    "build_parser",
+    "config_from_args",
+    "retired_changes",
+    "NON_RESULT_FIELDS",
+]
 
 
 def _opt(default, help: str):
@@ -30,18 +40,24 @@ def _opt(default, help: str):
 
 FOREST_CHOICES = {
     "forest_cuts": CHOICES["cuts"],
-    "forest_targets": CHOICES["targets"],
     "forest_self_loops": CHOICES["self_loops"],
     "forest_growth": ("regrown", "fixed-point"),
 }
 """The values of the forest's string options (the first is the default; ``rljc compare``
 offers the same)."""
 
-_FIXED_POINT_ONLY = {
-    "forest_cuts": "take the best cuts only",
-    "forest_targets": "each have their own targets already",
-}
+_FIXED_POINT_ONLY = {"forest_cuts": "take the best cuts only"}
 """The options the fixed-point trees take at their default only, and why."""
+
+RETIRED = {"forest_targets": "joint"}
+"""Settings that earlier versions wrote and this one no longer has, with the value that this
+version's runs match (a run saved with another value cannot be resumed or refitted)."""
+
+
+def retired_changes(saved: dict) -> dict:
+    """The retired settings of ``saved`` (a run's flat settings) that differ from what this
+    version does (:data:`RETIRED`)."""
+    return {k: saved[k] for k, v in RETIRED.items() if k in saved and saved[k] != v}
 
 
 @dataclass(frozen=True)
@@ -56,6 +72,9 @@ class TrainConfig:
     epsilon: float | None = _opt(None, "epsilon of the visual vocabulary (Eq. 11); default 200")
     out: str = _opt("out/train", "output folder")
     resume: bool = _opt(False, "continue the interrupted run in the output folder")
+    overwrite: bool = _opt(False, "start a fresh run in an output folder that holds another "
+                           "run, deleting its files first (without it such a run is "
+                           "refused)")  # fmt: skip
     n_eval_starts: int = _opt(1000, "start positions of the closed-loop evaluation")
     horizon: int = _opt(100, "maximum moves per evaluation episode")
     reference_grid: int = _opt(100, "grid points per axis of the fine continuous reference")
@@ -63,8 +82,8 @@ class TrainConfig:
     rlvc: bool = _opt(True, "also fit RLVC on the 4-action version of the task")
     forest: bool = _opt(
         False,
-        "also fit the forest of joint trees (rljc-forest, fit_forest; "
-        "4-5 min at 10k visual interactions here)",
+        "also fit the forest of joint trees (rljc-forest, fit_forest; minutes at 10k visual "
+        "interactions)",
     )
     forest_trees: int = _opt(10, "trees of the forest")
     forest_iterations: int = _opt(40, "FQI iterations of the forest")
@@ -72,14 +91,10 @@ class TrainConfig:
                                     "iterations")  # fmt: skip
     forest_cuts: str = _opt("best", "threshold candidates of the forest's trees: 'best' "
                             "(every partition) or 'random' (Extra-Trees' cuts)")  # fmt: skip
-    forest_targets: str = _opt("joint", "FQI targets of the re-grown forest's trees: "
-                               "'joint' (the forest's max) or 'per-tree' (each tree's own "
-                               "max)")  # fmt: skip
     forest_self_loops: str = _opt("bootstrap", "how the forest (either growth) values a move whose "
                                   "next percept is its percept (blocked): 'bootstrap' "
-                                  "(r + gamma V(s)), 'stay' (r / (1 - gamma), repeated "
-                                  "forever) or 'repeat' (r + gamma Q(s, a), re-grown "
-                                  "forest only)")  # fmt: skip
+                                  "(r + gamma V(s)) or 'stay' (r / (1 - gamma), repeated "
+                                  "forever)")  # fmt: skip
     forest_bootstrap: bool = _opt(True, "each forest tree learns from a bootstrap of the data "
                                   "(else from all of it)")  # fmt: skip
     forest_alpha: float = _opt(0.5, "t-test level of the forest trees' gate (no Bonferroni)")
@@ -92,9 +107,7 @@ class TrainConfig:
         "own fixed point; the iterations and re-growth settings do not apply)",
     )
     forest_workers: int = _opt(
-        2,
-        "fixed-point trees fitted at once, in threads (the forest does not depend on it; 2 "
-        "is 1.2x faster than 1 on a 2-core machine)",
+        2, "fixed-point trees fitted at once, in threads (the forest does not depend on it)"
     )
     rounds: int = _opt(0, "closed-loop refinement rounds of the forest (collect, add, refit)")
     round_size: int = _opt(5000, "interactions collected per refinement round")
@@ -114,8 +127,15 @@ class TrainConfig:
     def __post_init__(self):
         if not isinstance(self.rljc, RLJCConfig):
             raise TypeError(f"TrainConfig.rljc must be an RLJCConfig, got {type(self.rljc)}")
+        for name in ("seed", "tapestry_seed"):
+            if not 0 <= getattr(self, name) < usage.SEED_LIMIT:
+                raise ValueError(f"TrainConfig.{name} must lie in [0, 2**32), got "
+                                 f"{getattr(self, name)}")  # fmt: skip
         if self.rljc.seed != self.seed:  # one seed per run: the engine's follows the run's
             object.__setattr__(self, "rljc", self.rljc.replace(seed=self.seed))
+        if self.resume and self.overwrite:
+            raise ValueError("TrainConfig.resume continues the run in the output folder and "
+                             "TrainConfig.overwrite replaces it: pass one of them")  # fmt: skip
         positive = ("n_interactions", "window", "n_eval_starts", "horizon", "forest_trees",
                     "forest_iterations", "forest_regrow_every", "forest_workers", "round_size",
                     "extra_trees_trees", "extra_trees_iterations")  # fmt: skip
@@ -142,10 +162,6 @@ class TrainConfig:
             for name, why in _FIXED_POINT_ONLY.items():
                 if getattr(self, name) != FOREST_CHOICES[name][0]:
                     raise ValueError(f"TrainConfig.{name}: the fixed-point trees (rj.fit) {why}")
-            if self.forest_self_loops == "repeat":
-                raise ValueError("TrainConfig.forest_self_loops: 'repeat' needs the re-grown "
-                                 "forest's FQI (the fixed-point trees take 'bootstrap' or "
-                                 "'stay')")  # fmt: skip
         if self.final_trees is not None:
             if self.final_trees < 1:
                 raise ValueError(f"TrainConfig.final_trees must be >= 1, got {self.final_trees}")
@@ -158,8 +174,9 @@ class TrainConfig:
         if not 0.0 < self.forest_alpha < 1.0:
             raise ValueError(f"TrainConfig.forest_alpha must lie in (0, 1), got "
                              f"{self.forest_alpha}")  # fmt: skip
-        if self.epsilon is not None and self.epsilon <= 0:
-            raise ValueError(f"TrainConfig.epsilon must be > 0, got {self.epsilon}")
+        if self.epsilon is not None and not 0 < self.epsilon < float("inf"):
+            raise ValueError(f"TrainConfig.epsilon must be a finite number > 0, got "
+                             f"{self.epsilon}")  # fmt: skip
 
     @property
     def gamma(self) -> float:
@@ -185,7 +202,11 @@ class TrainConfig:
     @classmethod
     def from_flat(cls, flat: dict) -> TrainConfig:
         """The settings of a :meth:`flat` dict (``metrics.json``'s ``config``); a key it lacks
-        (an older file) keeps its default."""
+        (an older file) keeps its default. A retired setting at another value than this
+        version's (:data:`RETIRED`) is refused."""
+        retired = retired_changes(flat)
+        if retired:
+            raise ValueError(f"the run used settings this version no longer has: {retired}")
         names = {f.name for f in dataclasses.fields(cls)} - {"rljc"}
         run = {k: v for k, v in flat.items() if k in names}
         engine = {k: v for k, v in flat.items() if k in ENGINE_FIELDS}
@@ -208,6 +229,7 @@ class TrainConfig:
 NON_RESULT_FIELDS = (
     "out",
     "resume",
+    "overwrite",
     "rlvc",
     "forest",
     "rounds",
@@ -247,11 +269,12 @@ def _base_type(tp):
 
 def build_parser(prog: str = "rljc train") -> argparse.ArgumentParser:
     """An ``ArgumentParser`` with one option per :class:`TrainConfig` field."""
-    parser = argparse.ArgumentParser(
-        prog=prog,
-        description="Reproduce the paper's visual navigation experiment (section 4): "
-        "RLJC with continuous headings, RLVC with 4 discrete actions beside it.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    parser = usage.Parser(
+        prog,
+        "Reproduce the paper's visual navigation experiment (section 4): RLJC learns joint "
+        "classes of percepts and continuous headings, RLVC learns from 4 discrete actions "
+        "beside it, and both are scored in closed loop against a fine reference. Outputs and "
+        "checkpoints go to --out; --resume continues an interrupted run.",
     )
     add_config_arguments(parser)
     return parser

@@ -1,6 +1,7 @@
-"""How many interactions does the visual maze need? RLJC's closed-loop quality against the size of
-the database, with the visual percepts and with an oracle percept that removes perceptual
-aliasing (the true position ``(x, y)`` as two real components, split by ``x < t`` tests).
+"""``rljc data-scaling``: how many interactions does the visual maze need? RLJC's closed-loop
+quality against the size of the database, with the visual percepts and with an oracle percept
+that removes perceptual aliasing (the true position ``(x, y)`` as two real components, split by
+``x < t`` tests).
 
 Both learners see the same random interactions (same positions, headings and outcomes); only
 the percept differs. Where the two curves coincide, the statistics of the splits (interactions
@@ -10,19 +11,20 @@ that fail to tell apart two places (the two sides of a glass wall) do.
 Every run is scored like ``rljc train`` (normalized score, success rate, value correlation
 against the fine reference). Results are appended to ``results.json`` (``{"settings": ...,
 "runs": [...]}``) after every run, so an interrupted sweep loses at most the run in progress, and
-``--resume`` skips the runs already there (and refuses a file made with other settings).
+``--resume`` skips the runs already there (and refuses a file made with other settings); a
+fresh sweep into a folder that holds another is refused unless ``--overwrite``.
 ``scaling.png`` plots score and success against the number of interactions.
 
 Usage::
 
-    python experiments/data_scaling.py --sizes 10000 40000 --percepts visual position \\
-        --seeds 0 --out out/data_scaling
+    rljc data-scaling --sizes 10000 40000 --percepts visual position --seeds 0 \\
+        --out out/data_scaling
 """
 
 from __future__ import annotations
 
-import argparse
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,13 +37,22 @@ from rljc_jax.cache import enable_compilation_cache, release_compiled
 from rljc_jax.envs import get_maze
 from rljc_jax.envs.maze import collect_random
 from rljc_jax.experiments import train as T
+from rljc_jax.experiments import usage
 from rljc_jax.experiments.config import TrainConfig
 from rljc_jax.io import write_json
 
 __all__ = ["PERCEPTS", "Result", "datasets", "closed_loop_of", "run_one", "run", "plot", "main"]
 
 PROG = "rljc data-scaling"
+DESCRIPTION = (
+    "Measure how RLJC's closed-loop quality on the visual maze grows with the number of random "
+    "interactions, with the visual percepts and with the true position as an oracle percept "
+    "that removes perceptual aliasing. Each run is appended to OUT/results.json as it "
+    "finishes, and OUT/scaling.png plots score and success against the interactions."
+)
 PERCEPTS = ("visual", "position")
+RUN_FILES = ("results.json", "scaling.png")
+"""The files of a sweep in its output folder."""
 
 
 @dataclass
@@ -121,29 +132,48 @@ def _load(path: Path, settings: dict, defaults: dict | None = None) -> list[dict
     setting the file lacks (written before it existed) counts as its value in ``defaults``."""
     if not path.exists():
         return []
-    saved = json.loads(path.read_text())
-    old = {**(defaults or {}), **saved.get("settings", {})}
-    if old != settings:
-        diff = {k: (old.get(k), v) for k, v in settings.items() if old.get(k) != v}
-        raise ValueError(f"--resume: {path} was made with other settings (file, now): {diff}")
-    return saved["runs"]
+    try:
+        saved = json.loads(path.read_text())
+        runs, old = saved["runs"], saved.get("settings", {})
+        old.items()
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise usage.UsageError(f"--resume: {path} is not a results file ({e})") from None
+    # a retired setting at this version's value, or a key the file lacks, is no difference
+    diff = T.settings_diff({**(defaults or {}), **old}, settings, {})
+    if diff:
+        raise usage.UsageError(f"--resume: {path} was made with other settings (file / now): "
+                               f"{diff}")  # fmt: skip
+    return runs
 
 
 def run(sizes, percepts=PERCEPTS, seeds=(0,), out="out/data_scaling", resume: bool = False,
-        base: TrainConfig | None = None) -> list[Result]:  # fmt: skip
-    """Every (size, seed, percepts) run; results appended to ``out/results.json`` as they come."""
+        base: TrainConfig | None = None, overwrite: bool = False,
+        compile_cache: bool = False) -> list[Result]:  # fmt: skip
+    """Every (size, seed, percepts) run; results appended to ``out/results.json`` as they come.
+
+    Refuses (``usage.UsageError``, before writing anything) bad sizes, seeds or percepts, an
+    ``out`` it cannot write, a fresh sweep into a folder that holds another (unless
+    ``overwrite``) and a ``resume`` of a file made with other settings. ``compile_cache``:
+    keep compiled kernels on disk (``rljc_jax.cache``)."""
     for p in percepts:
         if p not in PERCEPTS:
-            raise ValueError(f"unknown percepts {p!r}; known {PERCEPTS}")
+            raise usage.UsageError(f"--percepts: unknown percepts {p!r}; known {PERCEPTS}")
     if not sizes or min(sizes) < 1:
-        raise ValueError(f"sizes must be positive interaction counts, got {sizes}")
+        raise usage.UsageError(f"--sizes must be positive interaction counts, got {list(sizes)}")
+    if not seeds or not all(0 <= s < usage.SEED_LIMIT for s in seeds):
+        raise usage.UsageError(f"--seeds must lie in [0, 2**32), got {list(seeds)}")
+    sizes, seeds = list(dict.fromkeys(sizes)), list(dict.fromkeys(seeds))
     if base is None:
         base = TrainConfig(rljc=rj.RLJCConfig(max_leaves=16384, max_iterations=400))
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = usage.check_out(out)
     path = folder / "results.json"
     settings = _settings(base)
     rows = _load(path, settings) if resume else []
+    if not resume:
+        usage.check_fresh(folder, RUN_FILES, overwrite, resumable=True)
+    folder = usage.make_out(folder, RUN_FILES, overwrite)
+    if compile_cache:
+        enable_compilation_cache()
     done = {(r["percepts"], r["n"], r["seed"]) for r in rows}
     params = get_maze(base.maze)
     _, _, sense = T.build_sensor(base)
@@ -205,24 +235,52 @@ def plot(results: list[Result], path=None):
     return fig
 
 
-def main(argv=None) -> list[Result]:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    p.add_argument("--sizes", type=int, nargs="+", default=[10000, 20000, 40000])
-    p.add_argument("--percepts", nargs="+", default=list(PERCEPTS), choices=PERCEPTS)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0])
-    p.add_argument("--window", type=int, default=192, help="sensor window (visual percepts)")
-    p.add_argument("--max-leaves", type=int, default=16384)
-    p.add_argument("--n-eval-starts", type=int, default=1000)
-    p.add_argument("--resume", action="store_true", help="skip the runs already in results.json")
-    p.add_argument("--out", default="out/data_scaling", help="output folder")
-    args = p.parse_args(argv)
+def parser() -> usage.Parser:
+    """The options of ``rljc data-scaling``."""
+    p = usage.Parser(PROG, DESCRIPTION)
+    p.add_argument("--sizes", type=usage.integer(1), nargs="+", default=[10000, 20000, 40000],
+                   metavar="N", help="random interactions of each run")  # fmt: skip
+    p.add_argument(
+        "--percepts",
+        nargs="+",
+        default=list(PERCEPTS),
+        choices=PERCEPTS,
+        metavar="KIND",
+        help="percept kinds (default: both, visual and position)",
+    )
+    p.add_argument("--seeds", type=usage.seed, nargs="+", default=[0], metavar="SEED",
+                   help="data seeds, one run of each size and percept kind per seed")  # fmt: skip
+    p.add_argument("--window", type=int, default=TrainConfig.window,
+                   help="side of the sensor's square window, in tapestry pixels (visual "
+                        "percepts)")  # fmt: skip
+    p.add_argument(
+        "--max-leaves",
+        type=int,
+        default=16384,
+        help="growth stops before a tree would exceed this many joint classes",
+    )
+    p.add_argument("--n-eval-starts", type=int, default=TrainConfig.n_eval_starts,
+                   help="start positions of the closed-loop evaluation")  # fmt: skip
+    usage.add_out_arguments(p, "out/data_scaling", resume="skip the runs already in "
+                            "OUT/results.json (made with the same settings)")  # fmt: skip
+    return p
+
+
+def main(argv=None) -> int:
+    """``rljc data-scaling [options]``; returns the exit status (2: a refused command line)."""
+    return usage.command(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    args = parser().parse_args(argv)
+    usage.check_resume_overwrite(args)
     engine = rj.RLJCConfig(max_leaves=args.max_leaves, max_iterations=400)
     base = TrainConfig(window=args.window, n_eval_starts=args.n_eval_starts, rljc=engine)
-    enable_compilation_cache()
-    results = run(args.sizes, args.percepts, args.seeds, args.out, args.resume, base)
+    run(args.sizes, args.percepts, args.seeds, args.out, args.resume, base,
+        overwrite=args.overwrite, compile_cache=True)  # fmt: skip
     print(f"wrote {args.out}/results.json and {args.out}/scaling.png", flush=True)
-    return results
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

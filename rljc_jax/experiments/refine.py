@@ -95,7 +95,7 @@ def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
     return rj.fit_forest(
         data, forest_config(cfg), cfg.forest_trees, iterations=cfg.forest_iterations,
         regrow_every=cfg.forest_regrow_every, bootstrap=cfg.forest_bootstrap,
-        cuts=cfg.forest_cuts, targets=cfg.forest_targets, self_loops=cfg.forest_self_loops,
+        cuts=cfg.forest_cuts, self_loops=cfg.forest_self_loops,
         action_low=[0.0], action_high=[360.0], callback=progress,
     )  # fmt: skip
 
@@ -126,6 +126,10 @@ def _load_rounds(folder: Path):
     state_path, ckpt = folder / ROUNDS_STATE, folder / FOREST_CHECKPOINT
     added = folder / ROUNDS_DATA
     if not (state_path.exists() and ckpt.exists()):
+        if state_path.exists() or ckpt.exists():
+            found, missing = (ckpt, state_path) if ckpt.exists() else (state_path, ckpt)
+            print(f"--resume: {folder} holds {found.name} but not {missing.name}; fitting the "
+                  "forest again", flush=True)  # fmt: skip
         return None
     state = json.loads(state_path.read_text())
     forest = rj.load(ckpt)

@@ -10,12 +10,11 @@ rebuilds the run's database (its random interactions and the moves saved in
 train`` does. It writes, into ``--out``, ``forest_model.npz`` and ``metrics.json``: the run's,
 with the last round, the ``rljc-forest-refined`` entry and ``config.final_trees`` replaced,
 and ``refit_from`` naming the run. ``tests/test_train.py`` checks it against ``rljc train
---final-trees`` itself.
+--final-trees`` itself. An ``--out`` that holds another run is refused unless ``--overwrite``.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -27,10 +26,22 @@ from rljc_jax.cache import enable_compilation_cache
 from rljc_jax.envs import get_maze
 from rljc_jax.experiments import refine as refinement
 from rljc_jax.experiments import train as T
+from rljc_jax.experiments import usage
 from rljc_jax.experiments.config import TrainConfig
-from rljc_jax.io import check_writable, write_json
+from rljc_jax.io import write_json
 
 __all__ = ["refit_final", "main"]
+
+PROG = "rljc refit-final"
+DESCRIPTION = (
+    "Fit the last forest of a finished 'rljc train --forest --rounds R' run again with more "
+    "trees, as its '--final-trees N' twin would, without collecting again: the run's database "
+    "is rebuilt from its seed and its saved rounds, and the new forest is scored as rljc train "
+    "scores it. OUT gets forest_model.npz and the run's metrics.json with the last round "
+    "replaced."
+)
+RUN_FILES = ("metrics.json", "forest_model.npz")
+"""The files a refit writes (a folder that holds them holds another run)."""
 
 
 def _run_config(metrics: dict, final_trees: int) -> TrainConfig:
@@ -40,8 +51,16 @@ def _run_config(metrics: dict, final_trees: int) -> TrainConfig:
     return cfg.replace(final_trees=int(final_trees), resume=False)
 
 
-def refit_final(run: Path, final_trees: int, out: Path) -> dict:
-    """Fit ``run``'s last forest again with ``final_trees`` trees; returns the metrics."""
+def refit_final(run: Path, final_trees: int, out: Path, overwrite: bool = False) -> dict:
+    """Fit ``run``'s last forest again with ``final_trees`` trees; returns the metrics.
+
+    Refuses (``ValueError``, before writing anything) a ``run`` that is not a finished
+    refined run, an ``out`` it cannot write and one that holds another run (unless
+    ``overwrite``)."""
+    if final_trees < 1:
+        raise usage.UsageError(f"--final-trees must be >= 1, got {final_trees}")
+    out = usage.check_out(out)
+    usage.check_fresh(out, RUN_FILES, overwrite, resumable=False)
     run = Path(run)
     try:
         metrics = json.loads((run / "metrics.json").read_text())
@@ -52,7 +71,7 @@ def refit_final(run: Path, final_trees: int, out: Path) -> dict:
     cfg = _run_config(metrics, final_trees)
     if len(metrics.get("rounds") or []) != cfg.rounds:
         raise ValueError(f"{run}: the run did not finish its {cfg.rounds} rounds")
-    folder = check_writable(out)
+    folder = usage.make_out(out)
     if cfg.compile_cache:
         enable_compilation_cache()
     params = get_maze(cfg.maze)
@@ -97,17 +116,33 @@ def with_last_round(
     return metrics
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="rljc refit-final", description=__doc__.split("\n\n")[0])
-    p.add_argument("run", type=Path, help="output folder of a finished rljc train --rounds run")
-    p.add_argument("--final-trees", type=int, required=True, help="trees of the last forest")
+def parser() -> usage.Parser:
+    """The options of ``rljc refit-final``."""
+    p = usage.Parser(PROG, DESCRIPTION, usage="%(prog)s RUN --final-trees N --out OUT [options]")
+    p.add_argument(
+        "run",
+        type=Path,
+        metavar="RUN",
+        help="output folder of a finished rljc train --forest --rounds R run",
+    )
+    p.add_argument("--final-trees", type=usage.integer(1), required=True, metavar="N",
+                   help="trees of the last forest")  # fmt: skip
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    args = p.parse_args(argv)
-    try:
-        refit_final(args.run, args.final_trees, args.out)
-    except ValueError as e:
-        print(f"rljc refit-final: error: {e}", file=sys.stderr)
-        return 2
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into an --out that holds another run's metrics.json or "
+                        "forest_model.npz (without it such a refit is refused)")  # fmt: skip
+    return p
+
+
+def main(argv=None) -> int:
+    """``rljc refit-final RUN --final-trees N --out OUT``; returns the exit status (2: a
+    refused command line, one line on stderr)."""
+    return usage.command(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    args = parser().parse_args(argv)
+    refit_final(args.run, args.final_trees, args.out, overwrite=args.overwrite)
     return 0
 
 

@@ -1,4 +1,5 @@
-"""How does RLJC scale with the dimensionality of the action? (the paper's open question)
+"""``rljc scaling-actions --family chain``: how does RLJC scale with the dimensionality of the
+action? (the paper's open question), on the smallest task.
 
 A family of chain tasks indexed by the number of action components ``a``. The chain has
 ``n_states`` states ``0 .. n_states - 1``, each seen as one visual word (its id); the last state
@@ -16,25 +17,37 @@ whose greedy action is optimal and the largest value error.
 
 Usage::
 
-    python experiments/scaling_action_dims.py --dims 1 2 3 4 --n 4000 --out out/scaling
+    rljc scaling-actions --family chain --dims 1 2 3 4 --n 4000 --out out/scaling
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 import rljc_jax as rj
-from rljc_jax.io import check_writable, write_json
+from rljc_jax.experiments import usage
+from rljc_jax.io import write_json
 from rljc_jax.tree import ACTION
 
-__all__ = ["make_chain_task", "optimal_action_mask", "run_one", "run", "plot", "main"]
+__all__ = ["make_chain_task", "optimal_action_mask", "run_one", "run", "plot", "main",
+           "run_command"]  # fmt: skip
 
 PROG = "rljc scaling-actions --family chain"
+DESCRIPTION = (
+    "Measure how RLJC scales with the dimensionality of the action on a chain of states seen "
+    "as one visual word each: component 0 of the action moves left or right, component 1 is "
+    "a gear that a right step needs below 0.3, the others change nothing. Every task gets the "
+    "same number of random interactions; OUT/results.json records joint classes, action tests, "
+    "fit seconds and the fraction of optimal greedy actions, and OUT/scaling.png plots them."
+)
+RUN_FILES = ("results.json", "scaling.png")
+"""The files of a run in its output folder."""
 
 GEAR = 0.3  # a right step succeeds only when a_1 < GEAR (a >= 2)
 
@@ -177,27 +190,40 @@ def plot(results: list[Result], path=None):
     return fig
 
 
-def main(argv=None) -> list[Result]:
-    p = argparse.ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
-    p.add_argument("--dims", type=int, nargs="+", default=[1, 2, 3, 4])
-    p.add_argument("--n", type=int, default=4000, help="random interactions per task")
-    p.add_argument("--states", type=int, default=6, help="chain length (including the goal)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--warm",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="time a second fit of each task (excludes JIT compilation)",
-    )
-    p.add_argument("--out", default="out/scaling_action_dims", help="output folder")
-    args = p.parse_args(argv)
-    check_writable(args.out)
+def parser() -> usage.Parser:
+    """The options of ``rljc scaling-actions --family chain``."""
+    p = usage.Parser(PROG, DESCRIPTION, allow_abbrev=False)
+    p.add_argument("--dims", type=usage.integer(1), nargs="+", default=[1, 2, 3, 4],
+                   metavar="A", help="action components of the tasks")  # fmt: skip
+    p.add_argument("--n", type=usage.integer(1), default=4000,
+                   help="random interactions per task")  # fmt: skip
+    p.add_argument("--states", type=usage.integer(2), default=6,
+                   help="chain length (including the goal)")  # fmt: skip
+    p.add_argument("--seed", type=usage.seed, default=0, help="seed of the interactions")
+    p.add_argument("--warm", action=argparse.BooleanOptionalAction, default=True,
+                   help="time a second fit of each task (excludes JIT compilation)")  # fmt: skip
+    usage.add_out_arguments(p, "out/scaling_action_dims", resume=None)
+    return p
+
+
+def run_command(argv) -> int:
+    """The body of :func:`main` (``rljc scaling-actions --family chain`` runs it too)."""
+    args = parser().parse_args(argv)
+    folder = usage.check_out(args.out)
+    usage.check_fresh(folder, RUN_FILES, args.overwrite, resumable=False)
+    folder = usage.make_out(folder, RUN_FILES, args.overwrite)
     results = run(args.dims, args.n, args.states, args.seed, warm=args.warm)
     write_json(os.path.join(args.out, "results.json"), [asdict(r) for r in results])
     plot(results, os.path.join(args.out, "scaling.png"))
     print(f"wrote {args.out}/results.json and {args.out}/scaling.png", flush=True)
-    return results
+    return 0
+
+
+def main(argv=None) -> int:
+    """``rljc scaling-actions --family chain [options]``; returns the exit status (2: a
+    refused command line, one line on stderr naming the flag)."""
+    return usage.command(PROG, run_command, argv)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -19,8 +19,9 @@ greedy action, bytes, and ``peak_rss_mb`` (the process's peak resident memory af
 upper bound of the run's own). ``results.json`` also gets ``exponents``: per learner, the slope
 of ``log(mean size)``, ``log(fit seconds)`` and ``log(greedy us)`` (the times the fastest
 seed's: the first fit of each ``d`` compiles) against ``log d`` (least squares over the
-dimensions run). ``scaling.png`` plots
-score, size, action tests and seconds against ``d``, one line per learner.
+dimensions run). ``scaling.png`` plots score, size, action tests and seconds against ``d``, one
+line per learner. Every setting is checked before anything is written; a fresh sweep into a
+folder that holds another is refused unless ``--overwrite``.
 
 Usage::
 
@@ -39,14 +40,58 @@ from pathlib import Path
 import numpy as np
 
 from rljc_jax.cache import release_compiled
-from rljc_jax.experiments import scaling_cube, scaling_maze
-from rljc_jax.io import check_writable, write_json
+from rljc_jax.experiments import scaling_cube, scaling_maze, usage
+from rljc_jax.io import write_json
 
-__all__ = ["FAMILIES", "run", "exponents", "plot", "main"]
+__all__ = ["FAMILIES", "SETTINGS", "run", "check_settings", "exponents", "plot", "main"]
 
 PROG = "rljc scaling-actions"
+DESCRIPTION = (
+    "Measure how RLJC scales with the dimensionality of the action, beside neural fitted Q, a "
+    "batch actor-critic, RLVC and FQI + Extra-Trees on the same data: on a hypercube where "
+    "every action component matters (--family cube), on the paper's maze with more to "
+    "control (--family maze) or on a six-state chain (--family chain). Each run is appended "
+    "to OUT/results.json as it finishes, and OUT/scaling.png plots score, size, action tests "
+    "and fit seconds against the dimension. The options shown are the family's: "
+    "'rljc scaling-actions --family maze --help' lists the maze's."
+)
 FAMILIES = {"cube": scaling_cube, "maze": scaling_maze}
 """The grid families (``chain`` is ``scaling_action_dims``, dispatched by :func:`main`)."""
+RUN_FILES = ("results.json", "scaling.png")
+"""The files of a sweep in its output folder."""
+
+SETTINGS = {
+    "step": (usage.number(0.0, 1.0, low_open=True, high_open=False),
+             "length of a move at full action, in (0, 1]"),
+    "noise": (usage.number(0.0), "standard deviation of each move's Gaussian noise"),
+    "percepts": (str, "what the learners see: 'visual' (the sensor's words) or 'position' "
+                      "(the true (x, y); the neural and Extra-Trees learners need it)"),
+    "forest_trees": (usage.integer(1), "trees of the RLJC forests"),
+    "forest_iterations": (usage.integer(1), "FQI iterations of the re-grown RLJC forests"),
+    "neural_iterations": (usage.integer(1), "fitted Q iterations of NFQ and NFQCA"),
+    "nfq_samples": (usage.integer(1), "uniform action samples of NFQ's max"),
+    "et_trees": (usage.integer(1), "trees of FQI + Extra-Trees"),
+    "et_iterations": (usage.integer(1), "FQI iterations of FQI + Extra-Trees"),
+    "n_eval_starts": (usage.integer(1), "start states of the closed-loop evaluation"),
+    "horizon": (usage.integer(1), "maximum moves per evaluation episode"),
+    "action_alpha": (usage.number(0.0, 1.0), "a stricter gate for the RLJC learners' action "
+                                             "tests, in [0, 1) (0: none, one gate)"),
+}  # fmt: skip
+"""Every family setting: its argparse type (which checks it) and its help."""
+_CHOICES = {"percepts": ("visual", "position")}
+
+
+def check_settings(settings: dict) -> None:
+    """Refuse (:class:`~rljc_jax.experiments.usage.UsageError`) a setting out of its range."""
+    for key, value in settings.items():
+        flag = "--" + key.replace("_", "-")
+        if key in _CHOICES and value not in _CHOICES[key]:
+            raise usage.UsageError(f"{flag} must be one of {_CHOICES[key]}, got {value!r}")
+        if key in SETTINGS and key not in _CHOICES:
+            try:
+                SETTINGS[key][0](str(value))
+            except argparse.ArgumentTypeError as e:
+                raise usage.UsageError(f"{flag} {e}") from None
 
 
 def _peak_rss_mb() -> float:
@@ -54,32 +99,52 @@ def _peak_rss_mb() -> float:
 
 
 def run(family: str, dims, n: int, seeds=(0,), learners=None, out=None, resume: bool = False,
-        settings: dict | None = None) -> list[dict]:  # fmt: skip
-    """Every (seed, d, learner) run of ``family``, appended to ``out/results.json``."""
+        settings: dict | None = None, overwrite: bool = False) -> list[dict]:  # fmt: skip
+    """Every (seed, d, learner) run of ``family``, appended to ``out/results.json``.
+
+    Refuses (``usage.UsageError``, before writing anything) a bad family, learner, dimension,
+    size, seed or setting, an ``out`` it cannot write, a fresh sweep into a folder that holds
+    another (unless ``overwrite``) and a ``resume`` of a file made with other settings."""
     if family not in FAMILIES:
-        raise ValueError(f"unknown family {family!r}; one of {sorted(FAMILIES)} (or chain)")
+        raise usage.UsageError(f"--family: unknown family {family!r}; one of "
+                               f"{sorted(FAMILIES)} (or chain)")  # fmt: skip
     module = FAMILIES[family]
     learners = list(module.LEARNERS if learners is None else learners)
     for learner in learners:
         if learner not in module.LEARNERS:
-            raise ValueError(f"unknown learner {learner!r} for {family}; known {module.LEARNERS}")
+            raise usage.UsageError(f"--learners: unknown learner {learner!r} for {family}; "
+                                   f"known {module.LEARNERS}")  # fmt: skip
     if not dims or min(dims) < 1:
-        raise ValueError(f"dims must be >= 1, got {list(dims)}")
+        raise usage.UsageError(f"--dims must be >= 1, got {list(dims)}")
     if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
-    settings = {**module.DEFAULTS, **(settings or {}), "family": family, "n": int(n)}
-    folder = check_writable(out or f"out/scaling_actions/{family}")
+        raise usage.UsageError(f"--n must be >= 1, got {n}")
+    if not all(0 <= s < usage.SEED_LIMIT for s in seeds):
+        raise usage.UsageError(f"--seeds must lie in [0, 2**32), got {list(seeds)}")
+    unknown = sorted(set(settings or {}) - set(module.DEFAULTS))
+    if unknown:
+        raise usage.UsageError(f"unknown settings of {family}: {unknown}")
+    settings = {**module.DEFAULTS, **(settings or {})}
+    check_settings(settings)
+    settings = {**settings, "family": family, "n": int(n)}
+    folder = usage.check_out(out or f"out/scaling_actions/{family}")
     path = folder / "results.json"
     rows = []
     if resume and path.exists():
         try:
             saved = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"--resume: {path} is not valid JSON ({e})") from None
+            runs, old = saved["runs"], {**module.DEFAULTS, **saved.get("settings", {})}
+        except (ValueError, KeyError, TypeError) as e:
+            raise usage.UsageError(f"--resume: {path} is not a results file ({e})") from None
         # a key an older file lacks had its default
-        if {**module.DEFAULTS, **saved.get("settings", {})} != settings:
-            raise ValueError(f"--resume: {path} was made with other settings")
-        rows = saved["runs"]
+        if old != settings:
+            diff = ", ".join(f"--{k.replace('_', '-')} {old.get(k)!r} / {v!r}"
+                             for k, v in settings.items() if old.get(k) != v)  # fmt: skip
+            raise usage.UsageError(f"--resume: {path} was made with other settings (file / "
+                                   f"now): {diff}")  # fmt: skip
+        rows = runs
+    if not resume:
+        usage.check_fresh(folder, RUN_FILES, overwrite, resumable=True)
+    folder = usage.make_out(folder, RUN_FILES, overwrite)
     done = {(r["learner"], r["d"], r["seed"]) for r in rows}
     for seed in seeds:
         for d in dims:
@@ -175,44 +240,65 @@ def plot(rows: list[dict], path: Path):
     plt.close(fig)
 
 
-def _parser(family: str) -> argparse.ArgumentParser:
+def _family_parser() -> usage.Parser:
+    p = usage.Parser(PROG, DESCRIPTION, add_help=False, allow_abbrev=False)
+    p.add_argument("--family", choices=[*FAMILIES, "chain"], default="cube", metavar="FAMILY",
+                   help="the task family: cube, maze or chain")  # fmt: skip
+    return p
+
+
+def _parser(family: str) -> usage.Parser:
     module = FAMILIES[family]
-    p = argparse.ArgumentParser(prog=f"{PROG} --family {family}",
-                                description=__doc__.splitlines()[0])  # fmt: skip
-    p.add_argument("--family", choices=[*FAMILIES, "chain"], default="cube")
-    p.add_argument("--dims", type=int, nargs="+", default=[1, 2, 3, 4, 6, 8])
-    p.add_argument("--n", type=int, default=10000, help="random interactions per task")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--learners", nargs="+", default=list(module.LEARNERS),
-                   choices=module.LEARNERS)  # fmt: skip
+    p = usage.Parser(PROG, DESCRIPTION, usage="%(prog)s [--family FAMILY] [options]",
+                     parents=[_family_parser()], allow_abbrev=False)  # fmt: skip
+    p.add_argument("--dims", type=usage.integer(1), nargs="+", default=[1, 2, 3, 4, 6, 8],
+                   metavar="D", help="action components of the tasks")  # fmt: skip
+    p.add_argument("--n", type=usage.integer(1), default=10000,
+                   help="random interactions per task")  # fmt: skip
+    p.add_argument(
+        "--seeds",
+        type=usage.seed,
+        nargs="+",
+        default=[0, 1, 2],
+        metavar="SEED",
+        help="data seeds, one run of each dimension and learner per seed",
+    )
+    p.add_argument(
+        "--learners",
+        nargs="+",
+        default=list(module.LEARNERS),
+        choices=module.LEARNERS,
+        metavar="LEARNER",
+        help="learners to run (default: all of " + ", ".join(module.LEARNERS) + ")",
+    )
     for k, v in module.DEFAULTS.items():
-        p.add_argument("--" + k.replace("_", "-"), type=type(v), default=v)
-    p.add_argument("--resume", action="store_true", help="skip the runs already in results.json")
-    p.add_argument("--out", default=None, help="output folder (out/scaling_actions/FAMILY)")
+        kind, text = SETTINGS[k]
+        extra = {"choices": _CHOICES[k]} if k in _CHOICES else {}
+        p.add_argument("--" + k.replace("_", "-"), type=kind, default=v, help=text, **extra)
+    usage.add_out_arguments(p, f"out/scaling_actions/{family}", resume="skip the runs already "
+                            "in OUT/results.json (made with the same settings)")  # fmt: skip
     return p
 
 
 def main(argv=None) -> int:
+    """``rljc scaling-actions [--family FAMILY] [options]``; returns the exit status (2: a
+    refused command line, one line on stderr naming the flag)."""
+    return usage.command(PROG, _main, argv)
+
+
+def _main(argv) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--family", choices=[*FAMILIES, "chain"], default="cube")
-    known, rest = pre.parse_known_args(argv)
+    known, rest = _family_parser().parse_known_args(argv)
     if known.family == "chain":
         from rljc_jax.experiments import scaling_action_dims
 
-        scaling_action_dims.main(rest)
-        return 0
-    p = _parser(known.family)
-    args = p.parse_args(argv)
+        return scaling_action_dims.run_command(rest)
+    args = _parser(known.family).parse_args(argv)
+    usage.check_resume_overwrite(args)
     settings = {k: getattr(args, k) for k in FAMILIES[args.family].DEFAULTS}
-    try:
-        run(args.family, args.dims, args.n, args.seeds, args.learners, args.out, args.resume,
-            settings)  # fmt: skip
-    except (ValueError, ImportError, OSError) as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
-    out = args.out or f"out/scaling_actions/{args.family}"
-    print(f"wrote {out}/results.json and {out}/scaling.png", flush=True)
+    run(args.family, args.dims, args.n, args.seeds, args.learners, args.out, args.resume,
+        settings, overwrite=args.overwrite)  # fmt: skip
+    print(f"wrote {args.out}/results.json and {args.out}/scaling.png", flush=True)
     return 0
 
 

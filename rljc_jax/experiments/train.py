@@ -24,7 +24,9 @@ Pipeline (each stage timed, seconds in ``metrics.json``):
    left, down), scored the same way.
 
 Outputs in ``--out``: ``metrics.json``, ``policy.png``, ``values.png``, ``growth.png``,
-``tapestry.png``, ``model.npz``, ``rlvc_model.npz``, ``checkpoint.npz``, ``state.json``.
+``tapestry.png``, ``model.npz``, ``rlvc_model.npz``, ``checkpoint.npz``, ``state.json`` (and the
+forest's, :data:`RUN_FILES`). The settings and ``--out`` are checked before anything is written:
+a fresh run into a folder that holds another run is refused unless ``--overwrite``.
 
 Ctrl-C during learning leaves a usable checkpoint and exits with status 130. For tests, the
 environment variable ``RLJC_TRAIN_INTERRUPT_AFTER=k`` raises ``KeyboardInterrupt`` right after
@@ -69,10 +71,15 @@ from rljc_jax.envs.maze.ground_truth import (
     grid_centres,
     grid_value_iteration,
 )
-from rljc_jax.experiments import figures
+from rljc_jax.experiments import figures, usage
 from rljc_jax.experiments import refine as refinement
-from rljc_jax.experiments.config import TrainConfig, build_parser, config_from_args
-from rljc_jax.io import check_writable, write_json
+from rljc_jax.experiments.config import (
+    TrainConfig,
+    build_parser,
+    config_from_args,
+    retired_changes,
+)
+from rljc_jax.io import write_json
 from rljc_jax.vision import build_vocabulary, make_sensor, make_tapestry
 
 __all__ = [
@@ -95,6 +102,11 @@ __all__ = [
 INTERRUPT_ENV = "RLJC_TRAIN_INTERRUPT_AFTER"
 CHECKPOINT = "checkpoint.npz"
 STATE = "state.json"
+RUN_FILES = ("metrics.json", "policy.png", "values.png", "growth.png", "tapestry.png",
+             "model.npz", "rlvc_model.npz", "forest_model.npz", CHECKPOINT, STATE,
+             refinement.FOREST_CHECKPOINT, refinement.ROUNDS_DATA,
+             refinement.ROUNDS_STATE)  # fmt: skip
+"""The files of a run in its output folder (finished or interrupted)."""
 PAPER = {
     "interactions": 10000,
     "iterations": 183,
@@ -108,6 +120,7 @@ PAPER = {
     "vocabulary_features": 2467,
 }
 """Numbers the paper reports (section 4), for comparison only."""
+PROG = "rljc train"
 TARGETS = {"normalized_score": 0.9, "success_rate": 0.95, "value_correlation": 0.9}
 
 
@@ -233,29 +246,59 @@ class Checkpointer:
             raise KeyboardInterrupt
 
 
+def _read_state(path: Path) -> dict:
+    try:
+        state = json.loads(path.read_text())
+        state["config"].items()
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise usage.UsageError(f"--resume: {path} is not a run state ({e})") from None
+    return state
+
+
+def settings_diff(saved: dict, now: dict, default: dict) -> str:
+    """The settings that differ between a saved run and this one, by flag: ``--alpha 0.05 /
+    0.01`` (saved, now; a key the saved run lacks had its value in ``default``)."""
+    diff = [f"--{k.replace('_', '-')} {saved.get(k, default.get(k))!r} / {v!r}"
+            for k, v in now.items() if saved.get(k, default.get(k)) != v]  # fmt: skip
+    diff += [f"--{k.replace('_', '-')} {v!r} / (no longer an option)"
+             for k, v in retired_changes(saved).items()]  # fmt: skip
+    return ", ".join(diff)
+
+
 def check_resume_settings(cfg: TrainConfig, folder: Path) -> None:
-    """Exit with a message if the run state in ``folder`` was made with other settings."""
+    """Refuse (:class:`~rljc_jax.experiments.usage.UsageError`) to resume the run state in
+    ``folder`` with other settings than it was made with."""
     state_path = folder / STATE
     if not state_path.exists():
         return
-    saved = json.loads(state_path.read_text())["config"]
-    now = cfg.result_fields()
-    default = TrainConfig().result_fields()  # a key an older checkpoint lacks had its default
-    diff = {k: (saved.get(k, default[k]), v) for k, v in now.items()
-            if saved.get(k, default[k]) != v}  # fmt: skip
+    saved = _read_state(state_path)["config"]
+    # a key an older checkpoint lacks had its default
+    diff = settings_diff(saved, cfg.result_fields(), TrainConfig().result_fields())
     if diff:
-        raise SystemExit(f"--resume: the checkpoint in {folder} was made with other settings "
-                         f"(checkpoint, now): {diff}")  # fmt: skip
+        raise usage.UsageError(f"--resume: the checkpoint in {folder} was made with other "
+                               f"settings (checkpoint / now): {diff}")  # fmt: skip
+
+
+def check_resume(cfg: TrainConfig, folder: Path) -> None:
+    """Everything ``--resume`` needs of ``folder``, checked before any work: the run state
+    beside its checkpoint, the same settings, rounds the checkpoint's forest can collect."""
+    ckpt, state_path = folder / CHECKPOINT, folder / STATE
+    if ckpt.exists() and not state_path.exists():
+        raise usage.UsageError(f"--resume: {folder} holds {CHECKPOINT} but not {STATE}, so the "
+                               "run's settings cannot be checked; start again with "
+                               "--overwrite instead of --resume")  # fmt: skip
+    check_resume_settings(cfg, folder)
+    refinement.check_resume_rounds(cfg, folder)
 
 
 def _load_resume(cfg: TrainConfig, folder: Path):
     """``(model or None, prior learning seconds)`` from the output folder's checkpoint."""
     ckpt, state_path = folder / CHECKPOINT, folder / STATE
-    if not (ckpt.exists() and state_path.exists()):
-        print(f"--resume: no checkpoint in {folder}; starting from scratch", flush=True)
+    if not ckpt.exists():
+        found = f"{STATE} but no {CHECKPOINT}" if state_path.exists() else f"no {CHECKPOINT}"
+        print(f"--resume: {folder} holds {found}; learning from scratch", flush=True)
         return None, 0.0
-    check_resume_settings(cfg, folder)
-    state = json.loads(state_path.read_text())
+    state = _read_state(state_path)  # check_run has compared its settings
     model = rj.load(ckpt)
     print(
         f"resuming from {ckpt}: iteration {model.history[-1].iteration}, "
@@ -401,14 +444,16 @@ def _model_summary(model) -> dict:
 
 
 def run(cfg: TrainConfig) -> dict:
-    """Run the experiment; write every output into ``cfg.out``; return the metrics."""
+    """Run the experiment; write every output into ``cfg.out``; return the metrics.
+
+    Refuses (:class:`~rljc_jax.experiments.usage.UsageError`, before writing anything) an
+    ``--out`` it cannot write, a fresh run into a folder that holds another run (unless
+    ``cfg.overwrite``) and a ``--resume`` the folder cannot serve."""
     t_total = time.perf_counter()
+    check_run(cfg)
+    folder = usage.make_out(cfg.out, RUN_FILES, cfg.overwrite)
     if cfg.compile_cache:
         enable_compilation_cache()
-    folder = check_writable(cfg.out)
-    if cfg.resume:
-        check_resume_settings(cfg, folder)  # fail fast, before any work
-        refinement.check_resume_rounds(cfg, folder)
     timer = Timer()
     params = get_maze(cfg.maze)
     print(f"rljc train: {cfg.n_interactions} interactions, maze {cfg.maze!r}, seed {cfg.seed}, "
@@ -510,6 +555,22 @@ def run(cfg: TrainConfig) -> dict:
     return metrics
 
 
+def check_run(cfg: TrainConfig) -> None:
+    """The checks of :func:`run` that come before any work: ``--out``, another run there,
+    ``--resume``, the optional dependencies."""
+    folder = usage.check_out(cfg.out)
+    if cfg.resume:
+        check_resume(cfg, folder)
+    else:
+        usage.check_fresh(folder, RUN_FILES, cfg.overwrite, resumable=True)
+    if cfg.extra_trees:
+        try:
+            import sklearn  # noqa: F401
+        except ImportError:
+            raise usage.UsageError("--extra-trees needs scikit-learn (the baselines extra: "
+                                   "pip install -e '.[baselines]')") from None  # fmt: skip
+
+
 def _num(x) -> str:
     return "n/a" if x is None else f"{x:.3f}"
 
@@ -569,18 +630,19 @@ def _figures(folder, cfg, params, tapestry, model, policy, ref, positions, is_ex
 
 # ------------------------------------------------------------------------------------- CLI
 def main(argv=None) -> int:
-    """``rljc train [options]``; returns the exit status."""
-    args = build_parser("rljc train").parse_args(argv)
+    """``rljc train [options]``; returns the exit status (2: a refused command line, one line
+    on stderr naming the flag)."""
+    return usage.command(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    args = build_parser(PROG).parse_args(argv)
     try:
         cfg = config_from_args(args)
-    except (ValueError, TypeError) as e:
-        print(f"rljc train: error: {e}", file=sys.stderr)
-        return 2
+    except TypeError as e:
+        raise usage.UsageError(str(e)) from None
     try:
         run(cfg)
-    except ValueError as e:  # unwritable --out, corrupt checkpoint, ...: one line, no traceback
-        print(f"rljc train: error: {e}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         ckpt = Path(cfg.out) / CHECKPOINT
         where = f"checkpoint {ckpt}" if ckpt.exists() else "no checkpoint yet"

@@ -4,6 +4,7 @@ from .bagging import BAGGED_CONFIG, fit_bagged
 from .forest_fit import FOREST_CONFIG, fit_forest
 from .forest_model import ForestStats, RLJCForest
 from .models import RLJCModel, RLVCModel, load
+from .qmodel import QModel
 from .rljc import fit
 from .rlvc import fit_rlvc
 from .screen import ActionScreen, screen_actions
@@ -25,6 +26,7 @@ __all__ = [
     "RLJCForest",
     "ForestStats",
     "load",
+    "QModel",
     "RLJCModel",
     "RLVCModel",
     "IterationStats",

@@ -16,6 +16,7 @@ one-line ``ValueError``; files of format version 1 (with the timings) are still 
 
 from __future__ import annotations
 
+import importlib
 import json
 from dataclasses import asdict, dataclass, field
 
@@ -57,6 +58,9 @@ TIMING_FIELDS = ("seconds", "stage_seconds")
 """History fields that are wall-clock timings: kept in memory, never written (they would make
 two fits of the same seed and data write different files; a run's metrics hold them)."""
 _LOADERS: dict = {}  # other model formats (the forest's), registered by their modules
+_HOMES = {"rljc_jax.NeuralQ": "rljc_jax.baselines.neural",
+          "rljc_jax.ExtraTreesFQI": "rljc_jax.baselines.extra_trees"}  # fmt: skip
+"""The modules that register the baselines' formats, imported when a file of one is loaded."""
 
 
 def register_format(name: str, loader) -> None:
@@ -283,6 +287,8 @@ def load_npz(path, expected_format: str | None):
         raise ValueError(f"{path}: not a readable rljc_jax model file (corrupt metadata)") from None
     if not isinstance(meta, dict):
         raise ValueError(f"{path}: not a readable rljc_jax model file (corrupt metadata)")
+    if expected_format is None and meta.get("format") in _HOMES:
+        importlib.import_module(_HOMES[meta["format"]])  # registers its loader
     known = (RLJC_FORMAT, RLVC_FORMAT, *_LOADERS) if expected_format is None else (expected_format,)
     if meta.get("format") not in known:
         raise ValueError(
@@ -367,7 +373,8 @@ class RLVCModel(TreeModel):
 
 
 def load(path):
-    """Read a model written by ``RLJCModel.save``, ``RLVCModel.save`` or ``RLJCForest.save``."""
+    """Read a model file written by the ``save`` of any :class:`rljc_jax.QModel`: an
+    ``RLJCModel``, ``RLVCModel``, ``RLJCForest`` or a baseline's model."""
     _, meta = load_npz(path, None)
     if meta["format"] in _LOADERS:
         return _LOADERS[meta["format"]](path)

@@ -23,10 +23,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _prep
+from ..models import load_npz, register_format, save_npz
 from ..tree import bitmap_rows
 from ..types import Percepts, Transitions, validate_percepts, validate_transitions
 
-__all__ = ["ExtraTreesFQI", "candidate_actions", "fit_extra_trees", "percept_features"]
+__all__ = [
+    "ExtraTreesFQI",
+    "FlatTrees",
+    "candidate_actions",
+    "fit_extra_trees",
+    "percept_features",
+]
 
 INSTALL = 'FQI+Extra-Trees needs scikit-learn: pip install -e ".[baselines]"'
 
@@ -113,7 +120,7 @@ def _max_over(regressor, parts, n: int, actions: np.ndarray, chunk: int = 200_00
 class ExtraTreesFQI:
     """The last iteration's regressor ``Q(s, a)`` and its greedy policy over ``actions``."""
 
-    regressor: object  # sklearn.ensemble.ExtraTreesRegressor
+    regressor: object  # sklearn.ensemble.ExtraTreesRegressor, or FlatTrees (a loaded model)
     actions: np.ndarray  # float32[K, a]: the policy's candidate actions
     vocab_size: int
     real_dim: int
@@ -128,12 +135,12 @@ class ExtraTreesFQI:
     @property
     def n_leaves(self) -> int:
         """Leaves of all the trees (the model's size)."""
-        return int(sum(e.tree_.n_leaves for e in self.regressor.estimators_))
+        return _flat(self.regressor).n_leaves
 
     @property
     def nbytes(self) -> int:
         """Bytes of the trees' node arrays (feature, threshold, two children, value)."""
-        return int(sum(e.tree_.node_count for e in self.regressor.estimators_) * (4 + 8 + 8 + 8))
+        return _flat(self.regressor).node_count * (4 + 8 + 8 + 8)
 
     def _parts(self, obs: Percepts):
         p = validate_percepts(obs, "obs")
@@ -187,6 +194,117 @@ class ExtraTreesFQI:
     def policy_fn(self):
         """A jittable ``(bits, real) -> float32[n, a]`` (a host callback into scikit-learn)."""
         return self._callback(self.act, lambda n: (n, self.action_dim))
+
+    def save(self, path) -> None:
+        """Write the trees' node arrays to ``path`` (``.npz``); ``rljc_jax.load`` reads them
+        back as a :class:`FlatTrees` regressor that predicts the same values without
+        scikit-learn."""
+        flat = _flat(self.regressor)
+        arrays = {f"trees_{k}": getattr(flat, k) for k in FlatTrees.FIELDS}
+        arrays["actions"] = self.actions
+        meta = {
+            "format": ET_FORMAT,
+            "version": 1,
+            "vocab_size": self.vocab_size,
+            "real_dim": self.real_dim,
+            "has_bits": self.has_bits,
+            "gamma": self.gamma,
+            "depth": flat.depth,
+            "history": [{k: v for k, v in h.items() if k != "seconds"} for h in self.history],
+        }
+        save_npz(path, arrays, meta)
+
+
+@dataclass(frozen=True)
+class FlatTrees:
+    """An ensemble of regression trees as flat node arrays (every tree's nodes one after
+    another; children ids global, ``-1`` at a leaf): the prediction of
+    ``sklearn.ensemble.ExtraTreesRegressor`` (the mean of the trees' leaf values, a sample
+    going left where ``x[feature] <= threshold``), in NumPy."""
+
+    FIELDS = ("roots", "left", "right", "feature", "threshold", "value")
+    roots: np.ndarray  # int64[E]: each tree's root node
+    left: np.ndarray  # int64[N]
+    right: np.ndarray  # int64[N]
+    feature: np.ndarray  # int64[N]: the input column tested (-1 at a leaf)
+    threshold: np.ndarray  # float64[N]
+    value: np.ndarray  # float64[N]: a leaf's value
+    depth: int  # the deepest tree's depth
+
+    @classmethod
+    def from_sklearn(cls, regressor) -> FlatTrees:
+        trees = [e.tree_ for e in regressor.estimators_]
+        offsets = np.cumsum([0] + [t.node_count for t in trees])
+
+        def glob(child, off):
+            return np.where(child >= 0, child + off, -1)
+
+        pairs = list(zip(trees, offsets[:-1], strict=True))
+        return cls(
+            roots=offsets[:-1].astype(np.int64),
+            left=np.concatenate([glob(t.children_left, o) for t, o in pairs]),
+            right=np.concatenate([glob(t.children_right, o) for t, o in pairs]),
+            feature=np.concatenate(
+                [np.where(t.children_left >= 0, t.feature, -1) for t in trees]
+            ).astype(np.int64),
+            threshold=np.concatenate([t.threshold for t in trees]).astype(np.float64),
+            value=np.concatenate([t.value.reshape(-1) for t in trees]).astype(np.float64),
+            depth=int(max(t.max_depth for t in trees)),
+        )
+
+    @property
+    def n_leaves(self) -> int:
+        return int(np.sum(self.left < 0))
+
+    @property
+    def node_count(self) -> int:
+        return int(self.left.shape[0])
+
+    def predict(self, x, rows: int = 4096) -> np.ndarray:
+        """``float64[n]``: the mean prediction of the trees for inputs ``x [n, d]`` (dense or
+        sparse), walked level by level for blocks of ``rows`` samples."""
+        n = x.shape[0]
+        out = np.empty(n, np.float64)
+        for start in range(0, n, rows):  # blocks of samples (bounded memory), not samples
+            block = x[start : start + rows]
+            block = np.asarray(block.toarray() if hasattr(block, "toarray") else block,
+                               np.float32)  # fmt: skip
+            sample = np.arange(block.shape[0])[None, :]
+            node = np.repeat(self.roots[:, None], block.shape[0], axis=1)
+            for _ in range(self.depth):
+                f = self.feature[node]
+                go_left = block[sample, np.maximum(f, 0)] <= self.threshold[node]
+                step = np.where(go_left, self.left[node], self.right[node])
+                node = np.where(f >= 0, step, node)
+            total = np.zeros(block.shape[0], np.float64)
+            for leaves in self.value[node]:  # the trees in order, as scikit-learn sums them
+                total += leaves
+            out[start : start + rows] = total / len(self.roots)
+        return out
+
+
+def _flat(regressor) -> FlatTrees:
+    return regressor if isinstance(regressor, FlatTrees) else FlatTrees.from_sklearn(regressor)
+
+
+ET_FORMAT = "rljc_jax.ExtraTreesFQI"
+
+
+def _load(path) -> ExtraTreesFQI:
+    arrays, meta = load_npz(path, ET_FORMAT)
+    try:
+        trees = FlatTrees(**{k: arrays[f"trees_{k}"] for k in FlatTrees.FIELDS},
+                          depth=int(meta["depth"]))  # fmt: skip
+        return ExtraTreesFQI(
+            regressor=trees, actions=arrays["actions"], vocab_size=int(meta["vocab_size"]),
+            real_dim=int(meta["real_dim"]), has_bits=bool(meta["has_bits"]),
+            gamma=float(meta["gamma"]), history=list(meta["history"]),
+        )  # fmt: skip
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{path}: not a readable ExtraTreesFQI file (corrupt metadata)") from None
+
+
+register_format(ET_FORMAT, _load)
 
 
 def fit_extra_trees(

@@ -30,6 +30,7 @@ import numpy as np
 import optax
 
 from .. import _prep
+from ..models import load_npz, register_format, save_npz
 from ..types import Percepts, Transitions, validate_percepts, validate_transitions
 
 __all__ = ["NeuralQ", "fit_neural_fq", "fit_actor_critic", "samples_needed", "init_mlp", "mlp"]
@@ -176,6 +177,43 @@ class NeuralQ:
             return _from_unit(cand[_max_sampled(params, real, cand)[1]], low, high)
 
         return policy
+
+    def save(self, path) -> None:
+        """Write the networks to ``path`` (``.npz``; exact round trip with ``rljc_jax.load``)."""
+        arrays = {"actions": self.actions, "action_low": self.action_low,
+                  "action_high": self.action_high}  # fmt: skip
+        nets = {"critic": self.params, "actor": self.actor or []}
+        for net, layers in nets.items():
+            for i, (w, b) in enumerate(layers):
+                arrays[f"{net}_{i}_w"], arrays[f"{net}_{i}_b"] = np.asarray(w), np.asarray(b)
+        meta = {
+            "format": NEURAL_FORMAT,
+            "version": 1,
+            "real_dim": self.real_dim,
+            "layers": {net: len(layers) for net, layers in nets.items()},
+            "has_actor": self.actor is not None,
+            "history": [{k: v for k, v in h.items() if k != "seconds"} for h in self.history],
+        }
+        save_npz(path, arrays, meta)
+
+
+NEURAL_FORMAT = "rljc_jax.NeuralQ"
+
+
+def _load(path) -> NeuralQ:
+    arrays, meta = load_npz(path, NEURAL_FORMAT)
+    try:
+        nets = {net: [(jnp.asarray(arrays[f"{net}_{i}_w"]), jnp.asarray(arrays[f"{net}_{i}_b"]))
+                      for i in range(int(n))] for net, n in meta["layers"].items()}  # fmt: skip
+        return NeuralQ(nets["critic"], arrays["actions"], arrays["action_low"],
+                       arrays["action_high"], int(meta["real_dim"]),
+                       actor=nets["actor"] if meta["has_actor"] else None,
+                       history=list(meta["history"]))  # fmt: skip
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise ValueError(f"{path}: not a readable NeuralQ file (corrupt metadata)") from None
+
+
+register_format(NEURAL_FORMAT, _load)
 
 
 def _prepare(data, action_low, action_high, gamma, hidden, **counts):

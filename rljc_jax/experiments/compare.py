@@ -32,15 +32,15 @@ import numpy as np
 
 import rljc_jax as rj
 from rljc_jax.cache import enable_compilation_cache, release_compiled
-from rljc_jax.envs import collect_discrete, collect_policy, get_maze
+from rljc_jax.envs import collect_discrete, get_maze
 from rljc_jax.envs.maze.evaluate import baselines
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS, fine_reference
 from rljc_jax.experiments import compare_report, usage
-from rljc_jax.experiments import refine as refinement
+from rljc_jax.experiments import learners as L
 from rljc_jax.experiments import train as T
-from rljc_jax.experiments.compare_report import LEARNERS, plot, table
+from rljc_jax.experiments.compare_report import EVALUATION_ROWS, LEARNERS, plot, table
 from rljc_jax.experiments.config import FOREST_CHOICES, TrainConfig
-from rljc_jax.experiments.data_scaling import PERCEPTS, _load, closed_loop_of, datasets
+from rljc_jax.experiments.data_scaling import PERCEPTS, closed_loop_of, datasets, load_finished
 from rljc_jax.io import write_json
 
 __all__ = ["LEARNERS", "run", "plot", "main", "table"]
@@ -95,49 +95,26 @@ def _row(learner, percepts, n, seed, scores, seconds, model=None) -> dict:
     return row
 
 
-def _refined(task: _Task, cfg: TrainConfig, percepts: str, n: int, rounds: int):
-    """The forest on ``n // (rounds + 1)`` random interactions, refined to ``n`` in total."""
-    n0 = max(1, n // (rounds + 1))
-    data = datasets(cfg, task.params, task.sense, n0, cfg.seed)[percepts]
-    forest = refinement.fit_forest(cfg, data, label=f"{percepts} refined forest")
-    for r in range(1, rounds + 1):
-        size = (n - data.n) // (rounds + 1 - r)  # the rounds end at n exactly
-        policy, _ = closed_loop_of(forest, percepts, task.sense)
-        t = collect_policy(refinement.round_key(cfg.seed, r), task.params, policy, size,
-                           cfg.round_epsilon)  # fmt: skip
-        data = refinement.concat_transitions(data, task.transitions(percepts, *t))
-        forest = refinement.fit_forest(cfg, data, label=f"{percepts} round {r}")
-    return forest
-
-
 def run_learner(task: _Task, cfg: TrainConfig, learner: str, percepts: str, data, n: int,
                 rounds: int) -> dict:  # fmt: skip
     """Fit and score one learner on one database; a ``results.json`` row."""
     seed = cfg.seed
-    if learner in ("random", "reference"):  # the evaluation's own baselines (cached)
+    if learner in EVALUATION_ROWS:  # not learners: the evaluation's own baselines (cached)
         rnd, ref = baselines(task.params, cfg.n_eval_starts, cfg.horizon, seed, cfg.gamma,
                              cfg.reference)  # fmt: skip
         stats = rnd if learner == "random" else ref
         scores = {"normalized_score": 0.0 if learner == "random" else 1.0,
                   "success_rate": stats.success_rate, "mean_return": stats.J}  # fmt: skip
         return _row(learner, percepts, n, seed, scores, 0.0)
+    entry = L.get(learner, L.names("compare"))
+    fit_task = L.Task(cfg.rljc_config(), [0.0], [360.0], run=cfg, env=task, percepts=percepts,
+                      budget=n, rounds=rounds, n_actions=len(GRID_HEADINGS))  # fmt: skip
     t0 = time.perf_counter()
     to_heading = T.rljc_heading
-    if learner == "rljc-paper":
-        model = rj.fit(data, cfg.rljc_config(), action_low=[0.0], action_high=[360.0])
-    elif learner == "rljc-forest":
-        model = refinement.fit_forest(cfg, data, label=f"{percepts} forest")
-    elif learner == "rljc-forest-refined":
-        model = _refined(task, cfg, percepts, n, rounds)
-    elif learner == "fqi-extra-trees":
-        model = refinement.fit_extra_trees(cfg, data)
-    elif learner == "rlvc":
+    if entry.discrete_actions:  # its own data: the 4 headings of rljc train's RLVC
         moves = collect_discrete(T.data_keys(seed)[1], task.params, n, GRID_HEADINGS)
-        model = rj.fit_rlvc(task.transitions(percepts, *moves), len(GRID_HEADINGS),
-                            cfg.rljc_config())  # fmt: skip
-        to_heading = T.rlvc_heading
-    else:
-        raise ValueError(f"unknown learner {learner!r}; known {LEARNERS}")
+        data, to_heading = task.transitions(percepts, *moves), T.rlvc_heading
+    model = entry.fit(data, fit_task)
     seconds = time.perf_counter() - t0
     scores = task.score(cfg, model, percepts, to_heading)
     return _row(learner, percepts, n, seed, scores, seconds, model)
@@ -172,20 +149,13 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), learners=LEARNERS, out="out/compar
         raise usage.UsageError(f"--seeds must lie in [0, 2**32), got {list(seeds)}")
     if rounds < 1:
         raise usage.UsageError(f"--rounds must be >= 1, got {rounds}")
-    if "fqi-extra-trees" in learners:
-        try:
-            import sklearn  # noqa: F401
-        except ImportError:
-            raise usage.UsageError(
-                "--learners fqi-extra-trees needs scikit-learn (the "
-                "baselines extra: pip install -e '.[baselines]')"
-            ) from None
+    L.check_extras(learners)
     sizes, seeds = list(dict.fromkeys(sizes)), list(dict.fromkeys(seeds))
     base = TrainConfig() if base is None else base
     folder = usage.check_out(out)
     path = folder / "results.json"
     settings = _settings(base, rounds)
-    rows = _load(path, settings, _settings(TrainConfig(), rounds)) if resume else []
+    rows = load_finished(path, settings, _settings(TrainConfig(), rounds)) if resume else []
     if not resume:
         usage.check_fresh(folder, RUN_FILES, overwrite, resumable=True)
     folder = usage.make_out(folder, RUN_FILES, overwrite)

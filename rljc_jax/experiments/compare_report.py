@@ -19,35 +19,25 @@ from pathlib import Path
 
 import numpy as np
 
-from rljc_jax.experiments import usage
+from rljc_jax.experiments import learners, usage
 from rljc_jax.experiments.config import RETIRED, TrainConfig
 from rljc_jax.experiments.data_scaling import PERCEPTS
 
-__all__ = ["LEARNERS", "label_of", "load_runs", "plot", "report", "table"]
+__all__ = ["LEARNERS", "EVALUATION_ROWS", "label_of", "load_runs", "plot", "report", "table"]
 
-LEARNERS = ("rljc-paper", "rljc-forest", "rljc-forest-refined", "fqi-extra-trees", "rlvc",
-            "random", "reference")  # fmt: skip
+EVALUATION_ROWS = ("random", "reference")
+"""The rows of the evaluation's own policies (the normalized score's 0 and 1): not learners,
+so not in the registry; ``rljc compare`` scores them without fitting."""
+LEARNERS = (*learners.names("compare"), *EVALUATION_ROWS)
+"""The rows of ``rljc compare``, in the order of its tables."""
 
 # settings every learner depends on (the task, the evaluation, the discount)
 _SHARED = ("maze", "tapestry_seed", "gamma", "n_eval_starts", "horizon", "reference_grid",
            "value_grid")  # fmt: skip
 _SENSOR = ("window", "epsilon")  # visual percepts only
-_ENGINE = ("tau", "alpha", "bonferroni", "min_leaf_size", "max_iterations", "max_leaves",
-           "fqi_tol", "fqi_max_iter", "percept_splits", "action_splits",
-           "action_alpha")  # fmt: skip
-_FOREST = ("forest_growth", "forest_trees", "forest_iterations", "forest_regrow_every",
-           "forest_cuts", "forest_targets", "forest_self_loops", "forest_bootstrap",
-           "forest_alpha", "forest_min_leaf")  # fmt: skip
-_REFINE = ("refine_rounds", "round_epsilon", "final_trees")
-RELEVANT = {
-    "rljc-paper": _ENGINE,
-    "rlvc": _ENGINE,
-    "rljc-forest": _FOREST,
-    "rljc-forest-refined": _FOREST + _REFINE,
-    "fqi-extra-trees": ("extra_trees_trees", "extra_trees_iterations"),
-    "random": (),
-    "reference": (),
-}
+RELEVANT = {**{name: learners.LEARNERS[name].settings for name in learners.names("compare")},
+            **{name: () for name in EVALUATION_ROWS}}  # fmt: skip
+"""The settings that matter to each row (a learner's are its registry entry's)."""
 _SHORT = {"forest_growth": "growth", "forest_trees": "trees", "forest_iterations": "iterations",
           "forest_regrow_every": "regrow_every", "forest_cuts": "cuts", "forest_targets": "targets",
           "forest_self_loops": "self_loops",
@@ -81,7 +71,7 @@ def label_of(learner: str, percepts: str, settings: dict) -> str:
     base = defaults()
     settings, base = effective(settings), effective({})
     keys = _SHARED + (_SENSOR if percepts == "visual" else ()) + RELEVANT[learner]
-    if learner in ("random", "reference"):
+    if learner in EVALUATION_ROWS:  # the evaluation's policies: its settings only
         keys = ("maze", "n_eval_starts", "horizon", "reference_grid")
     if settings.get("forest_growth", base["forest_growth"]) == "fixed-point":
         regrown_only = ("forest_iterations", "forest_regrow_every", "forest_targets")

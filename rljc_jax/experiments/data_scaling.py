@@ -127,7 +127,7 @@ def _settings(base: TrainConfig) -> dict:
             "reference_grid": base.reference_grid, "value_grid": base.value_grid}  # fmt: skip
 
 
-def _load(path: Path, settings: dict, defaults: dict | None = None) -> list[dict]:
+def load_finished(path: Path, settings: dict, defaults: dict | None = None) -> list[dict]:
     """The finished runs of an earlier sweep with the same settings (else ValueError). A
     setting the file lacks (written before it existed) counts as its value in ``defaults``."""
     if not path.exists():
@@ -168,7 +168,7 @@ def run(sizes, percepts=PERCEPTS, seeds=(0,), out="out/data_scaling", resume: bo
     folder = usage.check_out(out)
     path = folder / "results.json"
     settings = _settings(base)
-    rows = _load(path, settings) if resume else []
+    rows = load_finished(path, settings) if resume else []
     if not resume:
         usage.check_fresh(folder, RUN_FILES, overwrite, resumable=True)
     folder = usage.make_out(folder, RUN_FILES, overwrite)

@@ -28,6 +28,7 @@ from rljc_jax.experiments import refine as refinement
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments import usage
 from rljc_jax.experiments.config import TrainConfig
+from rljc_jax.experiments.learners import LEARNERS
 from rljc_jax.io import write_json
 
 __all__ = ["refit_final", "main"]
@@ -109,7 +110,7 @@ def with_last_round(
     last["seconds"] = round(last["seconds"] + extra, 3)
     learners = metrics["learners"]
     for i, e in enumerate(learners):
-        if e["name"] == "rljc-forest-refined":
+        if LEARNERS.get(e["name"]) is not None and LEARNERS[e["name"]].closed_loop:
             learners[i] = refinement.learner_entry(e["name"], last["interactions"], last,
                                                    e["seconds"] + extra, forest)  # fmt: skip
     metrics["config"] = cfg.flat()

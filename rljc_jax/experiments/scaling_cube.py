@@ -19,6 +19,7 @@ the best mean max found over 1,000 states (``baselines.samples_needed``, 4 to 4,
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
@@ -27,7 +28,7 @@ import numpy as np
 
 import rljc_jax as rj
 from rljc_jax.envs import hypercube as hc
-from rljc_jax.experiments.learners import LEARNERS, fit_learner
+from rljc_jax.experiments import learners as L
 from rljc_jax.experiments.train import real_transitions
 from rljc_jax.tree import ACTION
 
@@ -40,6 +41,10 @@ __all__ = [
     "kept_columns",
     "greedy_cost_us",
 ]
+
+
+LEARNERS = L.names("scaling-actions")
+"""The learners of the family (``rljc_jax.experiments.learners``), in the order of its tables."""
 
 
 def cube_data(params: hc.CubeParams, n: int, seed: int) -> rj.Transitions:
@@ -65,13 +70,10 @@ def _rlvc_data(params, n: int, seed: int):
     return real_transitions(pos, idx, reward, nxt, done), corners
 
 
-def action_tests(model, d: int) -> list[int] | None:
-    """Action tests per component of a joint tree or forest (None for other models)."""
-    if isinstance(model, rj.RLJCForest):
-        trees = [model.tree(b) for b in range(model.n_trees)]
-    elif isinstance(model, rj.RLJCModel):
-        trees = [model.tree]
-    else:
+def action_tests(trees: list | None, d: int) -> list[int] | None:
+    """Action tests per component of joint ``trees`` (a learner's ``joint_trees`` of its model;
+    None for a model of no joint trees)."""
+    if trees is None:
         return None
     out = [0] * d
     for t in trees:
@@ -101,19 +103,20 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
     """Fit and score one learner on one task; a ``results.json`` row."""
     params = hc.make_cube(d, step=settings["step"], noise=settings["noise"])
     low, high = [-1.0] * d, [1.0] * d
-    config = rj.RLJCConfig(gamma=hc.GAMMA, seed=seed)  # fit_learner adds the action gate
+    entry = L.get(learner, LEARNERS)
+    task = L.Task(rj.RLJCConfig(gamma=hc.GAMMA, seed=seed), low, high, settings,
+                  et_actions=(64, 256))  # fmt: skip
     t0 = time.perf_counter()
-    if learner == "rlvc":
+    if entry.discrete_actions:  # RLVC: its own data, actions are ids of the 2^d corners
         data, corners = _rlvc_data(params, n, seed)
-        model = rj.fit_rlvc(data, corners.shape[0], config)
+        model = entry.fit(data, dataclasses.replace(task, n_actions=corners.shape[0]))
         pf, table = model.policy_fn(), jnp.asarray(corners)
 
         def policy(x):
             return table[pf(None, x)]
     else:
         data = cube_data(params, n, seed)
-        model = fit_learner(learner, data, settings, config=config, low=low, high=high,
-                            seed=seed, et_actions=(64, 256))  # fmt: skip
+        model = entry.fit(data, task)
         pf = model.policy_fn()
 
         def policy(x):
@@ -123,14 +126,11 @@ def run_learner(learner: str, d: int, n: int, seed: int, settings: dict) -> dict
     policy = jax.jit(policy)
     ev = hc.evaluate(policy, params, n_starts=settings["n_eval_starts"],
                      horizon=settings["horizon"], seed=seed)  # fmt: skip
-    per = action_tests(model, d)
+    per = action_tests(None if entry.joint_trees is None else entry.joint_trees(model), d)
     extra = {}
-    if learner == "nfq":  # how many sampled actions the max needs at this d
-        from rljc_jax.baselines import samples_needed
-
+    if entry.probe is not None:  # NFQ: how many sampled actions the max needs at this d
         states = hc.sample_outside(jax.random.PRNGKey(seed + 31), params, 1000)
-        needed, means = samples_needed(model, states, seed=seed)
-        extra = {"samples_needed": needed, "sampled_max": {str(k): v for k, v in means.items()}}
+        extra = entry.probe(model, states, seed)
     return {**extra,
         "learner": learner, "d": d, "n": n, "seed": seed,
         "normalized_score": ev.score, "success_rate": ev.success_rate,

@@ -21,6 +21,7 @@ in its row); it has no action tests.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 import time
@@ -38,16 +39,17 @@ from rljc_jax.envs.maze import (
 )
 from rljc_jax.envs.maze.evaluate import evaluate
 from rljc_jax.envs.maze.ground_truth import GRID_HEADINGS
+from rljc_jax.experiments import learners as L
 from rljc_jax.experiments import train as T
 from rljc_jax.experiments.config import TrainConfig
-from rljc_jax.experiments.learners import LEARNERS, RLJC_LEARNERS, fit_learner
 from rljc_jax.experiments.scaling_cube import action_tests, greedy_cost_us, kept_columns
 
 __all__ = ["LEARNERS", "DEFAULTS", "maze_data", "rlvc_actions", "rlvc_data", "run_learner",
            "ignored_sensitivity"]  # fmt: skip
 
-# LEARNERS (from experiments.learners): the neural and Extra-Trees learners take real
-# percepts, ``percepts = "position"`` only
+LEARNERS = L.names("scaling-actions")
+"""The learners of the family (``rljc_jax.experiments.learners``; those with
+``real_percepts``, the neural and Extra-Trees baselines, need ``percepts = "position"``)."""
 
 RLVC_LENGTHS = (0.5, 1.0)  # the step length's levels (a >= 2)
 RLVC_IGNORED = (0.25, 0.75)  # each ignored component's levels (a >= 3)
@@ -90,12 +92,10 @@ def rlvc_data(a: int, n: int, seed: int, percepts: str) -> rj.Transitions:
     return T.real_transitions(*moves)
 
 
-def _fit(learner: str, data: rj.Transitions, a: int, seed: int, settings: dict):
-    if learner not in RLJC_LEARNERS and settings["percepts"] != "position":
-        raise ValueError(f"{learner} takes real percepts: use percepts 'position'")
+def _task(a: int, seed: int, settings: dict) -> L.Task:
     low, high = action_bounds(a)
-    return fit_learner(learner, data, settings, config=_BASE.rljc_config(), low=low, high=high,
-                       seed=seed, et_actions=(36 * min(a, 2), 72 * min(a, 2)))  # fmt: skip
+    return L.Task(_BASE.rljc_config().replace(seed=seed), low, high, settings,
+                  et_actions=(36 * min(a, 2), 72 * min(a, 2)))  # fmt: skip
 
 
 def ignored_sensitivity(model, data: rj.Transitions, a: int, seed: int, m: int = 2000):
@@ -122,17 +122,20 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
     """Fit and score one learner on the maze with ``a`` action components; a results row."""
     if settings["percepts"] not in ("visual", "position"):
         raise ValueError(f"percepts must be 'visual' or 'position', got {settings['percepts']!r}")
+    entry = L.get(learner, LEARNERS)
+    if entry.real_percepts and settings["percepts"] != "position":
+        raise ValueError(f"{learner} takes real percepts: use percepts 'position'")
     to_action = lambda action: action  # noqa: E731
-    table = rlvc_actions(a) if learner == "rlvc" else None  # RLVC: its own discrete actions
+    table = rlvc_actions(a) if entry.discrete_actions else None  # its own discrete actions
     if table is not None:
         data = rlvc_data(a, n, seed, settings["percepts"])
         t0 = time.perf_counter()
-        model = rj.fit_rlvc(data, len(table), _BASE.rljc_config().replace(seed=seed))
+        model = entry.fit(data, dataclasses.replace(_task(a, seed, settings), n_actions=len(table)))
         to_action = lambda ids: jnp.asarray(table)[ids]  # noqa: E731
     else:
         data = maze_data(a, n, seed, settings["percepts"])
         t0 = time.perf_counter()
-        model = _fit(learner, data, a, seed, settings)
+        model = entry.fit(data, _task(a, seed, settings))
     seconds = time.perf_counter() - t0
     pf = model.policy_fn()
     if settings["percepts"] == "visual":  # the sensor, then the policy, in one jit
@@ -142,7 +145,7 @@ def run_learner(learner: str, a: int, n: int, seed: int, settings: dict) -> dict
     ev = evaluate(policy, get_maze(_BASE.maze), n_starts=settings["n_eval_starts"],
                   horizon=settings["horizon"], seed=seed, gamma=_BASE.gamma,
                   reference=_BASE.reference)  # fmt: skip
-    per = action_tests(model, a)
+    per = action_tests(None if entry.joint_trees is None else entry.joint_trees(model), a)
     total = sum(per) if per is not None else 0
     return {
         "learner": learner, "d": a, "n": n, "seed": seed,

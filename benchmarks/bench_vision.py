@@ -22,7 +22,6 @@ import cv2
 import jax
 import numpy as np
 
-from rljc_jax.tree import word_bitmap
 from rljc_jax.vision import (
     build_vocabulary,
     crop_window,
@@ -30,6 +29,7 @@ from rljc_jax.vision import (
     make_tapestry,
     percepts_from_images,
 )
+from rljc_jax.words import word_bitmap
 
 
 def _best(fn, repeat=5):

@@ -49,8 +49,9 @@ def cpu_jit(fun=None, *, options: dict, **jit_kwargs):
     def call(*args, **kwargs):
         return pick()(*args, **kwargs)
 
-    call._cache_size = lambda: plain._cache_size() + tuned._cache_size()
-    call.lower = lambda *args, **kwargs: pick().lower(*args, **kwargs)
+    # the jitted functions' own attributes, on the wrapper (the tests' compilation guard)
+    call._cache_size = lambda: plain._cache_size() + tuned._cache_size()  # type: ignore[attr-defined]
+    call.lower = lambda *args, **kwargs: pick().lower(*args, **kwargs)  # type: ignore[attr-defined]
     return call
 
 

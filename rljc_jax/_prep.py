@@ -4,18 +4,19 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .tree import PAD_KEY, canonical_bits_host, present_ids, word_bitmap_host
 from .types import Percepts, Transitions, validate_percepts, validate_transitions
+from .words import PAD_KEY, canonical_bits_host, present_ids, word_bitmap_host
 
 
 def unique_rows(bits: np.ndarray | None) -> np.ndarray | None:
     """Canonical rows with each id once: ascending, repeats and padding (-1) last as
-    ``PAD_KEY`` (``tree.canonical_bits_host`` of the rows without their repeats, a word is
+    ``PAD_KEY`` (``words.canonical_bits_host`` of the rows without their repeats, a word is
     present or not). Rows already so (:func:`_canonical_already`) only take ``PAD_KEY``;
     others one sort, and their repeats are packed out by their running counts."""
     if bits is None:
@@ -78,7 +79,8 @@ def _place_entries(bits: np.ndarray, given):
         return _entries(bits)
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    mesh = Mesh(np.array(sorted(devices, key=lambda d: d.id)), ("entries",))
+    ordered = sorted(devices, key=lambda d: d.id)  # type: ignore[attr-defined]
+    mesh = Mesh(np.array(ordered), ("entries",))
     sharding = NamedSharding(mesh, PartitionSpec("entries"))
     sample, word = _entries(bits, multiple=len(devices))
     return jax.device_put(sample, sharding), jax.device_put(word, sharding)
@@ -118,21 +120,21 @@ def check_action_bounds(action: np.ndarray, low, high) -> tuple[np.ndarray, np.n
 class Prepared:
     """The validated database as device arrays (bits deduplicated)."""
 
-    bits: object
-    real: object
-    action: object
-    reward: object
-    done: object
-    next_bits: object
-    next_real: object
+    bits: Any
+    real: Any
+    action: Any
+    reward: Any
+    done: Any
+    next_bits: Any
+    next_real: Any
     n: int
     vocab_size: int
     real_dim: int
     reward_scale: float
-    entry_sample: object = None  # int32[E] the (sample, word) entries of ``bits`` without
-    entry_word: object = None  # int32[E]   the padding (rows are about half padding)
-    words: object = None  # uint32[n, ceil(V / 32)] ``bits`` as bitmaps (tree.word_bitmap), for
-    next_words: object = None  # the walks; None where a bitmap row would outgrow an id row
+    entry_sample: Any = None  # int32[E] the (sample, word) entries of ``bits`` without
+    entry_word: Any = None  # int32[E]   the padding (rows are about half padding)
+    words: Any = None  # uint32[n, ceil(V / 32)] ``bits`` as bitmaps (words.word_bitmap), for
+    next_words: Any = None  # the walks; None where a bitmap row would outgrow an id row
 
     @property
     def walk_bits(self):
@@ -195,8 +197,8 @@ BITMAP_WIDTH_RATIO = 4  # bitmaps up to 4 id rows wide: one load beats a binary 
 
 
 def word_bitmaps(bits, next_bits, vocab_size: int):
-    """``(words, next_words)``: canonical host rows as :func:`~rljc_jax.tree.word_bitmap`
-    makes them (``tree.word_bitmap_host``), for the walks (a BIT test is then one load
+    """``(words, next_words)``: canonical host rows as :func:`~rljc_jax.words.word_bitmap`
+    makes them (``words.word_bitmap_host``), for the walks (a BIT test is then one load
     instead of a binary search: the incremental assignment of a visual fit about twice as
     fast), or ``(None, None)`` without words or where a bitmap row (``ceil(V / 32)`` words)
     would be more than ``BITMAP_WIDTH_RATIO`` id rows wide (a large vocabulary: the bitmaps

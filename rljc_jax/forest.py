@@ -40,17 +40,9 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from .tree import (
-    ACTION,
-    BIT,
-    LEAF,
-    REAL,
-    TreeArrays,
-    _leaf_of,
-    _test,
-    _word_rows,
-    compatible_width,
-)
+from .tree import ACTION, BIT, LEAF, REAL, TreeArrays, compatible_width
+from .walks import leaf_of, node_test
+from .words import word_rows
 
 __all__ = [
     "CANDIDATES_PER_TREE",
@@ -76,10 +68,10 @@ LINE_SWEEPS = 2
 def forest_q(trees: TreeArrays, values, bits, real, action):
     """``float32[n]``: the forest's Q of every (percept, action) pair (trees stacked on axis 0,
     ``values float32[T, Lc]``)."""
-    bits = _word_rows(bits)
+    bits = word_rows(bits)
 
     def one(tree, v):
-        leaf = jax.vmap(_leaf_of, in_axes=(None, 0, 0, 0))(tree, bits, real, action)
+        leaf = jax.vmap(leaf_of, in_axes=(None, 0, 0, 0))(tree, bits, real, action)
         return v[leaf]
 
     return jnp.mean(jax.vmap(one)(trees, values), axis=0)
@@ -103,7 +95,7 @@ def _compatible_in_order(tree, bits_row, real_row, stack_cap: int, width: int):
         sp = sp - 1
         is_leaf = tree.kind[node] == LEAF
         percept = (tree.kind[node] == BIT) | (tree.kind[node] == REAL)
-        go_true = _test(tree, node, bits_row, real_row, None)
+        go_true = node_test(tree, node, bits_row, real_row, None)
         tc, fc = tree.true_child[node], tree.false_child[node]
         first = jnp.where(percept, jnp.where(go_true, tc, fc), fc)
         n_push = jnp.where(is_leaf, 0, jnp.where(percept, 1, 2))
@@ -129,10 +121,10 @@ def _compatible_in_order(tree, bits_row, real_row, stack_cap: int, width: int):
 def forest_compatible(trees: TreeArrays, bits, real, *, stack_cap: int, width: int):
     """``(rows int32[T, n, width], counts int32[T, n])``: each tree's compatible set of every
     percept in DFS order (see :func:`_compatible_in_order`); a count above ``width`` means the
-    row overflowed (the caller widens). ``bits``: id rows or a ``tree.word_bitmap``;
+    row overflowed (the caller widens). ``bits``: id rows or a ``words.word_bitmap``;
     ``stack_cap`` (from the depth) is cut to ``width`` (``tree.walk_stack``), so the count of
     an overflowing row may read just ``width + 1``."""
-    bits = _word_rows(bits)
+    bits = word_rows(bits)
     cap = min(stack_cap, max(2, width))
     per_percept = jax.vmap(_compatible_in_order, in_axes=(None, 0, 0, None, None))
     return jax.lax.map(lambda tree: per_percept(tree, bits, real, cap, width), trees)

@@ -10,7 +10,7 @@ Each FQI iteration ``k`` (``docs/design.md`` §10):
    drawn once from ``RLJCConfig.seed``) by RLJC's split search: the residuals ``y - mean`` of
    each joint class, the best perceptual or action test per aliased class, the t-test gate
    (section 3.4). The rounds of one growth split every aliased class of every tree at once,
-   all trees in one ``vmap``-ped jitted call (:func:`rljc_jax.tree.split_leaves` grows the
+   all trees in one ``vmap``-ped jitted call (:func:`rljc_jax.tree_growth.split_leaves` grows the
    stacked flat arrays on the device);
 3. each leaf's value is the mean target of its samples.
 
@@ -37,7 +37,7 @@ from .forest import forest_compatible, line_width, max_over_rows, row_order
 from .forest_model import ForestStats, RLJCForest
 from .learner import initial_capacity
 from .splits import (
-    _bit_pass_jit,
+    bit_pass_chunk,
     choose_splits,
     chunk_for,
     count_aliased,
@@ -45,14 +45,8 @@ from .splits import (
     refine_orders,
     segment_orders,
 )
-from .tree import (
-    PAD_KEY,
-    JointTree,
-    TreeArrays,
-    refine_leaves,
-    split_leaves,
-    stack_capacity,
-)
+from .tree import JointTree, TreeArrays, stack_capacity
+from .tree_growth import refine_leaves, split_leaves
 from .types import RLJCConfig, Transitions
 from .word_store import (
     WordStore,
@@ -62,6 +56,7 @@ from .word_store import (
     store_buffer,
     store_round,
 )
+from .words import PAD_KEY
 
 __all__ = [
     "CHOICES",
@@ -142,11 +137,11 @@ def _residuals(y, leaf, lc: int):
 @partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "batch", "blocks"))
 def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, open_segments, *, num_segments: int,
               vocab_size: int, chunk: int, batch: int, blocks: int = 1):  # fmt: skip
-    """One BIT pass of every tree (``vmap`` of ``splits._bit_pass_jit``); ``blocks``: each
+    """One BIT pass of every tree (``vmap`` of ``splits.bit_pass_chunk``); ``blocks``: each
     tree's scatter in that many blocks (``splits.entry_blocks``, the same sums)."""
 
     def one(y, leaf, e_sample, e_word, acc, open_segments):
-        return _bit_pass_jit(
+        return bit_pass_chunk(
             _residuals(y, leaf, num_segments), leaf, (e_sample, e_word), tau, min_leaf, start,
             acc, open_segments, num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
             blocks=blocks,
@@ -275,9 +270,10 @@ class _Grower:
         full = self.has_words and not self.stored
         self.entries = place(_tree_entries(prep.bits, idx)) if full else None
         self.blocks = 1  # one tree at a time on the CPU: its scatter in cache-sized blocks
-        if full and self.batch == 1 and jax.default_backend() == "cpu":
+        if self.entries is not None and self.batch == 1 and jax.default_backend() == "cpu":
             self.blocks = entry_blocks(self.entries[0].shape[1])
-        self.slots, self.pair, self.min_slots = 0, None, MIN_SLOTS
+        self.slots, self.min_slots = 0, MIN_SLOTS
+        self.pair: tuple = ()  # the store's two buffers (word_store.store_buffer)
         if self.stored:
             self.chunks = place(row_chunks(self.bits))
         # the rounds' leaf refinement tests words on the bitmaps where prepared (one load and

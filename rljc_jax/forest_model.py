@@ -18,15 +18,7 @@ import numpy as np
 from . import _prep
 from .forest import compatible_width, forest_max, forest_q, line_width
 from .models import FORMAT_VERSION, history_entry, load_npz, register_format, save_npz
-from .tree import (
-    ACTION,
-    BIT,
-    REAL,
-    JointTree,
-    TreeArrays,
-    model_words,
-    stack_capacity,
-)
+from .tree import ACTION, BIT, REAL, JointTree, TreeArrays, model_words, stack_capacity
 from .types import RLJCConfig
 
 __all__ = ["RLJCForest", "ForestStats", "FOREST_FORMAT"]
@@ -151,7 +143,7 @@ class RLJCForest:
 
     def _words(self, bits):
         """The walks' form of the percepts' words: a bitmap over the model's vocabulary
-        (``tree.word_bitmap``; traceable)."""
+        (``words.word_bitmap``; traceable)."""
         if bits is None or not self.has_bits or bits.shape[-1] == 0:
             return bits
         return model_words(bits, self.vocab_size, self.arrays["kind"], self.arrays["index"])

@@ -40,19 +40,10 @@ from .splits import (
     segment_orders,
     threshold_columns,
 )
-from .tree import (
-    ACTION,
-    BIT,
-    REAL,
-    JointTree,
-    assign_leaves,
-    compatible_leaves,
-    refine_compatible,
-    refine_leaves,
-    stack_capacity,
-    unpack_tree,
-)
+from .tree import ACTION, BIT, REAL, JointTree, stack_capacity, unpack_tree
+from .tree_growth import refine_compatible, refine_leaves
 from .types import IterationStats, RLJCConfig
+from .walks import assign_leaves, compatible_leaves
 
 __all__ = [
     "Assignment",
@@ -74,7 +65,7 @@ class Decision(NamedTuple):
 
     leaf: int
     kind: int
-    index: int
+    index: int  # type: ignore[assignment]  # the test's column (shadows tuple.index)
     threshold: float
 
 
@@ -332,15 +323,15 @@ def _pack(choice: SplitChoice):
 def read_choice(packed: jax.Array, num_segments: int) -> tuple[dict, np.ndarray]:
     """The host copy of a packed search (:func:`search_segments`, one device -> host
     transfer): the choice's ``CHOICE_FIELDS`` and the extra scalars packed with them."""
-    packed = np.asarray(packed)
+    host = np.asarray(packed)
     size = len(CHOICE_FIELDS) * num_segments
-    fields = packed[:size].reshape(len(CHOICE_FIELDS), num_segments)
+    fields = host[:size].reshape(len(CHOICE_FIELDS), num_segments)
     out = dict(zip(CHOICE_FIELDS, fields, strict=True))
     for f in ("kind", "index"):
         out[f] = out[f].astype(np.int32)
     for f in ("aliased", "accept"):
         out[f] = out[f] > 0
-    return out, packed[size:]
+    return out, host[size:]
 
 
 def select_best(score: np.ndarray, candidates: np.ndarray, room: int) -> np.ndarray:
@@ -396,12 +387,12 @@ def run(
     scalars), and the values only when a model is handed out (the callback, the result).
     """
     tree = learner.tree
-    values = jax.device_put(np.asarray(values))
+    values_d: jax.Array = jax.device_put(np.asarray(values))
     while True:
         k = len(history)
         t0 = time.perf_counter()
         times = {}
-        evaluation, host = learner.step(values)  # one transfer: the choice and the scalars
+        evaluation, host = learner.step(values_d)  # one transfer: the choice and the scalars
         t2 = time.perf_counter()
         times["step"] = t2 - t0
         n_leaves = tree.n_leaves
@@ -411,9 +402,9 @@ def run(
         split_node, new_leaf = grow(tree, decisions)
         t3 = time.perf_counter()
         times["grow"] = t3 - t2
-        values = evaluation.values
+        values_d = evaluation.values
         if decisions:  # dispatched; the next evaluate waits on it
-            values = learner.refine(values, split_node, new_leaf)
+            values_d = learner.refine(values_d, split_node, new_leaf)
         times["assign"] = time.perf_counter() - t3
         count, variance = host["count"], host["variance"]
         stats = IterationStats(
@@ -434,7 +425,7 @@ def run(
             print(progress_line(stats), flush=True)
         complete = not decisions
         if callback is not None or complete:
-            model = learner.snapshot(np.array(values), list(history), complete, evaluation)
+            model = learner.snapshot(np.array(values_d), list(history), complete, evaluation)
             if callback is not None:
                 callback(model)
             if complete:

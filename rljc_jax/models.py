@@ -25,18 +25,9 @@ import numpy as np
 
 from . import _prep
 from .io import checksum, read_npz, write_npz
-from .tree import (
-    ACTION,
-    BIT,
-    REAL,
-    JointTree,
-    assign_leaves,
-    best_compatible,
-    compatible_width,
-    model_words,
-    walk_stack,
-)
+from .tree import ACTION, BIT, REAL, JointTree, compatible_width, model_words, walk_stack
 from .types import IterationStats, RLJCConfig
+from .walks import assign_leaves, best_compatible
 
 __all__ = [
     "RLJCModel",
@@ -71,7 +62,15 @@ def register_format(name: str, loader) -> None:
 class TreeModel:
     """Structure counts shared by the RLJC and RLVC models (both hold a ``tree``)."""
 
+    # the fields both subclasses (dataclasses) define
     tree: JointTree
+    values: np.ndarray
+    config: RLJCConfig
+    vocab_size: int
+    real_dim: int
+    has_bits: bool
+    complete: bool
+    history: list
 
     @property
     def n_leaves(self) -> int:
@@ -199,7 +198,7 @@ class RLJCModel(TreeModel):
 
     def _words(self, bits):
         """The walks' form of the percepts' words: a bitmap over the model's vocabulary
-        (``tree.word_bitmap``; traceable)."""
+        (``words.word_bitmap``; traceable)."""
         if bits is None or not self.has_bits or bits.shape[-1] == 0:
             return bits
         return model_words(bits, self.vocab_size, self.tree.kind, self.tree.index)

@@ -63,7 +63,8 @@ def hash_key(seed: int) -> np.ndarray:
     high one 0 without x64) as ``uint32[2]``, made on the host: ``jax.random.key`` compiles two
     small programs for it."""
     low = np.uint32(seed & 0xFFFFFFFF)
-    high = np.uint32((seed >> 32) & 0xFFFFFFFF) if jax.config.jax_enable_x64 else np.uint32(0)
+    x64 = jax.config.read("jax_enable_x64")
+    high = np.uint32((seed >> 32) & 0xFFFFFFFF) if x64 else np.uint32(0)
     return np.array([high, low], np.uint32)
 
 
@@ -105,7 +106,7 @@ class RLJCLearner:
         self.low, self.high = low, high
         self.scalars = Scalars.of(config, prep.reward_scale)
         self.hash_key = hash_key(config.seed)
-        self.hash_weights = {}  # row width -> the fold's hash weights, on the device
+        self.hash_weights: dict = {}  # row width -> the fold's hash weights, on the device
         self.columns = stacked_columns(
             prep.real, prep.action, config.percept_splits, config.action_splits
         )

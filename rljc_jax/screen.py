@@ -47,8 +47,8 @@ from . import _prep
 from .forest_fit import grow_on_targets
 from .models import RLJCModel
 from .rljc import fit_prepared
-from .tree import PAD_KEY
 from .types import RLJCConfig, Transitions
+from .words import PAD_KEY
 
 __all__ = ["ActionScreen", "screen_actions", "component_pvalues", "BINS", "MIN_BIN", "PERMUTATIONS"]
 

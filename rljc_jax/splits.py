@@ -55,6 +55,10 @@ __all__ = [
     "threshold_columns",
     "segment_orders",
     "refine_orders",
+    "aliasing",
+    "between_ss",
+    "bit_init",
+    "bit_pass_chunk",
 ]
 
 
@@ -96,7 +100,7 @@ def segment_stats(residual, segment, num_segments: int):
     return count, centred, seg_sum, sse
 
 
-def _between_ss(n_true, sum_true, n, seg_sum):
+def between_ss(n_true, sum_true, n, seg_sum):
     n_false = n - n_true
     m_true = sum_true / jnp.maximum(n_true, 1.0)
     m_false = (seg_sum - sum_true) / jnp.maximum(n_false, 1.0)
@@ -170,7 +174,7 @@ def _bit_candidates(
     sm = acc[:, 1].reshape(num_segments, vocab_size)
     total = count[:, None]
     valid = (cnt >= min_leaf) & (total - cnt >= min_leaf) & live[:, None]
-    score = jnp.where(valid, _between_ss(cnt, sm, total, seg_sum[:, None]), -jnp.inf)
+    score = jnp.where(valid, between_ss(cnt, sm, total, seg_sum[:, None]), -jnp.inf)
     # the first word of the best score (argmax's rule): two fused reductions, then S gathers
     best = jnp.max(score, axis=1)
     iota = jnp.arange(vocab_size, dtype=jnp.int32)[None, :]
@@ -282,7 +286,7 @@ def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_
         hi = jax.ops.segment_max(x_s, s_s, num_segments)
         point = lo + cut * (hi - lo)
         valid = valid & (x_s < point[s_s]) & (x_next >= point[s_s])
-    score = jnp.where(valid, _between_ss(n_left, sum_left, total, seg_sum[s_s]), -jnp.inf)
+    score = jnp.where(valid, between_ss(n_left, sum_left, total, seg_sum[s_s]), -jnp.inf)
     mid = 0.5 * x_s + 0.5 * x_next
     thr = jnp.where(mid > x_s, mid, x_next)  # float32 rounding: keep the scored partition
     best = jax.ops.segment_max(score, s_s, num_segments)
@@ -352,7 +356,7 @@ def fit_chunk(vocab_size: int, num_segments: int) -> int:
     return chunk_for(num_segments // 8, vocab_size, num_segments)
 
 
-def _bit_init(num_segments: int):
+def bit_init(num_segments: int):
     """BIT candidates of no segment: ``(score, word, n_true, sum_true, n_valid)``."""
     return (
         jnp.full((num_segments,), -jnp.inf, jnp.float32),
@@ -363,7 +367,7 @@ def _bit_init(num_segments: int):
     )
 
 
-_bit_init_jit = jax.jit(_bit_init, static_argnums=0)
+_bit_init_jit = jax.jit(bit_init, static_argnums=0)
 
 
 def _ranks(aliased):
@@ -414,7 +418,7 @@ def _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, mi
     return tuple(a.at[seg_ids].set(o, mode="drop") for a, o in zip(acc, out, strict=True))
 
 
-def _aliasing(residual, segment, num_segments, tau, min_leaf, open_segments=None):
+def aliasing(residual, segment, num_segments, tau, min_leaf, open_segments=None):
     """Segment statistics and the aliasing test (variance above tau, room for two sides);
     ``open_segments bool[num_segments]``, if given, also restricts it to the open ones."""
     count, centred, seg_sum, sse = segment_stats(residual, segment, num_segments)
@@ -429,17 +433,17 @@ def count_aliased(residual, segment, num_segments: int, tau, min_leaf_size, open
     """The number of aliased (and open, if ``open_segments`` is given) segments (traceable):
     it sizes the BIT passes of the search."""
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
-    return jnp.sum(_aliasing(residual, segment, num_segments, tau, min_leaf, open_segments)[-1])
+    return jnp.sum(aliasing(residual, segment, num_segments, tau, min_leaf, open_segments)[-1])
 
 
 @partial(jax.jit, static_argnames=("num_segments", "vocab_size", "chunk", "blocks"))
-def _bit_pass_jit(residual, segment, entries, tau, min_leaf_size, start, acc, open_segments=None,
+def bit_pass_chunk(residual, segment, entries, tau, min_leaf_size, start, acc, open_segments=None,
                   *, num_segments: int, vocab_size: int, chunk: int, blocks: int = 1):  # fmt: skip
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
-    count, centred, seg_sum, _, _, aliased = _aliasing(
+    count, centred, seg_sum, _, _, aliased = aliasing(
         residual, segment, num_segments, tau, min_leaf, open_segments
     )
-    acc = _bit_init(num_segments) if acc is None else acc
+    acc = bit_init(num_segments) if acc is None else acc
     return _bit_pass(centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
                      chunk, start, acc, blocks)  # fmt: skip
 
@@ -459,7 +463,7 @@ def bit_candidates(
     # pass is one signature: one compiled program
     acc = _bit_init_jit(num_segments)
     for start in range(0, max(int(n_aliased), 1), chunk):
-        acc = _bit_pass_jit(
+        acc = bit_pass_chunk(
             residual, segment, entries, tau, min_leaf_size, np.int32(start), acc,
             num_segments=num_segments, vocab_size=vocab_size, chunk=chunk,
         )  # fmt: skip
@@ -474,7 +478,7 @@ def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int
     is aliased: the first pass of :func:`bit_candidates` then changes nothing). ``blocks``:
     the scatter of a pass in that many blocks (:func:`entry_blocks`; the same result)."""
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
-    count, centred, seg_sum, _, _, aliased = _aliasing(
+    count, centred, seg_sum, _, _, aliased = aliasing(
         residual, segment, num_segments, tau, min_leaf, open_segments
     )
     n_aliased = jnp.sum(aliased.astype(jnp.int32))
@@ -500,7 +504,7 @@ def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int
     int_of = lambda x: jax.lax.bitcast_convert_type(x, jnp.int32)  # noqa: E731
     fields = (got[:, 0], int_of(got[:, 1]), got[:, 2], got[:, 3], int_of(got[:, 4]))
     return tuple(
-        jnp.where(aliased, f, i) for f, i in zip(fields, _bit_init(num_segments), strict=True)
+        jnp.where(aliased, f, i) for f, i in zip(fields, bit_init(num_segments), strict=True)
     )
 
 
@@ -569,7 +573,7 @@ def choose_splits(
         the new ones (``forest_fit``); ``bit`` must then be scored with the same mask.
     """
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
-    count, centred, seg_sum, sse, variance, aliased = _aliasing(
+    count, centred, seg_sum, sse, variance, aliased = aliasing(
         residual, segment, num_segments, tau, min_leaf, open_segments
     )
 
@@ -580,7 +584,7 @@ def choose_splits(
             entries = bit_entries(bits) if entries is None else entries
             bit = _bit_pass(
                 centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
-                num_segments, jnp.int32(0), _bit_init(num_segments),
+                num_segments, jnp.int32(0), bit_init(num_segments),
             )  # fmt: skip
         s, w, nt, st, nv = bit
         scores.append(s)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import jax
 import numpy as np
@@ -43,8 +44,8 @@ __all__ = [
 class Percepts:
     """A batch of percepts: visual-word ids (``bits``) and/or real components (``real``)."""
 
-    bits: object = None  # int32[n, k], -1 = padding
-    real: object = None  # float32[n, d]
+    bits: Any = None  # int32[n, k], -1 = padding
+    real: Any = None  # float32[n, d]
 
     def __post_init__(self):
         if self.bits is None and self.real is None:
@@ -69,10 +70,10 @@ class Transitions:
     """A database of interactions ``<s_t, a_t, r_{t+1}, s_{t+1}>`` (paper section 2.1)."""
 
     obs: Percepts
-    action: object  # float32[n, a] (RLJC) or int32[n] (RLVC)
-    reward: object  # float32[n]
+    action: Any  # float32[n, a] (RLJC) or int32[n] (RLVC)
+    reward: Any  # float32[n]
     next_obs: Percepts
-    done: object  # bool[n]
+    done: Any  # bool[n]
 
     @property
     def n(self) -> int:

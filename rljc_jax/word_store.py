@@ -36,8 +36,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .splits import _aliasing, _between_ss, _bit_init
-from .tree import PAD_KEY
+from .splits import aliasing, between_ss, bit_init
+from .words import PAD_KEY
 
 __all__ = [
     "ROW_CHUNK", "QUERY_BLOCK", "SLOT_BLOCK", "WordStore", "empty_store", "relations",
@@ -79,7 +79,7 @@ def empty_store(hist, vocab_size: int, num_segments: int) -> WordStore:
 
 def relations(split, new_leaf, num_segments: int):
     """``(born, sibling) int32[ns]`` of one round's splits (``split bool[Lc]``, ``new_leaf``
-    as :func:`rljc_jax.tree.split_leaves` returns it): each class's parent (the leaf id it
+    as :func:`rljc_jax.tree_growth.split_leaves` returns it): each class's parent (the leaf id it
     split from; -1 for a class the round left unchanged) and the other child of that split."""
     lc = split.shape[0]
     ids = jnp.arange(lc, dtype=jnp.int32)
@@ -154,7 +154,7 @@ def _plan_tree(y, segment, open_segments, born, sibling, chunks, prev_slot, tau,
     # the residuals and the aliasing test exactly as the split search computes them
     count0 = jax.ops.segment_sum(jnp.ones_like(y), segment, ns)
     residual = y - (jax.ops.segment_sum(y, segment, ns) / jnp.maximum(count0, 1.0))[segment]
-    count, centred, seg_sum, _, _, searched = _aliasing(
+    count, centred, seg_sum, _, _, searched = aliasing(
         residual, segment, ns, tau, min_leaf, open_segments
     )
     # each class's centre, read from its first sample (any fixed value per class would do)
@@ -225,7 +225,7 @@ def _fill_tree(pc, ps, rows, prev_hist, prev_centre, hist, min_leaf, blocks, ste
         cnt, sm = row[..., 0], row[..., 1]
         total, ssum = take(ps["count"])[:, None], take(ps["seg_sum"])[:, None]
         valid = (cnt >= min_leaf) & (total - cnt >= min_leaf) & take(ps["searched"])[:, None]
-        sc = jnp.where(valid, _between_ss(cnt, sm, total, ssum), -jnp.inf)
+        sc = jnp.where(valid, between_ss(cnt, sm, total, ssum), -jnp.inf)
         best = jnp.max(sc, axis=1)
         iota = jnp.arange(v, dtype=jnp.int32)[None, :]
         word = jnp.min(jnp.where(sc == best[:, None], iota, v), axis=1)
@@ -240,7 +240,7 @@ def _fill_tree(pc, ps, rows, prev_hist, prev_centre, hist, min_leaf, blocks, ste
     got = fields[jnp.where(searched & (slot >= 0), slot, slots + SLOT_BLOCK - 1)]
     as_i = lambda x: jax.lax.bitcast_convert_type(x, jnp.int32)  # noqa: E731
     bit = (got[:, 0], as_i(got[:, 1]), got[:, 2], got[:, 3], as_i(got[:, 4]))
-    init = _bit_init(searched.shape[0])
+    init = bit_init(searched.shape[0])
     return tuple(jnp.where(searched, f, i) for f, i in zip(bit, init, strict=True)), hist
 
 

@@ -10,7 +10,9 @@ from helpers import random_data
 
 import rljc_jax
 from rljc_jax import Percepts, RLJCConfig, Transitions, fit, fit_rlvc, load
-from rljc_jax.tree import assign_leaves, model_words, word_bitmap
+from rljc_jax.tree import model_words
+from rljc_jax.walks import assign_leaves
+from rljc_jax.words import word_bitmap
 
 
 def small_data(seed=0, n=300):
@@ -256,7 +258,7 @@ def test_entry_lists_keep_their_length_within_a_fill_step():
     """Two databases of one shape whose fills differ but stay in the same sixteenth of
     ``n * k`` give entry lists of the same length: a fit on either compiles the same kernels."""
     from rljc_jax._prep import _entries
-    from rljc_jax.tree import PAD_KEY
+    from rljc_jax.words import PAD_KEY
 
     def rows(fill, more=0):  # 40 rows of 10 ids, ``fill`` present in each, one more in ``more``
         b = np.full((40, 10), PAD_KEY, np.int32)

@@ -14,7 +14,7 @@ pytest.importorskip("sklearn", reason='the baselines extra: pip install -e ".[ba
 
 from rljc_jax.baselines import candidate_actions, fit_extra_trees  # noqa: E402
 from rljc_jax.baselines.extra_trees import percept_features  # noqa: E402
-from rljc_jax.tree import word_bitmap  # noqa: E402
+from rljc_jax.words import word_bitmap  # noqa: E402
 
 
 def test_candidate_actions():

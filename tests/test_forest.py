@@ -31,16 +31,9 @@ from rljc_jax.forest import (
 )
 from rljc_jax.learner import Decision, grow
 from rljc_jax.testing import reference
-from rljc_jax.tree import (
-    ACTION,
-    BIT,
-    REAL,
-    JointTree,
-    TreeArrays,
-    assign_leaves,
-    split_leaves,
-    stack_capacity,
-)
+from rljc_jax.tree import ACTION, BIT, REAL, JointTree, TreeArrays, stack_capacity
+from rljc_jax.tree_growth import split_leaves
+from rljc_jax.walks import assign_leaves
 
 seeds = st.integers(0, 2**31 - 1)
 SETTINGS = settings(max_examples=20, deadline=None)

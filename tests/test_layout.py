@@ -9,8 +9,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "rljc_jax"
 ENGINE = (
-    "types", "tree", "fqi", "splits", "learner", "rljc", "rlvc", "models", "_prep", "io", "forest",
-    "forest_fit", "forest_model", "bagging",
+    "types", "tree", "words", "walks", "tree_growth", "fqi", "splits", "learner", "rljc", "rlvc",
+    "models", "qmodel", "_prep", "io", "forest", "forest_fit", "forest_model", "word_store",
+    "bagging",
 )  # fmt: skip
 
 
@@ -46,6 +47,20 @@ def _imports() -> dict[str, set[str]]:
             }
         deps[name] = found
     return deps
+
+
+def test_no_module_imports_another_modules_private_name():
+    """A name a module shares is public in its home module (``_prep``, the package's own
+    database preparation, is a private module the package's modules share)."""
+    found = []
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                private = [a.name for a in node.names if a.name.startswith("_")]
+                private = [n for n in private if n != "_prep" and not n.startswith("__")]
+                if private:
+                    found.append(f"{path.relative_to(ROOT)}: {node.module} {private}")
+    assert found == []
 
 
 def test_no_module_imports_one_that_imports_it_back():

@@ -10,7 +10,8 @@ from rljc_jax import Percepts, RLJCConfig, Transitions, _prep, fit_rlvc
 from rljc_jax.learner import initial_capacity
 from rljc_jax.rlvc import rlvc_fqi
 from rljc_jax.splits import choose_splits
-from rljc_jax.tree import JointTree, assign_leaves
+from rljc_jax.tree import JointTree
+from rljc_jax.walks import assign_leaves
 
 M = 3  # discrete actions
 
@@ -133,9 +134,9 @@ def _value_iteration(leaf, action, next_leaf, reward, done, n_leaves, n_actions,
     "capacity, max_leaves",
     [
         (None, 4096),  # the default capacity: every iteration refines the assignment
-        # a tiny capacity: it doubles while growing (the assignment is recomputed); slow: a
-        # compilation of every kernel per capacity
-        pytest.param(16, 4096, marks=pytest.mark.slow),
+        # a small capacity (16 leaves of the 20 grown): it doubles while growing (the
+        # assignment is recomputed); slow: a compilation of every kernel per capacity
+        pytest.param(32, 4096, marks=pytest.mark.slow),
         (None, 3),  # room for 2 splits: best scores first
     ],
 )

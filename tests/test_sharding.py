@@ -46,7 +46,7 @@ SCRIPT = textwrap.dedent(
 
     import rljc_jax as rj
     from rljc_jax import _prep
-    from rljc_jax.tree import assign_leaves
+    from rljc_jax.walks import assign_leaves
 
     assert jax.device_count() == 2, jax.devices()
     mesh = Mesh(np.array(jax.devices()), ("data",))

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from rljc_jax._prep import prepare
 from rljc_jax.learner import Assignment, full_compatible
 from rljc_jax.testing import reference
-from rljc_jax.tree import assign_leaves, decision_path
+from rljc_jax.walks import assign_leaves, decision_path
 
 
 @SETTINGS
@@ -40,7 +40,7 @@ def test_leaf_assignment_matches_pointer_walk(seed, n_splits):
 @SETTINGS
 @given(seeds, st.integers(1, 100))
 def test_word_bitmap_holds_exactly_the_words_of_the_vocabulary(seed, vocab):
-    from rljc_jax.tree import word_bitmap
+    from rljc_jax.words import word_bitmap
 
     rng = np.random.default_rng(seed)
     # any order, -1 padding, repeats, ids past the vocabulary
@@ -61,14 +61,9 @@ def test_walks_on_word_bitmaps_and_on_cut_stacks_equal_the_oracle(seed, n_splits
     stack is cut to ``max_compat``, and an overflowing set reads above it (then widened:
     the sets of the oracle)."""
     from rljc_jax.forest import forest_compatible
-    from rljc_jax.tree import (
-        best_compatible,
-        compatible_leaves,
-        compatible_width,
-        stack_capacity,
-        walk_stack,
-        word_bitmap,
-    )
+    from rljc_jax.tree import compatible_width, stack_capacity, walk_stack
+    from rljc_jax.walks import best_compatible, compatible_leaves
+    from rljc_jax.words import word_bitmap
 
     rng = np.random.default_rng(seed)
     tree = random_tree(rng, n_splits)
@@ -107,11 +102,12 @@ def test_walks_on_word_bitmaps_and_on_cut_stacks_equal_the_oracle(seed, n_splits
 
 
 def test_host_bitmaps_and_the_root_shortcut_equal_the_kernels():
-    """``tree.word_bitmap_host`` (a fit's database is prepared on the host) gives the
+    """``words.word_bitmap_host`` (a fit's database is prepared on the host) gives the
     device's ``word_bitmap`` of canonical rows, repeats, padding and ids outside the
     vocabulary included; and ``Assignment.compute`` on a root tree (no walk: every sample in
     leaf 0, every compatible set {0}) gives what the walks give."""
-    from rljc_jax.tree import JointTree, canonical_bits_host, word_bitmap, word_bitmap_host
+    from rljc_jax.tree import JointTree
+    from rljc_jax.words import canonical_bits_host, word_bitmap, word_bitmap_host
 
     rng = np.random.default_rng(3)
     ids = rng.integers(-1, 90, (200, 12)).astype(np.int32)  # -1 padding, repeats, >= 70
@@ -138,7 +134,8 @@ def test_host_rows_packed_tree_and_quick_kernels_equal_their_plain_forms(seed, n
     ``jax.jit`` gives."""
     from rljc_jax._jit import quick_jit
     from rljc_jax._prep import unique_rows
-    from rljc_jax.tree import JointTree, canonical_bits_host, unpack_tree
+    from rljc_jax.tree import JointTree, unpack_tree
+    from rljc_jax.words import canonical_bits_host
 
     rng = np.random.default_rng(seed)
     ids = rng.integers(-1, 40, (50, int(rng.integers(1, 30)))).astype(np.int32)

@@ -5,7 +5,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rljc_jax.tree import bitmap_rows, word_bitmap
 from rljc_jax.types import Percepts
 from rljc_jax.vision import (
     crop_window,
@@ -14,6 +13,7 @@ from rljc_jax.vision import (
     percepts_from_images,
     window_origin,
 )
+from rljc_jax.words import bitmap_rows, word_bitmap
 
 STEP = 0.05
 

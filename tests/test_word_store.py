@@ -6,8 +6,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rljc_jax.tree import PAD_KEY
 from rljc_jax.word_store import empty_store, relations, row_chunks, store_buffer, store_round
+from rljc_jax.words import PAD_KEY
 
 NS = 16  # leaf slots (segments) of the test trees
 

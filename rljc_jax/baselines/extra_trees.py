@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -24,8 +25,8 @@ import numpy as np
 
 from .. import _prep
 from ..models import load_npz, register_format, save_npz
-from ..tree import bitmap_rows
 from ..types import Percepts, Transitions, validate_percepts, validate_transitions
+from ..words import bitmap_rows
 
 __all__ = [
     "ExtraTreesFQI",
@@ -120,7 +121,7 @@ def _max_over(regressor, parts, n: int, actions: np.ndarray, chunk: int = 200_00
 class ExtraTreesFQI:
     """The last iteration's regressor ``Q(s, a)`` and its greedy policy over ``actions``."""
 
-    regressor: object  # sklearn.ensemble.ExtraTreesRegressor, or FlatTrees (a loaded model)
+    regressor: Any  # sklearn.ensemble.ExtraTreesRegressor, or FlatTrees (a loaded model)
     actions: np.ndarray  # float32[K, a]: the policy's candidate actions
     vocab_size: int
     real_dim: int
@@ -172,7 +173,7 @@ class ExtraTreesFQI:
         def host(bits, real):
             if self.has_bits:
                 bits = np.asarray(bits)
-                if bits.dtype == np.uint32:  # a word bitmap (tree.word_bitmap, sense.words)
+                if bits.dtype == np.uint32:  # a word bitmap (words.word_bitmap, sense.words)
                     bits = bitmap_rows(bits)
             obs = Percepts(
                 bits=bits if self.has_bits else None,

@@ -36,9 +36,9 @@ def test(tree: JointTree, node: int, bits_row, real_row, action_row) -> bool:
     if kind == BIT:
         return bits_row is not None and idx in set(int(b) for b in bits_row)
     if kind == REAL:
-        return real_row is not None and float(real_row[idx]) < np.float32(thr)
+        return real_row is not None and bool(float(real_row[idx]) < np.float32(thr))
     if kind == ACTION:
-        return action_row is not None and float(action_row[idx]) < np.float32(thr)
+        return action_row is not None and bool(float(action_row[idx]) < np.float32(thr))
     return False
 
 

@@ -195,17 +195,19 @@ def make_sensor(
 
     def words(positions):
         """``positions float32[m, 2]`` (or ``[2]``) -> the same percepts as a word bitmap
-        ``uint32[m, ceil(V / 32)]`` over the vocabulary's ``V`` ids: ``tree.word_bitmap`` of
+        ``uint32[m, ceil(V / 32)]`` over the vocabulary's ``V`` ids: ``words.word_bitmap`` of
         ``sense(positions).bits``, 2.1-2.5x faster (no sort). The learnt models' queries take it in
         place of the id rows (a closed loop never needs the rows)."""
         return _words(_positions(positions))
 
-    sense._cache_size = _sense._cache_size  # compilation guard used by the tests
-    sense.single = jax.jit(single)
-    sense.count = jax.jit(jax.vmap(count_single))
-    sense.words = words
-    sense.k_max = k
-    sense.window = window
+    # the sensor's other forms, as attributes of the function (a function has no declared
+    # attributes for the type checker)
+    sense._cache_size = _sense._cache_size  # type: ignore[attr-defined]
+    sense.single = jax.jit(single)  # type: ignore[attr-defined]
+    sense.count = jax.jit(jax.vmap(count_single))  # type: ignore[attr-defined]
+    sense.words = words  # type: ignore[attr-defined]
+    sense.k_max = k  # type: ignore[attr-defined]
+    sense.window = window  # type: ignore[attr-defined]
     return sense
 
 

@@ -99,7 +99,9 @@ def sift_features(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         ``xy: float32[p, 2]`` keypoint (col, row) pixels and ``desc: float32[p, 128]``.
     """
-    kps, desc = cv2.SIFT_create().detectAndCompute(_gray(image), None)
+    kps, desc = cv2.SIFT_create().detectAndCompute(  # type: ignore[attr-defined]
+        _gray(image), None
+    )
     if desc is None or not kps:
         return np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32)
     xy = np.array([k.pt for k in kps], np.float32)

@@ -48,7 +48,7 @@ from .dynamics import (
     rollout,
     sample_free_positions,
 )
-from .ground_truth import _params_key, fine_reference, grid_centres
+from .ground_truth import fine_reference, grid_centres, params_key
 
 __all__ = [
     "ReferenceSettings",
@@ -140,7 +140,7 @@ def baselines(
     reference: ReferenceSettings = ReferenceSettings(),  # noqa: B008 (frozen, immutable)
 ) -> tuple[EpisodeStats, EpisodeStats]:
     """``(random, reference)`` episode statistics on the evaluation starts (cached)."""
-    key = (_params_key(params), n_starts, horizon, seed, gamma, reference)
+    key = (params_key(params), n_starts, horizon, seed, gamma, reference)
     if key not in _BASELINE_CACHE:
         starts, rkey = _starts_and_key(params, n_starts, seed)
         ref = fine_reference(

@@ -269,7 +269,7 @@ class FineReference:
 _FINE_CACHE: dict = {}
 
 
-def _params_key(params: MazeParams):
+def params_key(params: MazeParams):
     return tuple(
         np.asarray(x, np.float32).tobytes()
         for x in (params.walls, params.exits, params.step, params.noise)
@@ -294,7 +294,7 @@ def fine_reference(
     """
     if grid < 2 or headings < 4 or samples < 1:
         raise ValueError("fine_reference needs grid >= 2, headings >= 4, samples >= 1")
-    key = (_params_key(params), grid, headings, samples, gamma, tol, max_iters, seed)
+    key = (params_key(params), grid, headings, samples, gamma, tol, max_iters, seed)
     if key in _FINE_CACHE:
         return _FINE_CACHE[key]
     v, q, it = _solve_fine(params, grid, headings, samples, gamma, tol, max_iters, seed)

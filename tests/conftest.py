@@ -30,6 +30,42 @@ if _CACHE:  # reuse compiled kernels: make test-fast across runs, make test with
     enable_compilation_cache(_CACHE)
 
 
+# make test's two workers (--dist loadfile --no-loadscope-reorder) take whole modules in this
+# order, each the next one when it runs low: the slowest first (seconds of a whole-suite run on
+# 2 cores), so that neither worker starts a long module while the other is about to finish;
+# modules not listed (each under about 20 s) follow in their file order
+SLOWEST_FIRST = (
+    "test_train.py",
+    "test_notebooks.py",
+    "test_forest.py",
+    "test_scaling_actions.py",
+    "test_word_store.py",
+    "test_data_scaling.py",
+    "test_splits.py",
+    "test_sharding.py",
+    "test_compare.py",
+    "test_rlvc.py",
+    "test_evaluate.py",
+    "test_bagging.py",
+    "test_api.py",
+    "test_tree.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The modules in ``SLOWEST_FIRST``'s order (a stable sort: each module's own tests keep
+    theirs)."""
+    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
+@pytest.fixture(scope="session")
+def shared_cache_dir(tmp_path_factory):
+    """One ``RLJC_CACHE_DIR`` for the session's experiments, notebooks and ``rljc train``
+    runs: the SIFT vocabulary is built once per worker, not once per test."""
+    return tmp_path_factory.mktemp("rljc-cache")
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _release_compiled_kernels():
     """Each module's compiled executables are dropped after it: one process of the whole suite

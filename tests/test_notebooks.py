@@ -3,7 +3,8 @@
 The kernel is this interpreter (``sys.executable``, i.e. the venv's python even when the venv is
 not activated): a kernelspec pointing at it is written to a temporary ``JUPYTER_PATH``, which
 takes precedence over user and system kernelspecs. Each notebook runs in its own temporary
-working directory; ``RLJC_CACHE_DIR`` is shared by the session so SIFT runs at most once.
+working directory, which it must leave empty (its files go to temporary folders or inline);
+``RLJC_CACHE_DIR`` is shared by the session so SIFT runs at most once.
 """
 
 from __future__ import annotations
@@ -34,8 +35,8 @@ MARKERS = {
 
 
 @pytest.fixture(scope="session")
-def notebook_env(tmp_path_factory):
-    """A kernelspec for ``sys.executable`` and a shared cache folder."""
+def notebook_env(tmp_path_factory, shared_cache_dir):
+    """A kernelspec for ``sys.executable`` and the session's cache folder."""
     root = tmp_path_factory.mktemp("jupyter")
     spec = root / "kernels" / KERNEL
     spec.mkdir(parents=True)
@@ -43,7 +44,7 @@ def notebook_env(tmp_path_factory):
     (spec / "kernel.json").write_text(
         json.dumps({"argv": argv, "display_name": "rljc-jax tests", "language": "python"})
     )
-    return {"JUPYTER_PATH": str(root), "RLJC_CACHE_DIR": str(tmp_path_factory.mktemp("cache"))}
+    return {"JUPYTER_PATH": str(root), "RLJC_CACHE_DIR": str(shared_cache_dir)}
 
 
 def _outputs_text(nb) -> str:
@@ -82,6 +83,8 @@ def test_notebook_runs(name, notebook_env, tmp_path, monkeypatch):
     t = time.perf_counter()
     client.execute()  # raises CellExecutionError (with the traceback) if a cell fails
     seconds = time.perf_counter() - t
+    # a notebook writes into temporary folders only: its working folder is left as it was
+    assert sorted(p.name for p in tmp_path.iterdir()) == [], f"{name} wrote into its folder"
     text = _outputs_text(nb)
     errors = [o for c in nb.cells for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors

@@ -1,0 +1,229 @@
+"""Gymnasium tasks (``rljc_jax.envs.gym``, the ``gym`` extra): the adapter against Gymnasium
+stepped by hand, truncation against termination, deterministic evaluation with a known
+return, one-line refusals, pixel percepts, a fit on Pendulum and ``rljc gym`` end to end."""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rljc_jax as rj
+
+gym = pytest.importorskip("gymnasium", reason='the gym extra: pip install -e ".[gym]"')
+
+from rljc_jax.envs import gym as rg  # noqa: E402
+
+
+class Walk(gym.Env):
+    """``x' = x + a`` on a line, ``a`` in ``[-1, 1]``, reward -1 a step; the episode
+    terminates (``is_success`` where ``x' >= 1.5``) once ``|x'| >= 1.5``; ``x_0`` uniform in
+    ``[-0.5, 0.5]``."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(-5.0, 5.0, (1,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.x = np.zeros(1, np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = self.np_random.uniform(-0.5, 0.5, 1).astype(np.float32)
+        return self.x.copy(), {}
+
+    def step(self, action):
+        self.x = (self.x + np.asarray(action, np.float32)).astype(np.float32)
+        end = bool(abs(self.x[0]) >= 1.5)
+        return self.x.copy(), -1.0, end, False, {"is_success": bool(self.x[0] >= 1.5)}
+
+
+class Stub:
+    """A QModel whose greedy policy is a given jittable ``(bits, real) -> actions``."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def q(self, obs, action):
+        raise NotImplementedError
+
+    def value(self, obs):
+        raise NotImplementedError
+
+    def act(self, obs):
+        return np.asarray(self.policy(obs.bits, obs.real))
+
+    def value_fn(self):
+        raise NotImplementedError
+
+    def policy_fn(self):
+        return self.policy
+
+    def save(self, path):
+        raise NotImplementedError
+
+    n_leaves = 1
+    nbytes = 0
+
+
+def _hand_collect(make, n, seed, num_envs):
+    """``collect``'s rule stepped by hand on ``num_envs`` separate environments."""
+    envs = [make() for _ in range(num_envs)]
+    rng = np.random.default_rng(seed)
+    low, high = envs[0].action_space.low, envs[0].action_space.high
+    obs = [np.asarray(e.reset(seed=seed + i)[0], np.float32) for i, e in enumerate(envs)]
+    resetting = [False] * num_envs
+    rows = []
+    while len(rows) < n:
+        actions = rng.uniform(low, high, (num_envs, low.shape[0])).astype(np.float32)
+        for i, e in enumerate(envs):
+            if resetting[i]:  # the next-step autoreset: this step only resets
+                obs[i], resetting[i] = np.asarray(e.reset()[0], np.float32), False
+                continue
+            nxt, r, term, trunc, _ = e.step(actions[i])
+            rows.append((obs[i], actions[i], np.float32(r), np.asarray(nxt, np.float32), term))
+            obs[i], resetting[i] = np.asarray(nxt, np.float32), term or trunc
+    rows = rows[:n]
+    return [np.stack([row[k] for row in rows]) for k in range(5)]
+
+
+def test_collect_is_gymnasium_stepped_by_hand():
+    data = rg.collect("Pendulum-v1", 250, seed=3, num_envs=2, episode_steps=60)
+    hand = _hand_collect(lambda: gym.make("Pendulum-v1", max_episode_steps=60), 250, 3, 2)
+    got = [data.obs.real, data.action, data.reward, data.next_obs.real, data.done]
+    for a, b in zip(got, hand, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert data.obs.real.dtype == np.float32 and data.obs.real.shape == (250, 3)
+    assert data.action.shape == (250, 1) and np.all(np.abs(data.action) <= 2.0)
+    again = rg.collect("Pendulum-v1", 250, seed=3, num_envs=2, episode_steps=60)
+    np.testing.assert_array_equal(again.obs.real, data.obs.real)
+    other = rg.collect("Pendulum-v1", 250, seed=4, num_envs=2, episode_steps=60)
+    assert not np.array_equal(other.obs.real, data.obs.real)
+
+
+def test_truncation_is_not_terminal_and_next_obs_is_the_final_one():
+    env = Walk()
+    data = rg.collect(env, 400, seed=0, num_envs=3, episode_steps=3)
+    obs, nxt, act = data.obs.real[:, 0], data.next_obs.real[:, 0], data.action[:, 0]
+    np.testing.assert_allclose(nxt, obs + act, atol=1e-6)  # never a reset observation
+    np.testing.assert_array_equal(data.done, np.abs(nxt) >= 1.5)  # termination only
+    assert 0 < data.done.sum() < 400
+    # the instance in one sub-environment: truncated episodes (3 steps, not terminal) occur
+    one = rg.collect(env, 60, seed=0, num_envs=1, episode_steps=3)
+    ends = ~np.isclose(one.next_obs.real[:-1, 0], one.obs.real[1:, 0])
+    assert (ends & ~one.done[:-1]).any()
+    np.testing.assert_array_equal(env.x, np.zeros(1, np.float32))  # the instance is not stepped
+
+
+def test_collect_follows_a_policy_with_epsilon_greedy_exploration():
+    push = Stub(lambda bits, real: jnp.ones((real.shape[0], 1), jnp.float32))
+    greedy = rg.collect(Walk(), 50, seed=1, policy=push, num_envs=2)
+    np.testing.assert_array_equal(greedy.action, np.ones((50, 1), np.float32))
+    mixed = rg.collect(Walk(), 200, seed=1, policy=push, epsilon=0.5, num_envs=2)
+    share = np.mean(mixed.action[:, 0] == 1.0)
+    assert 0.3 < share < 0.7
+    callable_policy = rg.collect(Walk(), 50, seed=1, policy=lambda obs: -np.ones((len(obs), 1)))
+    np.testing.assert_array_equal(callable_policy.action, -np.ones((50, 1), np.float32))
+
+
+def test_evaluate_is_deterministic_and_equals_a_hand_stepped_episode():
+    damp = Stub(lambda bits, real: jnp.clip(-real[:, 2:3], -2.0, 2.0))
+    scores = rg.evaluate(damp, "Pendulum-v1", episodes=3, seed=7, horizon=40)
+    assert scores == rg.evaluate(damp, "Pendulum-v1", episodes=3, seed=7, horizon=40)
+    assert scores["lengths"] == [40, 40, 40] and scores["success_rate"] is None
+    for i in range(3):
+        env = gym.make("Pendulum-v1")
+        obs, total = env.reset(seed=7 + i)[0], 0.0
+        for _ in range(40):
+            action = np.clip(-np.asarray(obs, np.float32)[2:3], -2.0, 2.0)
+            obs, r, *_ = env.step(action)
+            total += r
+        assert scores["returns"][i] == pytest.approx(total, rel=1e-12)
+    assert scores["return_mean"] == pytest.approx(np.mean(scores["returns"]))
+    assert scores["return_std"] == pytest.approx(np.std(scores["returns"]))
+
+
+def test_evaluate_reports_success_where_the_task_defines_it():
+    right = Stub(lambda bits, real: jnp.ones((real.shape[0], 1), jnp.float32))
+    left = Stub(lambda bits, real: -jnp.ones((real.shape[0], 1), jnp.float32))
+    good = rg.evaluate(right, Walk(), episodes=4, seed=0, horizon=10)
+    assert good["success_rate"] == 1.0 and good["lengths"] == [2] * 4
+    assert good["returns"] == [-2.0] * 4
+    bad = rg.evaluate(left, Walk(), episodes=4, seed=0, horizon=10)
+    assert bad["success_rate"] == 0.0
+
+
+class DictObs(Walk):
+    def __init__(self):
+        super().__init__()
+        self.observation_space = gym.spaces.Dict({"x": gym.spaces.Box(-5.0, 5.0, (1,))})
+
+
+@pytest.mark.parametrize(
+    "call, words",
+    [
+        (lambda: rg.collect("CartPole-v1", 10, 0), ["'CartPole-v1'", "discrete", "RLVC"]),
+        (lambda: rg.collect("NoSuchTask-v0", 10, 0), ["'NoSuchTask-v0'"]),
+        (lambda: rg.collect(DictObs(), 10, 0), ["'DictObs'", "flat Box"]),
+        (lambda: rg.collect("Pendulum-v1", 0, 0), ["'Pendulum-v1'", "n must be"]),
+        (lambda: rg.evaluate(Stub(None), "Pendulum-v1", 0, 0), ["'Pendulum-v1'", "episodes"]),
+        (lambda: rg.evaluate(Stub(None), Walk(), 2, 0), ["'Walk'", "horizon"]),
+    ],
+)
+def test_refusals_are_one_line_naming_the_task(call, words):
+    with pytest.raises(ValueError) as info:
+        call()
+    message = str(info.value)
+    assert "\n" not in message
+    for w in words:
+        assert w in message
+
+
+def test_pixel_percepts_shapes_and_determinism():
+    pytest.importorskip("pygame", reason="Pendulum-v1 renders with pygame")
+    sensor = rg.pixel_sensor("Pendulum-v1", seed=0, frames=8, size=48, num_envs=2)
+    assert sensor.vocab.size >= 1 and sensor.width == sensor.vocab.size
+    data = rg.collect("Pendulum-v1", 6, seed=0, num_envs=2, sensor=sensor)
+    assert data.obs.real is None and data.obs.bits.dtype == np.int32
+    assert data.obs.bits.shape == data.next_obs.bits.shape == (6, sensor.width)
+    bits = data.obs.bits
+    assert bits.min() >= -1 and bits.max() < sensor.vocab.size and (bits[:, 0] >= 0).any()
+    for row in bits:  # sorted unique ids, then padding
+        ids = row[row >= 0]
+        np.testing.assert_array_equal(ids, np.unique(ids))
+        assert np.all(row[ids.size :] == -1)
+    # one sub-environment: a step's next frame is the following step's frame
+    one = rg.collect("Pendulum-v1", 3, seed=0, num_envs=1, sensor=sensor)
+    np.testing.assert_array_equal(one.next_obs.bits[:-1], one.obs.bits[1:])
+    again = rg.pixel_sensor("Pendulum-v1", seed=0, frames=8, size=48, num_envs=2)
+    np.testing.assert_array_equal(again.vocab.descriptors, sensor.vocab.descriptors)
+    np.testing.assert_array_equal(
+        rg.collect("Pendulum-v1", 6, 0, num_envs=2, sensor=again).obs.bits, bits
+    )
+    seen = []
+
+    def count_words(bits, real):
+        seen.append(bits.shape)
+        return jnp.clip((bits >= 0).sum(axis=1, keepdims=True) - 1.0, -2.0, 2.0)
+
+    scores = rg.evaluate(Stub(count_words), "Pendulum-v1", 2, seed=0, horizon=3, sensor=sensor)
+    assert scores == rg.evaluate(Stub(count_words), "Pendulum-v1", 2, 0, 3, sensor=sensor)
+    assert scores["lengths"] == [3, 3] and seen[0] == (2, sensor.width)
+
+
+@pytest.mark.slow
+def test_collect_then_fit_forest_gives_a_model_evaluate_scores():
+    data = rg.collect("Pendulum-v1", 300, seed=0)
+    low, high = rg.action_box("Pendulum-v1")
+    forest = rj.fit_forest(
+        data,
+        rj.FOREST_CONFIG.replace(gamma=0.95),
+        2,
+        iterations=2,
+        cuts="random",
+        self_loops="stay",
+        action_low=low,
+        action_high=high,
+    )
+    assert isinstance(forest, rj.QModel)
+    scores = rg.evaluate(forest, "Pendulum-v1", episodes=2, seed=0, horizon=10)
+    assert scores["lengths"] == [10, 10] and np.isfinite(scores["return_mean"])
+    assert scores == rg.evaluate(forest, "Pendulum-v1", episodes=2, seed=0, horizon=10)

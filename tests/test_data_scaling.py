@@ -18,8 +18,8 @@ TINY = TrainConfig(n_eval_starts=30, horizon=30, reference_grid=30, value_grid=1
                    rljc=RLJCConfig(max_iterations=6))  # fmt: skip
 
 
-def test_both_percepts_see_the_same_interactions(tmp_path, monkeypatch):
-    monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
+def test_both_percepts_see_the_same_interactions(shared_cache_dir, monkeypatch):
+    monkeypatch.setenv("RLJC_CACHE_DIR", str(shared_cache_dir))  # one SIFT vocabulary
     from rljc_jax.envs import get_maze
     from rljc_jax.experiments import train as T
 
@@ -35,8 +35,8 @@ def test_both_percepts_see_the_same_interactions(tmp_path, monkeypatch):
     np.testing.assert_array_equal(vis.next_obs.bits, np.asarray(sense(pos.next_obs.real).bits))
 
 
-def test_sweep_writes_results_and_resumes(tmp_path, monkeypatch):
-    monkeypatch.setenv("RLJC_CACHE_DIR", str(tmp_path / "cache"))
+def test_sweep_writes_results_and_resumes(tmp_path, shared_cache_dir, monkeypatch):
+    monkeypatch.setenv("RLJC_CACHE_DIR", str(shared_cache_dir))
     out = tmp_path / "ds"
     results = D.run([800], seeds=[0], out=out, base=TINY)
     rows = json.loads((out / "results.json").read_text())["runs"]
@@ -64,7 +64,8 @@ def test_sweep_writes_results_and_resumes(tmp_path, monkeypatch):
     assert len(json.loads((out / "results.json").read_text())["runs"]) == 3
 
 
-def test_position_percepts_are_split_by_real_tests():
+def test_position_percepts_are_split_by_real_tests(shared_cache_dir, monkeypatch):
+    monkeypatch.setenv("RLJC_CACHE_DIR", str(shared_cache_dir))  # not the user's cache
     import rljc_jax as rj
     from rljc_jax.envs import get_maze
     from rljc_jax.experiments import train as T

@@ -65,10 +65,11 @@ _SHARED: dict = {}  # the module's one cache folder (vocabulary, compiled kernel
 
 
 @pytest.fixture(scope="module", autouse=True)
-def _shared_cache(tmp_path_factory):
-    """Every run of this module shares one cache folder, so the later runs reuse the compiled
-    kernels of the first (the results do not depend on it; the suite's time does)."""
-    _SHARED["dir"] = tmp_path_factory.mktemp("cache")
+def _shared_cache(shared_cache_dir):
+    """Every run of this module shares one cache folder (the session's, conftest.py), so the
+    later runs reuse the compiled kernels and the SIFT vocabulary of the first (the results do
+    not depend on it; the suite's time does)."""
+    _SHARED["dir"] = shared_cache_dir
     yield
     _SHARED.clear()
 

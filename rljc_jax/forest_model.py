@@ -14,12 +14,14 @@ from dataclasses import asdict, dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _prep
 from .forest import compatible_width, forest_max, forest_q, line_width
 from .models import FORMAT_VERSION, history_entry, load_npz, register_format, save_npz
+from .qmodel import PerceptFn
 from .tree import ACTION, BIT, REAL, JointTree, TreeArrays, model_words, stack_capacity
-from .types import RLJCConfig
+from .types import PathLike, Percepts, RLJCConfig
 
 __all__ = ["RLJCForest", "ForestStats", "FOREST_FORMAT"]
 
@@ -152,25 +154,25 @@ class RLJCForest:
     def _percepts(self, obs, name="obs"):
         return _prep.query_percepts(obs, self.has_bits, self.real_dim, name)
 
-    def q(self, obs, action) -> np.ndarray:
+    def q(self, obs: Percepts, action: ArrayLike) -> np.ndarray:
         """Q(s, a) = mean over the trees of r_b[J_b(s, a)], ``float32[n]``."""
         bits, real, n = self._percepts(obs)
         action = _prep.query_action(action, n, self.action_dim)
         trees, values, *_ = self._static()
         return np.asarray(forest_q(trees, values, bits, real, jnp.asarray(action)))
 
-    def value(self, obs) -> np.ndarray:
+    def value(self, obs: Percepts) -> np.ndarray:
         """V(s) = max over the action of Q(s, a), ``float32[n]`` (exact for one component)."""
         bits, real, _ = self._percepts(obs)
         return np.asarray(self.value_fn()(bits, real))
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Percepts) -> np.ndarray:
         """Greedy action ``float32[n, a]``: the centre of the best cell (one component) or the
         best candidate box centre (several)."""
         bits, real, _ = self._percepts(obs)
         return np.asarray(self.policy_fn()(bits, real))
 
-    def value_fn(self):
+    def value_fn(self) -> PerceptFn:
         """A pure, jittable ``(bits, real) -> float32[n]``."""
         trees, values, cap, width, low, high, line = self._static()
 
@@ -182,7 +184,7 @@ class RLJCForest:
 
         return value
 
-    def policy_fn(self):
+    def policy_fn(self) -> PerceptFn:
         """A pure, jittable ``(bits, real) -> float32[n, a]`` greedy policy."""
         trees, values, cap, width, low, high, line = self._static()
 
@@ -195,7 +197,7 @@ class RLJCForest:
         return policy
 
     # --------------------------------------------------------------- persistence
-    def save(self, path) -> None:
+    def save(self, path: PathLike) -> None:
         """Write the forest to ``path`` (``.npz``; exact round trip with ``rljc_jax.load``)."""
         arrays = {
             **{f"tree_{k}": v for k, v in self.arrays.items()},

@@ -22,11 +22,13 @@ from dataclasses import asdict, dataclass, field
 
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _prep
 from .io import checksum, read_npz, write_npz
+from .qmodel import PerceptFn, QModel
 from .tree import ACTION, BIT, REAL, JointTree, compatible_width, model_words, walk_stack
-from .types import IterationStats, RLJCConfig
+from .types import IterationStats, PathLike, Percepts, RLJCConfig
 from .walks import assign_leaves, best_compatible
 
 __all__ = [
@@ -163,27 +165,27 @@ class RLJCModel(TreeModel):
     def _percepts(self, obs, name="obs"):
         return _prep.query_percepts(obs, self.has_bits, self.real_dim, name)
 
-    def leaves(self, obs, action) -> np.ndarray:
+    def leaves(self, obs: Percepts, action: ArrayLike) -> np.ndarray:
         """Joint class J(s, a) of each pair, ``int32[n]``."""
         bits, real, n = self._percepts(obs)
         action = _prep.query_action(action, n, self.action_dim)
         return np.asarray(assign_leaves(self.tree.as_arrays(), bits, real, jnp.asarray(action)))
 
-    def q(self, obs, action) -> np.ndarray:
+    def q(self, obs: Percepts, action: ArrayLike) -> np.ndarray:
         """Q(s, a) = r[J(s, a)], ``float32[n]`` (Eq. 13)."""
         return self.values[self.leaves(obs, action)]
 
-    def value(self, obs) -> np.ndarray:
+    def value(self, obs: Percepts) -> np.ndarray:
         """V(s) = max over the compatible classes of r (Eq. 15), ``float32[n]``."""
         bits, real, _ = self._percepts(obs)
         return np.asarray(self.value_fn()(bits, real))
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Percepts) -> np.ndarray:
         """Greedy action ``float32[n, a]``: centre of the best compatible class's action box."""
         bits, real, _ = self._percepts(obs)
         return np.asarray(self.policy_fn()(bits, real))
 
-    def best_leaf(self, obs) -> np.ndarray:
+    def best_leaf(self, obs: Percepts) -> np.ndarray:
         """The compatible class that attains V(s) (ties: lowest id), ``int32[n]``."""
         bits, real, _ = self._percepts(obs)
         ta = self.tree.as_arrays()
@@ -216,7 +218,7 @@ class RLJCModel(TreeModel):
         )
         return ta, values, cap, centre
 
-    def value_fn(self):
+    def value_fn(self) -> PerceptFn:
         """A pure, jittable ``(bits, real) -> float32[n]`` computing Eq. (15)."""
         ta, values, cap, _ = self._greedy()
 
@@ -225,7 +227,7 @@ class RLJCModel(TreeModel):
 
         return value
 
-    def policy_fn(self):
+    def policy_fn(self) -> PerceptFn:
         """A pure, jittable ``(bits, real) -> float32[n, a]`` greedy policy (Eq. 15).
 
         Compose it with a sensor inside ``jit``/``lax.scan``: the tree is closed over as
@@ -240,7 +242,7 @@ class RLJCModel(TreeModel):
         return policy
 
     # --------------------------------------------------------------- persistence
-    def save(self, path) -> None:
+    def save(self, path: PathLike) -> None:
         """Write the model to ``path`` (``.npz``; exact round trip with :func:`load`)."""
         self._write(
             path,
@@ -320,22 +322,22 @@ class RLVCModel(TreeModel):
         """Size of the Q table, classes x actions (the paper's 205 x 4 = 820)."""
         return self.n_leaves * self.n_actions
 
-    def classes(self, obs) -> np.ndarray:
+    def classes(self, obs: Percepts) -> np.ndarray:
         bits, real, _ = _prep.query_percepts(obs, self.has_bits, self.real_dim)
         return np.asarray(assign_leaves(self.tree.as_arrays(), bits, real, None))
 
-    def q(self, obs, action) -> np.ndarray:
+    def q(self, obs: Percepts, action: ArrayLike) -> np.ndarray:
         action = np.asarray(action)
         if action.dtype.kind not in "iu":
             raise TypeError(f"action must be integer action ids, got {action.dtype}")
         return self.values[self.classes(obs), action.astype(np.int64)]
 
-    def value(self, obs) -> np.ndarray:
+    def value(self, obs: Percepts) -> np.ndarray:
         return np.asarray(
             self.value_fn()(*_prep.query_percepts(obs, self.has_bits, self.real_dim)[:2])
         )
 
-    def act(self, obs) -> np.ndarray:
+    def act(self, obs: Percepts) -> np.ndarray:
         """Greedy action ids ``int32[n]`` (ties: lowest id; cells without data never win)."""
         return np.asarray(
             self.policy_fn()(*_prep.query_percepts(obs, self.has_bits, self.real_dim)[:2])
@@ -344,7 +346,7 @@ class RLVCModel(TreeModel):
     def _masked(self):
         return jnp.asarray(np.where(self.counts > 0, self.values, -np.inf).astype(np.float32))
 
-    def value_fn(self):
+    def value_fn(self) -> PerceptFn:
         ta, q = self.tree.as_arrays(), self._masked()
 
         def value(bits, real):
@@ -353,7 +355,7 @@ class RLVCModel(TreeModel):
 
         return value
 
-    def policy_fn(self):
+    def policy_fn(self) -> PerceptFn:
         """A pure, jittable ``(bits, real) -> int32[n]`` greedy policy."""
         ta, q = self.tree.as_arrays(), self._masked()
 
@@ -362,7 +364,7 @@ class RLVCModel(TreeModel):
 
         return policy
 
-    def save(self, path) -> None:
+    def save(self, path: PathLike) -> None:
         self._write(
             path,
             RLVC_FORMAT,
@@ -371,7 +373,7 @@ class RLVCModel(TreeModel):
         )
 
 
-def load(path):
+def load(path: PathLike) -> QModel:
     """Read a model file written by the ``save`` of any :class:`rljc_jax.QModel`: an
     ``RLJCModel``, ``RLVCModel``, ``RLJCForest`` or a baseline's model."""
     _, meta = load_npz(path, None)

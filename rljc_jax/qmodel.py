@@ -57,3 +57,13 @@ class QModel(Protocol):
     def save(self, path: Any) -> None:
         """Write the model to ``path``; :func:`rljc_jax.load` reads it back."""
         ...
+
+    @property
+    def n_leaves(self) -> int:
+        """The model's size: leaves of its trees (a network's parameters)."""
+        ...
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the model's arrays that its answers read."""
+        ...

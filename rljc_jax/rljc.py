@@ -20,6 +20,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _prep
 from . import fqi as fqi_lib
@@ -229,8 +230,8 @@ class RLJCLearner:
 def fit(
     data: Transitions,
     config: RLJCConfig | None = None,
-    action_low=None,
-    action_high=None,
+    action_low: ArrayLike | None = None,
+    action_high: ArrayLike | None = None,
     *,
     callback: Callable[[RLJCModel], None] | None = None,
     resume: RLJCModel | None = None,

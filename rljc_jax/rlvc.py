@@ -8,6 +8,7 @@ Q-table cells with no interaction are left out of the max of Eq. (8).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
 
 import jax
@@ -175,7 +176,7 @@ def fit_rlvc(
     n_actions: int,
     config: RLJCConfig | None = None,
     *,
-    callback=None,
+    callback: Callable[[RLVCModel], None] | None = None,
     verbose: bool = False,
     capacity: int | None = None,
 ) -> RLVCModel:

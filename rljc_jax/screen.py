@@ -42,6 +42,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from . import _prep
 from .forest_fit import grow_on_targets
@@ -185,8 +186,8 @@ def screen_actions(
     config: RLJCConfig | None = None,
     *,
     alpha: float = 0.01,
-    action_low=None,
-    action_high=None,
+    action_low: ArrayLike | None = None,
+    action_high: ArrayLike | None = None,
     pilot: RLJCModel | None = None,
 ) -> ActionScreen:
     """The action components that the targets or the percept's change depend on (module

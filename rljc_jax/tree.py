@@ -203,7 +203,7 @@ class JointTree:
                 d[self.true_child[i]] = d[self.false_child[i]] = d[i] + 1
         return int(d[: self.n_nodes].max()) if self.n_nodes else 0
 
-    def n_tests(self, kinds) -> int:
+    def n_tests(self, kinds: tuple[int, ...]) -> int:
         return int(np.isin(self.kind[: self.n_nodes], list(kinds)).sum())
 
     def as_arrays(self) -> TreeArrays:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,6 +38,10 @@ __all__ = [
     "validate_percepts",
     "validate_transitions",
 ]
+
+
+PathLike = str | os.PathLike
+"""A file path, as ``open`` takes it."""
 
 
 @jax.tree_util.register_dataclass
@@ -56,7 +61,7 @@ class Percepts:
         arr = self.bits if self.bits is not None else self.real
         return int(arr.shape[0])
 
-    def take(self, idx) -> Percepts:
+    def take(self, idx: np.ndarray | list[int] | slice) -> Percepts:
         """Rows ``idx`` of every field (host-side helper)."""
         return Percepts(
             bits=None if self.bits is None else self.bits[idx],
@@ -79,7 +84,7 @@ class Transitions:
     def n(self) -> int:
         return int(np.shape(self.reward)[0])
 
-    def take(self, idx) -> Transitions:
+    def take(self, idx: np.ndarray | list[int] | slice) -> Transitions:
         """Interactions ``idx`` (host-side helper: a bootstrap, a subset)."""
         return Transitions(
             obs=self.obs.take(idx), action=np.asarray(self.action)[idx],
@@ -167,7 +172,7 @@ class RLJCConfig:
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"RLJCConfig.{name} must be a bool")
 
-    def replace(self, **changes) -> RLJCConfig:
+    def replace(self, **changes: Any) -> RLJCConfig:
         return dataclasses.replace(self, **changes)
 
 

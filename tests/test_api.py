@@ -284,3 +284,31 @@ def test_split_chunk_respects_the_accumulator_budget():
         assert SPLIT_CHUNK <= cap < MAX_SPLIT_CHUNK and (cap + 1) * v <= ACCUMULATOR_BUDGET
     with pytest.raises(ValueError, match="too large"):
         _max_chunk(2**25)
+
+
+def test_every_public_function_and_method_has_type_hints():
+    """Every parameter and return of the public API (``rljc_jax`` and its baselines) is
+    annotated (``make lint`` type-checks them)."""
+    import inspect
+
+    import rljc_jax.baselines as baselines
+
+    def missing(f, qualname):
+        sig = inspect.signature(f)
+        out = [f"{qualname}({p})" for p, v in sig.parameters.items()
+               if v.annotation is inspect.Parameter.empty and p not in ("self", "cls")]  # fmt: skip
+        if sig.return_annotation is inspect.Signature.empty and f.__name__ != "__init__":
+            out.append(f"{qualname} -> ?")
+        return out
+
+    found = []
+    for mod in (rljc_jax, baselines):
+        for name in mod.__all__:
+            obj = getattr(mod, name)
+            if inspect.isfunction(obj):
+                found += missing(obj, name)
+            elif inspect.isclass(obj) and obj.__module__.startswith("rljc_jax"):
+                for m, f in vars(obj).items():
+                    if not m.startswith("_") and inspect.isfunction(f):
+                        found += missing(f, f"{name}.{m}")
+    assert found == []

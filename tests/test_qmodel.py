@@ -70,15 +70,18 @@ def models():
     return {name: fit() for name, fit in LEARNERS.items()}
 
 
-def test_the_protocol_names_the_six_methods():
+def test_the_protocol_names_six_methods_and_the_size():
     names = {n for n, v in vars(rj.QModel).items() if inspect.isfunction(v) and n[0] != "_"}
     assert names == {"q", "value", "act", "value_fn", "policy_fn", "save"}
+    sizes = {n for n, v in vars(rj.QModel).items() if isinstance(v, property)}
+    assert sizes == {"n_leaves", "nbytes"}
 
 
 @pytest.mark.parametrize("name", LEARNERS)
 def test_every_model_is_a_qmodel_and_round_trips(name, models, tmp_path):
     model = models[name]
     assert isinstance(model, rj.QModel), type(model).__name__
+    assert model.n_leaves >= 1 and model.nbytes >= 4 * model.n_leaves // 2
     obs = rj.Percepts(real=np.array([[0.1], [0.3], [0.6], [0.9]], np.float32))
     v = model.value(obs)
     assert v.shape == (4,) and np.all(np.isfinite(v))

@@ -16,16 +16,19 @@ how to install it.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import _prep
 from ..models import load_npz, register_format, save_npz
-from ..types import Percepts, Transitions, validate_percepts, validate_transitions
+from ..qmodel import PerceptFn
+from ..types import PathLike, Percepts, Transitions, validate_percepts, validate_transitions
 from ..words import bitmap_rows
 
 __all__ = [
@@ -47,7 +50,7 @@ def _sklearn():
     return ExtraTreesRegressor
 
 
-def candidate_actions(low, high, n: int, seed: int = 0) -> np.ndarray:
+def candidate_actions(low: ArrayLike, high: ArrayLike, n: int, seed: int = 0) -> np.ndarray:
     """``float32[n, a]`` candidate actions in the box ``[low, high]``: the centres of ``n``
     equal cells for one component, ``n`` uniform samples (from ``seed``) otherwise."""
     low, high = np.asarray(low, np.float64).reshape(-1), np.asarray(high, np.float64).reshape(-1)
@@ -153,7 +156,7 @@ class ExtraTreesFQI:
                      real=p.real if self.real_dim else None)  # fmt: skip
         return percept_features(q, self.vocab_size), p.n
 
-    def q(self, obs: Percepts, action) -> np.ndarray:
+    def q(self, obs: Percepts, action: ArrayLike) -> np.ndarray:
         """``float32[n]`` Q(s, a)."""
         parts, n = self._parts(obs)
         action = _prep.query_action(action, n, self.action_dim)
@@ -188,15 +191,15 @@ class ExtraTreesFQI:
 
         return pure
 
-    def value_fn(self):
+    def value_fn(self) -> PerceptFn:
         """A jittable ``(bits, real) -> float32[n]`` (a host callback into scikit-learn)."""
         return self._callback(self.value, lambda n: (n,))
 
-    def policy_fn(self):
+    def policy_fn(self) -> PerceptFn:
         """A jittable ``(bits, real) -> float32[n, a]`` (a host callback into scikit-learn)."""
         return self._callback(self.act, lambda n: (n, self.action_dim))
 
-    def save(self, path) -> None:
+    def save(self, path: PathLike) -> None:
         """Write the trees' node arrays to ``path`` (``.npz``); ``rljc_jax.load`` reads them
         back as a :class:`FlatTrees` regressor that predicts the same values without
         scikit-learn."""
@@ -317,12 +320,12 @@ def fit_extra_trees(
     min_samples_split: int = 2,
     fqi_actions: int = 36,
     policy_actions: int = 72,
-    action_low=None,
-    action_high=None,
+    action_low: ArrayLike | None = None,
+    action_high: ArrayLike | None = None,
     seed: int = 0,
     n_jobs: int | None = -1,
     verbose: bool = False,
-    callback=None,
+    callback: Callable[[dict], None] | None = None,
 ) -> ExtraTreesFQI:
     """FQI with Extra-Trees on ``data`` (module docstring); all inputs are candidate split
     features (``max_features=1.0``), as in Ernst et al.

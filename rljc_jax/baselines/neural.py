@@ -21,6 +21,7 @@ drives the initialization, the minibatch order and the sampled actions.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -28,10 +29,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from numpy.typing import ArrayLike
 
 from .. import _prep
 from ..models import load_npz, register_format, save_npz
-from ..types import Percepts, Transitions, validate_percepts, validate_transitions
+from ..qmodel import PerceptFn
+from ..types import PathLike, Percepts, Transitions, validate_percepts, validate_transitions
 
 __all__ = ["NeuralQ", "fit_neural_fq", "fit_actor_critic", "samples_needed", "init_mlp", "mlp"]
 
@@ -140,7 +143,7 @@ class NeuralQ:
             raise ValueError(f"obs.real must have {self.real_dim} components")
         return jnp.asarray(p.real, jnp.float32), p.n
 
-    def q(self, obs: Percepts, action) -> np.ndarray:
+    def q(self, obs: Percepts, action: ArrayLike) -> np.ndarray:
         s, n = self._real(obs)
         a = _prep.query_action(action, n, self.action_dim)
         low, high = jnp.asarray(self.action_low), jnp.asarray(self.action_high)
@@ -154,7 +157,7 @@ class NeuralQ:
         s, _ = self._real(obs)
         return np.asarray(self.policy_fn()(None, s))
 
-    def value_fn(self):
+    def value_fn(self) -> PerceptFn:
         """A pure, jittable ``(bits, real) -> float32[n]``: the sampled max (or Q at the
         actor's action)."""
         params, cand, actor = self.params, jnp.asarray(self.actions), self.actor
@@ -166,7 +169,7 @@ class NeuralQ:
 
         return value
 
-    def policy_fn(self):
+    def policy_fn(self) -> PerceptFn:
         """A pure, jittable ``(bits, real) -> float32[n, a]`` greedy (or actor) policy."""
         params, cand, actor = self.params, jnp.asarray(self.actions), self.actor
         low, high = jnp.asarray(self.action_low), jnp.asarray(self.action_high)
@@ -178,7 +181,7 @@ class NeuralQ:
 
         return policy
 
-    def save(self, path) -> None:
+    def save(self, path: PathLike) -> None:
         """Write the networks to ``path`` (``.npz``; exact round trip with ``rljc_jax.load``)."""
         arrays = {"actions": self.actions, "action_low": self.action_low,
                   "action_high": self.action_high}  # fmt: skip
@@ -238,11 +241,21 @@ def _prepare(data, action_low, action_high, gamma, hidden, **counts):
 
 
 def fit_neural_fq(
-    data: Transitions, *, gamma: float = 0.9, iterations: int = 30, hidden=(64, 64),
-    epochs: int = 10, batch: int = 256, learning_rate: float = 1e-3, n_samples: int = 64,
-    policy_samples: int = 256, action_low=None, action_high=None, seed: int = 0,
+    data: Transitions,
+    *,
+    gamma: float = 0.9,
+    iterations: int = 30,
+    hidden: Sequence[int] = (64, 64),
+    epochs: int = 10,
+    batch: int = 256,
+    learning_rate: float = 1e-3,
+    n_samples: int = 64,
+    policy_samples: int = 256,
+    action_low: ArrayLike | None = None,
+    action_high: ArrayLike | None = None,
+    seed: int = 0,
     verbose: bool = False,
-) -> NeuralQ:  # fmt: skip
+) -> NeuralQ:
     """Neural fitted Q iteration (module docstring). Returns a :class:`NeuralQ`."""
     low, high, s, s2, a_unit, r, cont = _prepare(
         data, action_low, action_high, gamma, hidden, iterations=iterations, epochs=epochs,
@@ -291,10 +304,20 @@ def _fit_actor(actor, opt_state, critic, s, key, *, optimizer, steps: int, batch
 
 
 def fit_actor_critic(
-    data: Transitions, *, gamma: float = 0.9, iterations: int = 30, hidden=(64, 64),
-    epochs: int = 10, batch: int = 256, learning_rate: float = 1e-3, actor_steps: int = 200,
-    action_low=None, action_high=None, seed: int = 0, verbose: bool = False,
-) -> NeuralQ:  # fmt: skip
+    data: Transitions,
+    *,
+    gamma: float = 0.9,
+    iterations: int = 30,
+    hidden: Sequence[int] = (64, 64),
+    epochs: int = 10,
+    batch: int = 256,
+    learning_rate: float = 1e-3,
+    actor_steps: int = 200,
+    action_low: ArrayLike | None = None,
+    action_high: ArrayLike | None = None,
+    seed: int = 0,
+    verbose: bool = False,
+) -> NeuralQ:
     """NFQCA / offline DDPG from the batch (module docstring). Returns a :class:`NeuralQ`
     whose policy is the actor."""
     low, high, s, s2, a_unit, r, cont = _prepare(
@@ -327,8 +350,13 @@ def fit_actor_critic(
                    actor=actor, history=history)  # fmt: skip
 
 
-def samples_needed(model: NeuralQ, states, counts=(4, 16, 64, 256, 1024, 4096), tol=0.01,
-                   seed: int = 0) -> tuple[int, dict]:  # fmt: skip
+def samples_needed(
+    model: NeuralQ,
+    states: ArrayLike,
+    counts: Sequence[int] = (4, 16, 64, 256, 1024, 4096),
+    tol: float = 0.01,
+    seed: int = 0,
+) -> tuple[int, dict]:
     """How many uniform action samples the sampled max of ``model`` needs: the mean over
     ``states float32[m, s]`` of ``max_k Q(s, a_k)`` for each count ``k`` of uniform samples in
     the action box (nested: the first ``k`` of one draw, so the means never decrease), and the

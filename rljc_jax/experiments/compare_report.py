@@ -145,7 +145,7 @@ def _label(row: dict) -> str:
 
 def _labels(rows: list[dict]) -> list[str]:
     """The labels of ``rows`` (a learner, or a learner and its recipe), in ``LEARNERS`` order."""
-    first = {}
+    first: dict[str, int] = {}
     for r in rows:
         first.setdefault(_label(r), LEARNERS.index(r["learner"]))
     return sorted(first, key=lambda lab: (first[lab], lab))

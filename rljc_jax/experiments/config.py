@@ -252,11 +252,12 @@ ENGINE_FIELDS = tuple(f.name for f in dataclasses.fields(RLJCConfig) if f.name !
 def _field_docs(cls) -> dict[str, str]:
     """The docstring under each field of a dataclass (its attribute docstrings)."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
+    body = tree.body[0].body  # type: ignore[attr-defined]  # the class definition
     docs = {}
     for a, b in zip(body, body[1:], strict=False):
         if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr):
             if isinstance(b.value, ast.Constant) and isinstance(b.value.value, str):
+                assert isinstance(a.target, ast.Name)
                 docs[a.target.id] = " ".join(b.value.value.split())
     return docs
 

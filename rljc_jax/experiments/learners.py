@@ -174,8 +174,9 @@ def _nfq(data: rj.Transitions, task: Task) -> rj.QModel:
 
 def _nfq_samples_needed(model: rj.QModel, states, seed: int) -> dict:
     """How many uniform action samples NFQ's max needs at this dimension."""
-    from rljc_jax.baselines import samples_needed
+    from rljc_jax.baselines import NeuralQ, samples_needed
 
+    assert isinstance(model, NeuralQ), type(model).__name__  # the probe of NFQ's entry
     needed, means = samples_needed(model, states, seed=seed)
     return {"samples_needed": needed, "sampled_max": {str(k): v for k, v in means.items()}}
 

@@ -18,6 +18,7 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import cast
 
 import jax
 import numpy as np
@@ -154,7 +155,11 @@ def check_resume_rounds(cfg, folder: Path) -> None:
     if not (cfg.forest and state_path.exists() and ckpt.exists()):
         return
     done = len(json.loads(state_path.read_text())["rounds"])
-    if done < cfg.rounds and done and rj.load(ckpt).n_trees != cfg.forest_trees:
+    if (
+        done < cfg.rounds
+        and done
+        and cast(rj.RLJCForest, rj.load(ckpt)).n_trees != cfg.forest_trees
+    ):
         raise ValueError("--resume: the checkpoint's forest is its run's final one "
                          "(--final-trees); it collects no more rounds (start again in another "
                          "--out)")  # fmt: skip
@@ -175,7 +180,7 @@ def forest_stage(cfg, params, sense, data, folder: Path, scorer, sensed, policy_
     Returns ``(learners, forest, rounds)``: the ``rljc-forest`` entry (and
     ``rljc-forest-refined`` after rounds), the last forest, one dict per round.
     """
-    moves = {k: [] for k in MOVES}
+    moves: dict[str, list] = {k: [] for k in MOVES}
     resumed = _load_rounds(folder) if cfg.resume else None
     if resumed is None:
         t0 = time.perf_counter()

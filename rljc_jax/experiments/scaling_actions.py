@@ -36,6 +36,7 @@ import json
 import resource
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -60,7 +61,7 @@ FAMILIES = {"cube": scaling_cube, "maze": scaling_maze}
 RUN_FILES = ("results.json", "scaling.png")
 """The files of a sweep in its output folder."""
 
-SETTINGS = {
+SETTINGS: dict[str, tuple[Any, str]] = {
     "step": (usage.number(0.0, 1.0, low_open=True, high_open=False),
              "length of a move at full action, in (0, 1]"),
     "noise": (usage.number(0.0), "standard deviation of each move's Gaussian noise"),
@@ -161,10 +162,10 @@ def run(family: str, dims, n: int, seeds=(0,), learners=None, out=None, resume: 
                       f"fit {row['fit_seconds']:.1f} s greedy {row['greedy_us']:.1f} us",
                       flush=True)  # fmt: skip
                 release_compiled(if_above=0.5)  # a long sweep must not run out of mappings
-    for learner, e in exponents(rows).items():
-        greedy = f" greedy {e['greedy_us']:.2f}" if "greedy_us" in e else ""
-        print(f"{learner:>16} growth exponents in d: size {e['size']:.2f} "
-              f"fit seconds {e['fit_seconds']:.2f}{greedy}", flush=True)  # fmt: skip
+    for learner, slope in exponents(rows).items():
+        greedy = f" greedy {slope['greedy_us']:.2f}" if "greedy_us" in slope else ""
+        print(f"{learner:>16} growth exponents in d: size {slope['size']:.2f} "
+              f"fit seconds {slope['fit_seconds']:.2f}{greedy}", flush=True)  # fmt: skip
     plot(rows, folder / "scaling.png")
     return rows
 
@@ -273,8 +274,8 @@ def _parser(family: str) -> usage.Parser:
     )
     for k, v in module.DEFAULTS.items():
         kind, text = SETTINGS[k]
-        extra = {"choices": _CHOICES[k]} if k in _CHOICES else {}
-        p.add_argument("--" + k.replace("_", "-"), type=kind, default=v, help=text, **extra)
+        p.add_argument("--" + k.replace("_", "-"), type=kind, default=v, help=text,
+                       choices=_CHOICES.get(k))  # fmt: skip
     usage.add_out_arguments(p, f"out/scaling_actions/{family}", resume="skip the runs already "
                             "in OUT/results.json (made with the same settings)")  # fmt: skip
     return p

@@ -46,6 +46,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any, cast
 
 import cv2
 import jax
@@ -299,7 +300,7 @@ def _load_resume(cfg: TrainConfig, folder: Path):
         print(f"--resume: {folder} holds {found}; learning from scratch", flush=True)
         return None, 0.0
     state = _read_state(state_path)  # check_run has compared its settings
-    model = rj.load(ckpt)
+    model = cast(rj.RLJCModel, rj.load(ckpt))
     print(
         f"resuming from {ckpt}: iteration {model.history[-1].iteration}, "
         f"{model.n_leaves} joint classes{' (complete)' if model.complete else ''}",
@@ -383,8 +384,9 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a, b)[0, 1])
 
 
-def score(cfg: TrainConfig, params, policy, value_map, reference_map, is_exit) -> dict:
-    """Closed-loop numbers and value correlation of one learnt model."""
+def score(cfg: TrainConfig, params, policy, value_map, reference_map, is_exit) -> tuple[dict, Any]:
+    """Closed-loop numbers and value correlation of one learnt model, and the evaluation's
+    result."""
     result = evaluate(
         policy,
         params,

@@ -225,6 +225,6 @@ def command(prog: str, body: Callable[[list[str] | None], int | None], argv) -> 
     try:
         status = body(argv)
     except (ValueError, OSError, ImportError) as e:
-        print(f"{prog}: error: {flagged(e)}", file=sys.stderr, flush=True)
+        print(f"{prog}: error: {flagged(str(e))}", file=sys.stderr, flush=True)
         return 2
     return 0 if status is None else int(status)

@@ -8,7 +8,9 @@
 - ``compare``: every learner of the maze (paper RLJC, forest, refined forest, FQI+Extra-Trees,
   RLVC) on the same data and evaluation;
 - ``refit-final``: a finished refined ``train`` run's last forest fitted again with more trees
-  (its ``--final-trees`` twin, without collecting again).
+  (its ``--final-trees`` twin, without collecting again);
+- ``gym``: every learner on a Gymnasium task (the ``gym`` extra), fitted on the same random
+  interactions and scored in the real environment.
 
 Each command's options: ``rljc COMMAND --help``; ``rljc --version`` prints the version. A
 refused command line is one line on stderr naming the flag, and exit status 2.
@@ -27,6 +29,7 @@ COMMANDS = {
     "scaling-actions": "rljc_jax.experiments.scaling_actions",
     "compare": "rljc_jax.experiments.compare",
     "refit-final": "rljc_jax.experiments.refit_final",
+    "gym": "rljc_jax.experiments.gym",
 }
 
 

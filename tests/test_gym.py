@@ -227,3 +227,81 @@ def test_collect_then_fit_forest_gives_a_model_evaluate_scores():
     scores = rg.evaluate(forest, "Pendulum-v1", episodes=2, seed=0, horizon=10)
     assert scores["lengths"] == [10, 10] and np.isfinite(scores["return_mean"])
     assert scores == rg.evaluate(forest, "Pendulum-v1", episodes=2, seed=0, horizon=10)
+
+
+TINY = (
+    "--env Pendulum-v1 --learners rljc-forest fqi-extra-trees --sizes 200 --seeds 0 --episodes 2 "
+    "--horizon 5 --forest-trees 2 --forest-iterations 2 --et-trees 3 --et-iterations 2"
+).split()
+
+
+@pytest.mark.slow
+def test_rljc_gym_end_to_end_and_its_resume(tmp_path, monkeypatch, capsys):
+    import json
+
+    pytest.importorskip("sklearn", reason='fqi-extra-trees: pip install -e ".[baselines]"')
+    from rljc_jax.cli import main
+    from rljc_jax.experiments import gym as gym_command
+
+    out = str(tmp_path / "run")
+    assert main(["gym", *TINY, "--out", out]) == 0
+    saved = json.loads((tmp_path / "run" / "results.json").read_text())
+    rows = saved["runs"]
+    assert [(r["learner"], r["n"], r["seed"]) for r in rows] == [
+        ("rljc-forest", 200, 0),
+        ("fqi-extra-trees", 200, 0),
+    ]
+    for r in rows:
+        assert r["env"] == "Pendulum-v1" and np.isfinite(r["return_mean"]) and r["size"] > 0
+        assert r["return_std"] >= 0 and r["fit_seconds"] >= 0 and len(r["returns"]) == 2
+    assert (tmp_path / "run" / "return.png").stat().st_size > 0
+    assert saved["settings"]["forest_trees"] == 2 and saved["settings"]["env"] == "Pendulum-v1"
+
+    # a fresh run over it is refused; --resume fits only what is missing
+    assert main(["gym", *TINY, "--out", out]) == 2
+    assert "--resume" in capsys.readouterr().err
+    fitted = []
+    real_run_one = gym_command.run_one
+
+    def counting(env, name, data, seed, settings):
+        fitted.append((name, data.n, seed))
+        return real_run_one(env, name, data, seed, settings)
+
+    monkeypatch.setattr(gym_command, "run_one", counting)
+    resumed = [
+        "--env",
+        "Pendulum-v1",
+        "--learners",
+        "rljc-forest",
+        "--sizes",
+        "200",
+        "300",
+        *TINY[7:],
+    ]
+    assert main(["gym", *resumed, "--out", out, "--resume"]) == 0
+    assert fitted == [("rljc-forest", 300, 0)]
+    rows = json.loads((tmp_path / "run" / "results.json").read_text())["runs"]
+    assert len(rows) == 3 and rows[:2] == saved["runs"]
+    # other settings are refused on resume, naming the flag
+    assert main(["gym", *TINY, "--gamma", "0.9", "--out", out, "--resume"]) == 2
+    assert "--gamma" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--env", "CartPole-v1"], ["CartPole-v1", "RLVC"]),
+        (["--env", "NoSuchTask-v0"], ["NoSuchTask-v0"]),
+        (["--env", "Pendulum-v1", "--learners", "rlvc"], ["--learners"]),
+        (["--env", "Pendulum-v1", "--sizes", "0"], ["--sizes"]),
+    ],
+)
+def test_rljc_gym_refusals_are_one_line(tmp_path, capsys, argv, words):
+    from rljc_jax.cli import main
+
+    assert main(["gym", *argv, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("rljc gym: error:")
+    for w in words:
+        assert w in err
+    assert not (tmp_path / "x").exists()

@@ -1,0 +1,378 @@
+"""``rljc gym``: every learner on a Gymnasium task, fitted on the same data and scored in the
+real environment.
+
+For each data seed and size ``n``, ``n`` interactions with uniform random actions are collected
+once (``rljc_jax.envs.gym.collect``: the observation as real percepts, a truncation not
+terminal); every learner fits them and its greedy policy is scored over ``--episodes``
+episodes of the task (``envs.gym.evaluate``, the same reset seeds for every learner and data
+seed: ``--eval-seed``). Each run appends a row (env, learner, n, seed, the undiscounted
+return's mean and standard deviation over the episodes, the success rate where the task
+reports one, fit seconds, the model's size and bytes) to ``results.json`` (``{"settings": ...,
+"runs": [...]}``) as it finishes; ``--resume`` skips the rows already there (and refuses a
+file made with other settings); a fresh run into a folder that holds another is refused unless
+``--overwrite``. ``return.png`` plots the mean return against the interactions, one line per
+learner.
+
+The learners are those of :mod:`rljc_jax.experiments.learners` that take real percepts and
+continuous actions; ``rljc-forest`` is fitted with the forest's recipe for real-valued
+percepts (``rj.fit_forest(data, FOREST_CONFIG, trees, cuts="random", self_loops="stay")``).
+
+Usage::
+
+    rljc gym --env Pendulum-v1 --learners rljc-forest fqi-extra-trees --sizes 10000 40000 \\
+        --seeds 0 1 2 --out out/gym_pendulum
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+import rljc_jax as rj
+from rljc_jax.cache import enable_compilation_cache, release_compiled
+from rljc_jax.envs import gym as rg
+from rljc_jax.experiments import learners as L
+from rljc_jax.experiments import usage
+from rljc_jax.experiments.data_scaling import load_finished
+from rljc_jax.io import write_json
+
+__all__ = ["LEARNERS", "DEFAULTS", "learner", "run_one", "run", "plot", "parser", "main"]
+
+PROG = "rljc gym"
+DESCRIPTION = (
+    "Fit every learner on the same random interactions with a Gymnasium task and score its "
+    "greedy policy in the real environment. Each run is appended to OUT/results.json as it "
+    "finishes, and OUT/return.png plots the mean return against the interactions."
+)
+RUN_FILES = ("results.json", "return.png")
+"""The files of a run in its output folder."""
+
+LEARNERS = ("rljc", "rljc-bagged", "rljc-forest", "fqi-extra-trees", "nfq", "nfqca")
+"""The learners ``rljc gym`` offers (the registry's that take real percepts and continuous
+actions), in the order of its tables."""
+
+DEFAULTS = {
+    "gamma": 0.95,
+    "episodes": 20,
+    "eval_seed": 1000,
+    "horizon": None,
+    "episode_steps": None,
+    "num_envs": 8,
+    "forest_trees": 30,
+    "forest_iterations": 40,
+    "et_trees": 50,
+    "et_iterations": 50,
+    "et_actions": 41,
+    "neural_iterations": 30,
+    "nfq_samples": 64,
+}
+"""The settings of a run (``et_actions``: the actions Extra-Trees' max samples)."""
+
+
+def _forest_recipe(data: rj.Transitions, task: L.Task) -> rj.QModel:
+    """The forest's recipe for real-valued percepts: ``forest_trees`` trees with random cuts
+    over ``forest_iterations`` FQI iterations, self-loops valued as staying."""
+    s, config = task.settings, task.config
+    forest = rj.FOREST_CONFIG.replace(seed=config.seed, gamma=config.gamma)
+    return rj.fit_forest(
+        data,
+        forest,
+        s["forest_trees"],
+        iterations=s["forest_iterations"],
+        cuts="random",
+        self_loops="stay",
+        action_low=task.low,
+        action_high=task.high,
+    )
+
+
+def learner(name: str) -> L.Learner:
+    """The registry's entry of ``name`` (one of :data:`LEARNERS`; else ``ValueError``), with
+    ``rljc-forest`` fitted by the recipe for real-valued percepts."""
+    entry = L.get(name, LEARNERS)
+    if name == "rljc-forest":
+        return dataclasses.replace(entry, fit=_forest_recipe)
+    return entry
+
+
+def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict) -> dict:
+    """Fit learner ``name`` on ``data`` and score it on ``env``; a ``results.json`` row."""
+    low, high = rg.action_box(env)
+    task = L.Task(
+        rj.RLJCConfig(gamma=settings["gamma"], seed=seed),
+        low.tolist(),
+        high.tolist(),
+        settings,
+        et_actions=(settings["et_actions"], settings["et_actions"]),
+    )
+    t = time.perf_counter()
+    model = learner(name).fit(data, task)
+    seconds = time.perf_counter() - t
+    scores = rg.evaluate(
+        model, env, settings["episodes"], settings["eval_seed"], settings["horizon"]
+    )
+    return {
+        "env": env,
+        "learner": name,
+        "n": data.n,
+        "seed": seed,
+        "return_mean": scores["return_mean"],
+        "return_std": scores["return_std"],
+        "success_rate": scores["success_rate"],
+        "fit_seconds": round(seconds, 2),
+        "size": int(model.n_leaves),
+        "bytes": int(model.nbytes),
+        "returns": scores["returns"],
+    }
+
+
+def _settings(env: str, settings: dict) -> dict:
+    return {"env": env, **settings}
+
+
+def run(
+    env: str,
+    learners: Sequence[str] = ("rljc-forest", "fqi-extra-trees"),
+    sizes: Sequence[int] = (10000, 40000),
+    seeds: Sequence[int] = (0,),
+    out: str | Path = "out/gym",
+    resume: bool = False,
+    overwrite: bool = False,
+    settings: dict | None = None,
+    compile_cache: bool = False,
+) -> list[dict]:
+    """Every (seed, size, learner) run; rows appended to ``out/results.json`` as they come.
+
+    Refuses (``usage.UsageError`` or ``ValueError``, before writing anything) an unknown
+    learner, one whose extra is missing, bad sizes or seeds, a task ``rljc_jax.envs.gym``
+    cannot use, an ``out`` it cannot write, a fresh run into a folder that holds another
+    (unless ``overwrite``) and a ``resume`` of a file made with other settings. ``settings``:
+    :data:`DEFAULTS`' keys to change."""
+    unknown = sorted(set(settings or {}) - set(DEFAULTS))
+    if unknown:
+        raise ValueError(f"rljc gym: unknown settings {unknown}; known {sorted(DEFAULTS)}")
+    settings = {**DEFAULTS, **(settings or {})}
+    if not learners:
+        raise usage.UsageError("--learners: name at least one learner")
+    for name in learners:
+        if name not in LEARNERS:
+            raise usage.UsageError(
+                f"--learners: unknown learner {name!r}; known {', '.join(LEARNERS)}"
+            )
+    L.check_extras(learners)
+    if not sizes or min(sizes) < 1:
+        raise usage.UsageError(f"--sizes must be positive interaction counts, got {list(sizes)}")
+    if not seeds or not all(0 <= s < usage.SEED_LIMIT for s in seeds):
+        raise usage.UsageError(f"--seeds must lie in [0, 2**32), got {list(seeds)}")
+    learners = list(dict.fromkeys(learners))
+    sizes, seeds = list(dict.fromkeys(sizes)), list(dict.fromkeys(seeds))
+    rg.action_box(env)  # the task is one rljc_jax.envs.gym takes (else one line naming it)
+    folder = usage.check_out(out)
+    path = folder / "results.json"
+    saved = _settings(env, settings)
+    rows = load_finished(path, saved) if resume else []
+    if not resume:
+        usage.check_fresh(folder, RUN_FILES, overwrite, resumable=True)
+    folder = usage.make_out(folder, RUN_FILES, overwrite)
+    if compile_cache:
+        enable_compilation_cache()
+    done = {(r["learner"], r["n"], r["seed"]) for r in rows}
+    for seed in seeds:
+        for n in sizes:
+            todo = [name for name in learners if (name, n, seed) not in done]
+            if not todo:
+                continue
+            data = rg.collect(
+                env, n, seed, num_envs=settings["num_envs"], episode_steps=settings["episode_steps"]
+            )
+            for name in todo:
+                row = run_one(env, name, data, seed, settings)
+                rows.append(row)
+                write_json(path, {"settings": saved, "runs": rows})  # atomic
+                success = row["success_rate"]
+                print(
+                    f"{env} {name:16s} n {n:7d} seed {seed}  return "
+                    f"{row['return_mean']:9.1f} +- {row['return_std']:7.1f}"
+                    f"{'' if success is None else f'  success {success:.2f}'}  "
+                    f"fit {row['fit_seconds']:7.1f} s  size {row['size']}",
+                    flush=True,
+                )
+            release_compiled(if_above=0.5)
+    plot(rows, folder / "return.png")
+    return rows
+
+
+def plot(rows: list[dict], path: str | Path | None = None):
+    """The mean return (over seeds) against the interactions, one line per learner; each
+    seed's return a grey dot."""
+    import matplotlib
+
+    if path is not None:
+        matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name in dict.fromkeys(r["learner"] for r in rows):
+        rs = [r for r in rows if r["learner"] == name]
+        sizes = sorted({r["n"] for r in rs})
+        mean = [np.mean([r["return_mean"] for r in rs if r["n"] == n]) for n in sizes]
+        ax.plot(sizes, mean, "o-", label=name)
+        ax.plot([r["n"] for r in rs], [r["return_mean"] for r in rs], ".", color="grey", alpha=0.5)
+    envs = sorted({r["env"] for r in rows})
+    ax.set_xscale("log")
+    ax.set_xlabel("random interactions")
+    ax.set_ylabel("mean undiscounted return")
+    ax.set_title(", ".join(envs))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+    return fig
+
+
+def parser() -> usage.Parser:
+    """The options of ``rljc gym``."""
+    p = usage.Parser(PROG, DESCRIPTION, usage="%(prog)s --env ID [options]")
+    p.add_argument(
+        "--env",
+        required=True,
+        metavar="ID",
+        help="the Gymnasium environment id (its action space a bounded Box)",
+    )
+    p.add_argument(
+        "--learners",
+        nargs="+",
+        default=["rljc-forest", "fqi-extra-trees"],
+        choices=LEARNERS,
+        metavar="NAME",
+        help="learners to run, of " + ", ".join(LEARNERS),
+    )
+    p.add_argument(
+        "--sizes",
+        type=usage.integer(1),
+        nargs="+",
+        default=[10000, 40000],
+        metavar="N",
+        help="random interactions of each run",
+    )
+    p.add_argument(
+        "--seeds",
+        type=usage.seed,
+        nargs="+",
+        default=[0],
+        metavar="SEED",
+        help="data seeds, one run of each size and learner per seed",
+    )
+    p.add_argument(
+        "--episodes",
+        type=usage.integer(1),
+        default=DEFAULTS["episodes"],
+        help="episodes of each evaluation",
+    )
+    p.add_argument(
+        "--eval-seed",
+        type=usage.seed,
+        default=DEFAULTS["eval_seed"],
+        help="the first reset seed of the evaluation episodes (the same for every run)",
+    )
+    p.add_argument(
+        "--horizon",
+        type=usage.integer(1),
+        default=None,
+        help="an evaluation episode's most steps (default: the task's time limit)",
+    )
+    p.add_argument(
+        "--episode-steps",
+        type=usage.integer(1),
+        default=None,
+        help="the collection's episodes end after this many steps (default: the "
+        "task's time limit; 1: every interaction starts from a reset)",
+    )
+    p.add_argument(
+        "--gamma",
+        type=usage.number(0.0, 1.0),
+        default=DEFAULTS["gamma"],
+        help="every learner's discount, in [0, 1)",
+    )
+    p.add_argument(
+        "--forest-trees",
+        type=usage.integer(1),
+        default=DEFAULTS["forest_trees"],
+        help="trees of rljc-forest and rljc-bagged",
+    )
+    p.add_argument(
+        "--forest-iterations",
+        type=usage.integer(1),
+        default=DEFAULTS["forest_iterations"],
+        help="FQI iterations of rljc-forest",
+    )
+    p.add_argument(
+        "--et-trees",
+        type=usage.integer(1),
+        default=DEFAULTS["et_trees"],
+        help="trees of fqi-extra-trees",
+    )
+    p.add_argument(
+        "--et-iterations",
+        type=usage.integer(1),
+        default=DEFAULTS["et_iterations"],
+        help="FQI iterations of fqi-extra-trees",
+    )
+    p.add_argument(
+        "--neural-iterations",
+        type=usage.integer(1),
+        default=DEFAULTS["neural_iterations"],
+        help="FQI iterations of nfq and nfqca",
+    )
+    usage.add_out_arguments(
+        p,
+        "out/gym",
+        resume="skip the runs already in OUT/results.json (made with the same settings)",
+    )
+    return p
+
+
+def main(argv=None) -> int:
+    """``rljc gym --env ID [options]``; returns the exit status (2: a refused command line)."""
+    return usage.command(PROG, _main, argv)
+
+
+def _main(argv) -> int:
+    args = parser().parse_args(argv)
+    usage.check_resume_overwrite(args)
+    names = (
+        "episodes",
+        "eval_seed",
+        "horizon",
+        "episode_steps",
+        "gamma",
+        "forest_trees",
+        "forest_iterations",
+        "et_trees",
+        "et_iterations",
+        "neural_iterations",
+    )
+    settings = {k: getattr(args, k) for k in names}
+    run(
+        args.env,
+        args.learners,
+        args.sizes,
+        args.seeds,
+        args.out,
+        args.resume,
+        args.overwrite,
+        settings,
+        compile_cache=True,
+    )
+    print(f"wrote {args.out}/results.json and {args.out}/return.png", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -576,93 +577,119 @@ def choose_splits(
     count, centred, seg_sum, sse, variance, aliased = aliasing(
         residual, segment, num_segments, tau, min_leaf, open_segments
     )
-
-    scores, kinds, indices, thresholds, n_trues, sum_trues = [], [], [], [], [], []
+    stats = (centred, segment, count, seg_sum, aliased, min_leaf)
+    candidates: list[_Column] = []
     n_cand = jnp.zeros((num_segments,), jnp.int32)
     if percept_splits and bits is not None and bits.shape[1] and vocab_size > 0:
-        if bit is None:  # one pass over every segment
-            entries = bit_entries(bits) if entries is None else entries
-            bit = _bit_pass(
-                centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
-                num_segments, jnp.int32(0), bit_init(num_segments),
-            )  # fmt: skip
-        s, w, nt, st, nv = bit
-        scores.append(s)
-        kinds.append(jnp.full_like(w, BIT))
-        indices.append(w)
-        thresholds.append(jnp.zeros_like(s))
-        n_trues.append(nt)
-        sum_trues.append(st)
-        n_cand = n_cand + nv
-
+        column, n_valid = _word_column(bits, entries, bit, stats, vocab_size, num_segments)
+        candidates.append(column)
+        n_cand = n_cand + n_valid
     columns = threshold_columns(real, action, percept_splits, action_splits)
-    if cuts is not None and cuts.shape != (num_segments, len(columns)):
-        raise ValueError(f"choose_splits: cuts must have shape {(num_segments, len(columns))} "
-                         f"(segments, threshold columns), got {cuts.shape}")  # fmt: skip
-    if columns:  # every segment at once: no per-segment state
-        xs = jnp.stack([c for _, _, c in columns], axis=1)  # float32[n, c]
-        if orders is None:
-            orders = segment_orders(xs, segment)
-        s, t, nt, st, nv = jax.vmap(
-            _threshold_candidates,
-            in_axes=(1, 0, None, None, None, None, None, None, None, None if cuts is None else 1),
-            out_axes=1,
-        )(xs, orders, centred, segment, count, seg_sum, aliased, num_segments, min_leaf, cuts)
-        for j, (kind, i, _) in enumerate(columns):
-            scores.append(s[:, j])
-            kinds.append(jnp.full((num_segments,), kind, jnp.int32))
-            indices.append(jnp.full((num_segments,), i, jnp.int32))
-            thresholds.append(t[:, j])
-            n_trues.append(nt[:, j])
-            sum_trues.append(st[:, j])
-        n_cand = n_cand + nv.sum(axis=1)
+    if columns:
+        found, n_valid = _threshold_candidates_of(columns, orders, cuts, stats, num_segments)
+        candidates += found
+        n_cand = n_cand + n_valid
+    if not candidates:  # nothing can be split
+        candidates = [_no_candidate(num_segments)]
 
-    if not scores:  # nothing can be split
-        zero_f = jnp.zeros((num_segments,), jnp.float32)
-        zero_i = jnp.zeros((num_segments,), jnp.int32)
-        scores, kinds, indices = [jnp.full_like(zero_f, -jnp.inf)], [zero_i], [zero_i]
-        thresholds, n_trues, sum_trues = [zero_f], [zero_f], [zero_f]
-
-    def decide(score_cols):  # the best candidate per segment, its statistics and its gate
-        # argmax's rule (the first of the best columns) as a running select over the few
-        # columns: elementwise, where a stack and a gather per field made a kernel each
-        score, pick = score_cols[0], jnp.zeros(score_cols[0].shape, jnp.int32)
-        for j, col in enumerate(score_cols[1:], 1):
-            better = col > score
-            score, pick = jnp.where(better, col, score), jnp.where(better, j, pick)
-
-        def take(cols):
-            out = cols[0]
-            for j, col in enumerate(cols[1:], 1):
-                out = jnp.where(pick == j, col, out)
-            return out
-
-        has = (score > 0) & aliased
-        n_true, sum_true = take(n_trues), take(sum_trues)
-        n_false = count - n_true
-        mean_true, mean_false = quotients(
-            (sum_true, jnp.maximum(n_true, 1.0)), (seg_sum - sum_true, jnp.maximum(n_false, 1.0))
-        )
-        mean_diff = mean_true - mean_false
-        within = jnp.maximum(sse - score, 0.0)
-        p, accept = accept_splits(has, n_true, n_false, mean_diff, within, n_cand, alpha,
-                                  bonferroni)  # fmt: skip
-        return {"accept": accept, "kind": jnp.where(has, take(kinds), LEAF),
-                "index": take(indices), "threshold": take(thresholds),
-                "score": jnp.where(has, score, 0.0), "p_value": p, "n_true": n_true,
-                "mean_diff": mean_diff, "within_ss": within}  # fmt: skip
-
-    best = decide(scores)  # ties: BIT, then REAL, then ACTION; lower index
+    gate = (count, seg_sum, sse, aliased, n_cand, alpha, bonferroni)
+    best = _decide(candidates, *gate)  # ties: BIT, then REAL, then ACTION; lower index
     if action_alpha is not None:
         # an action test must also pass the stricter gate; where it does not, the segment's
         # best percept test (if any) is taken instead, under the percept gate
         passes = best["p_value"] < action_alpha / jnp.maximum(n_cand, 1).astype(jnp.float32)
         failed = (best["kind"] == ACTION) & ~passes
-        no_action = [jnp.where(kd == ACTION, -jnp.inf, sc)
-                     for sc, kd in zip(scores, kinds, strict=True)]  # fmt: skip
-        percept = decide(no_action)  # no percept candidate: LEAF, not accepted
+        no_action = [c._replace(score=jnp.where(c.kind == ACTION, -jnp.inf, c.score))
+                     for c in candidates]  # fmt: skip
+        percept = _decide(no_action, *gate)  # no percept candidate: LEAF, not accepted
         best = {f: jnp.where(failed, percept[f], v) for f, v in best.items()}
     return SplitChoice(count=count, variance=variance, aliased=aliased, n_candidates=n_cand, **best)
+
+
+class _Column(NamedTuple):
+    """One candidate column's best split per segment (all ``[S]``)."""
+
+    score: jax.Array  # float32: the between-sides sum of squares (Eq. 19's reduction)
+    kind: jax.Array  # int32: BIT, REAL or ACTION
+    feature: jax.Array  # int32: the word or component tested
+    threshold: jax.Array  # float32 (0 for a word)
+    n_true: jax.Array  # float32: samples on the test's true side
+    sum_true: jax.Array  # float32: their residuals' sum
+
+
+def _word_column(bits, entries, bit, stats, vocab_size: int, num_segments: int):
+    """The visual words' candidates (``bit``, or one BIT pass over every segment here) and
+    how many valid words each segment has."""
+    centred, segment, count, seg_sum, aliased, min_leaf = stats
+    if bit is None:  # one pass over every segment
+        entries = bit_entries(bits) if entries is None else entries
+        bit = _bit_pass(
+            centred, segment, entries, count, seg_sum, aliased, vocab_size, min_leaf,
+            num_segments, jnp.int32(0), bit_init(num_segments),
+        )  # fmt: skip
+    s, w, nt, st, nv = bit
+    return _Column(s, jnp.full_like(w, BIT), w, jnp.zeros_like(s), nt, st), nv
+
+
+def _threshold_candidates_of(columns, orders, cuts, stats, num_segments: int):
+    """Every threshold column's candidates (every segment at once: no per-segment state) and
+    how many valid partitions each segment has."""
+    centred, segment, count, seg_sum, aliased, min_leaf = stats
+    if cuts is not None and cuts.shape != (num_segments, len(columns)):
+        raise ValueError(f"choose_splits: cuts must have shape {(num_segments, len(columns))} "
+                         f"(segments, threshold columns), got {cuts.shape}")  # fmt: skip
+    xs = jnp.stack([c for _, _, c in columns], axis=1)  # float32[n, c]
+    if orders is None:
+        orders = segment_orders(xs, segment)
+    s, t, nt, st, nv = jax.vmap(
+        _threshold_candidates,
+        in_axes=(1, 0, None, None, None, None, None, None, None, None if cuts is None else 1),
+        out_axes=1,
+    )(xs, orders, centred, segment, count, seg_sum, aliased, num_segments, min_leaf, cuts)
+    found = [
+        _Column(s[:, j], jnp.full((num_segments,), kind, jnp.int32),
+                jnp.full((num_segments,), i, jnp.int32), t[:, j], nt[:, j], st[:, j])
+        for j, (kind, i, _) in enumerate(columns)
+    ]  # fmt: skip
+    return found, nv.sum(axis=1)
+
+
+def _no_candidate(num_segments: int) -> _Column:
+    zero_f = jnp.zeros((num_segments,), jnp.float32)
+    zero_i = jnp.zeros((num_segments,), jnp.int32)
+    return _Column(jnp.full_like(zero_f, -jnp.inf), zero_i, zero_i, zero_f, zero_f, zero_f)
+
+
+def _decide(candidates: list[_Column], count, seg_sum, sse, aliased, n_cand, alpha,
+            bonferroni: bool) -> dict:  # fmt: skip
+    """The best candidate per segment, its statistics and its gate."""
+    # argmax's rule (the first of the best columns) as a running select over the few
+    # columns: elementwise, where a stack and a gather per field made a kernel each
+    score, pick = candidates[0].score, jnp.zeros(candidates[0].score.shape, jnp.int32)
+    for j, c in enumerate(candidates[1:], 1):
+        better = c.score > score
+        score, pick = jnp.where(better, c.score, score), jnp.where(better, j, pick)
+
+    def take(field: str):
+        out = getattr(candidates[0], field)
+        for j, c in enumerate(candidates[1:], 1):
+            out = jnp.where(pick == j, getattr(c, field), out)
+        return out
+
+    has = (score > 0) & aliased
+    n_true, sum_true = take("n_true"), take("sum_true")
+    n_false = count - n_true
+    mean_true, mean_false = quotients(
+        (sum_true, jnp.maximum(n_true, 1.0)), (seg_sum - sum_true, jnp.maximum(n_false, 1.0))
+    )
+    mean_diff = mean_true - mean_false
+    within = jnp.maximum(sse - score, 0.0)
+    p, accept = accept_splits(has, n_true, n_false, mean_diff, within, n_cand, alpha,
+                              bonferroni)  # fmt: skip
+    return {"accept": accept, "kind": jnp.where(has, take("kind"), LEAF),
+            "index": take("feature"), "threshold": take("threshold"),
+            "score": jnp.where(has, score, 0.0), "p_value": p, "n_true": n_true,
+            "mean_diff": mean_diff, "within_ss": within}  # fmt: skip
 
 
 def accept_splits(

@@ -25,7 +25,6 @@ Usage::
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from collections.abc import Sequence
@@ -52,7 +51,7 @@ DESCRIPTION = (
 RUN_FILES = ("results.json", "return.png")
 """The files of a run in its output folder."""
 
-LEARNERS = ("rljc", "rljc-bagged", "rljc-forest", "fqi-extra-trees", "nfq", "nfqca")
+LEARNERS = L.names("gym")
 """The learners ``rljc gym`` offers (the registry's that take real percepts and continuous
 actions), in the order of its tables."""
 
@@ -65,6 +64,8 @@ DEFAULTS = {
     "num_envs": 8,
     "forest_trees": 30,
     "forest_iterations": 40,
+    "forest_cuts": "random",
+    "forest_self_loops": "stay",
     "et_trees": 50,
     "et_iterations": 50,
     "et_actions": 41,
@@ -74,30 +75,11 @@ DEFAULTS = {
 """The settings of a run (``et_actions``: the actions Extra-Trees' max samples)."""
 
 
-def _forest_recipe(data: rj.Transitions, task: L.Task) -> rj.QModel:
-    """The forest's recipe for real-valued percepts: ``forest_trees`` trees with random cuts
-    over ``forest_iterations`` FQI iterations, self-loops valued as staying."""
-    s, config = task.settings, task.config
-    forest = rj.FOREST_CONFIG.replace(seed=config.seed, gamma=config.gamma)
-    return rj.fit_forest(
-        data,
-        forest,
-        s["forest_trees"],
-        iterations=s["forest_iterations"],
-        cuts="random",
-        self_loops="stay",
-        action_low=task.low,
-        action_high=task.high,
-    )
-
-
 def learner(name: str) -> L.Learner:
-    """The registry's entry of ``name`` (one of :data:`LEARNERS`; else ``ValueError``), with
-    ``rljc-forest`` fitted by the recipe for real-valued percepts."""
-    entry = L.get(name, LEARNERS)
-    if name == "rljc-forest":
-        return dataclasses.replace(entry, fit=_forest_recipe)
-    return entry
+    """The registry's entry of ``name`` (one of :data:`LEARNERS`; else ``ValueError``); the
+    forest takes the recipe for real-valued percepts from :data:`DEFAULTS` (random cuts,
+    self-loops valued as staying)."""
+    return L.get(name, LEARNERS)
 
 
 def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict) -> dict:

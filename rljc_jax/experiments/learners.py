@@ -109,7 +109,8 @@ def _rljc(data: rj.Transitions, task: Task) -> rj.QModel:
 def _forest(data: rj.Transitions, task: Task, columns=None) -> rj.QModel:
     """The run's forest recipe (``refine.fit_forest``), else :data:`rljc_jax.FOREST_CONFIG`
     with the task's seed, discount and gate, ``forest_trees`` trees re-grown over
-    ``forest_iterations`` FQI iterations (on the action ``columns``: all if None)."""
+    ``forest_iterations`` FQI iterations (on the action ``columns``: all if None), with the
+    settings' ``forest_cuts`` and ``forest_self_loops`` where given."""
     if task.run is not None:
         from rljc_jax.experiments import refine
 
@@ -117,6 +118,8 @@ def _forest(data: rj.Transitions, task: Task, columns=None) -> rj.QModel:
     s, config = task.settings, task.config
     forest = rj.FOREST_CONFIG.replace(seed=config.seed, gamma=config.gamma, **rljc_gate(s))
     return rj.fit_forest(data, forest, s["forest_trees"], iterations=s["forest_iterations"],
+                         cuts=s.get("forest_cuts", "best"),
+                         self_loops=s.get("forest_self_loops", "bootstrap"),
                          action_low=task.low, action_high=task.high,
                          action_columns=columns)  # fmt: skip
 
@@ -255,6 +258,7 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     "scaling-actions": ("rljc", "rljc-forest", "rljc-forest-screened", "rljc-bagged", "rlvc",
                         "nfq", "nfqca", "fqi-extra-trees"),
     "compare": ("rljc-paper", "rljc-forest", "rljc-forest-refined", "fqi-extra-trees", "rlvc"),
+    "gym": ("rljc", "rljc-bagged", "rljc-forest", "fqi-extra-trees", "nfq", "nfqca"),
 }  # fmt: skip
 """The learners each command offers, in the order of its tables."""
 

@@ -22,11 +22,14 @@ train: $(STAMP)
 	$(BIN)/rljc train $(TRAIN_ARGS) $(ARGS)
 
 # the whole suite in two worker processes, each test module whole in one of them (its module
-# fixtures and its release of compiled kernels stay as in one process), each worker with a
-# fresh persistent compilation cache of its own (tests/conftest.py); the slowest listed
+# fixtures and its release of compiled kernels stay as in one process), the slowest modules
+# first (tests/conftest.py's SLOWEST_FIRST; xdist would order them by their number of tests),
+# each worker with a fresh persistent compilation cache of its own (tests/conftest.py); the
+# slowest tests listed
 test: $(STAMP)
 	$(BIN)/ruff check .
-	RLJC_TEST_COMPILE_CACHE=fresh $(BIN)/pytest -q -n 2 --dist loadfile --durations=15
+	RLJC_TEST_COMPILE_CACHE=fresh $(BIN)/pytest -q -n 2 --dist loadfile --no-loadscope-reorder \
+		--durations=15
 
 # the edit-test cycle: everything but the tests marked slow (experiments, notebooks, full fits),
 # with compiled kernels kept in .cache/xla-tests between runs (only changed kernels recompile),

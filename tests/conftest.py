@@ -32,23 +32,31 @@ if _CACHE:  # reuse compiled kernels: make test-fast across runs, make test with
 
 # make test's two workers (--dist loadfile --no-loadscope-reorder) take whole modules in this
 # order, each the next one when it runs low: the slowest first (seconds of a whole-suite run on
-# 2 cores), so that neither worker starts a long module while the other is about to finish;
-# modules not listed (each under about 20 s) follow in their file order
+# a loaded 2-core machine, 1627 s in all), so that neither worker starts a long module while the
+# other is about to finish; modules not listed (each under 20 s) follow in their file order
 SLOWEST_FIRST = (
-    "test_train.py",
-    "test_notebooks.py",
-    "test_forest.py",
-    "test_scaling_actions.py",
-    "test_word_store.py",
+    "test_train.py",  # 306 s
+    "test_notebooks.py",  # 180 s
+    "test_forest.py",  # 161 s
+    "test_scaling_actions.py",  # 134 s
+    "test_learners.py",
     "test_data_scaling.py",
-    "test_splits.py",
     "test_sharding.py",
-    "test_compare.py",
-    "test_rlvc.py",
-    "test_evaluate.py",
+    "test_word_store.py",
+    "test_maze.py",
+    "test_screen.py",
+    "test_splits.py",
+    "test_ground_truth.py",
+    "test_known_answers.py",
+    "test_vision_sensor.py",
+    "test_qmodel.py",
     "test_bagging.py",
+    "test_evaluate.py",
     "test_api.py",
+    "test_rlvc.py",
+    "test_hypercube.py",
     "test_tree.py",
+    "test_compare.py",  # 22 s
 )
 
 

@@ -99,6 +99,7 @@ def test_fine_reference_policy_succeeds_and_matches_its_values(paper_reference):
     assert abs(ret - predicted) < 0.05 * predicted  # the values are what the policy earns
 
 
+@pytest.mark.slow  # two fine solves, about 12 s cold
 def test_fine_reference_small_and_hard_mazes_fast_settings():
     from rljc_jax.envs.maze import hard_maze, small_maze
 

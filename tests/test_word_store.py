@@ -3,6 +3,7 @@ oracle, over several rounds of random splits, and the growth it drives against t
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -116,6 +117,7 @@ def test_relations_name_each_childs_parent_and_sibling():
     np.testing.assert_array_equal(sibling, [4, -1, 5, -1, 0, 2, -1, -1])
 
 
+@pytest.mark.slow  # 12 forest growths, about 50 s cold: make test runs it, make test-fast not
 @settings(max_examples=6, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.sampled_from([1, 512]))
 def test_a_growth_by_subtraction_grows_the_full_passes_trees(seed, min_slots):

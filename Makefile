@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# the paper-faithful RLJC (and RLVC) beside issue 10's best learner that fits 90 s cold here:
+# the paper-faithful RLJC (and RLVC) beside the best learner that fits in about 90 s cold here:
 # a forest of 10 paper trees on bootstraps (rj.fit_bagged), blocked moves valued as staying;
 # ARGS may override any of these
 TRAIN_ARGS ?= --forest --forest-growth fixed-point --forest-trees 10 --forest-self-loops stay
@@ -41,6 +41,7 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 format: $(STAMP)
 	$(BIN)/ruff format .

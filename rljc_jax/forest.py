@@ -36,6 +36,7 @@ The max over the action (Eq. 15 for a forest) is a max over a finite candidate s
 from __future__ import annotations
 
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -52,6 +53,9 @@ __all__ = [
     "forest_max",
     "max_over_rows",
     "row_order",
+    "MaxPlan",
+    "max_plan",
+    "max_over_plan",
     "compatible_width",
     "line_width",
 ]
@@ -287,6 +291,90 @@ def row_order(trees: TreeArrays, rows):
     and new values skips the sort (``fit_forest``'s iterations between growths)."""
     low, _, _ = _row_bounds(trees, rows)
     return _order_1d(low[..., 0])
+
+
+class MaxPlan(NamedTuple):
+    """What the exact one-component max of a fixed structure reads at every call (its values
+    aside), each ``[n, W]``: every percept's compatible bounds in action order, cut to the
+    most any percept has (``W``, a power of two; :func:`max_plan`)."""
+
+    src: jax.Array  # int32: the bound's (tree, leaf) as ``tree * Lc + leaf``; ``T * Lc``: none
+    prev: jax.Array  # int32: the same tree's previous valid leaf there (``T * Lc``: none)
+    last: jax.Array  # bool: the last bound of its cell (where the cell's value is read)
+    start: jax.Array  # float32: the bound (the cell's start; +inf past the valid ones)
+    end: jax.Array  # float32: the next bound (the cell's end; +inf: the box's end)
+
+
+@jax.jit
+def _plan_width(trees: TreeArrays, rows):
+    """The most valid compatible bounds of any percept, over all trees (int32 scalar)."""
+    _, _, valid = _row_bounds(trees, rows)
+    return jnp.max(jnp.sum(valid, axis=(0, 2)))
+
+
+@partial(jax.jit, static_argnames=("width",))
+def _max_plan(trees: TreeArrays, rows, *, width: int) -> MaxPlan:
+    low, _, valid = _row_bounds(trees, rows)
+    t, n, m = valid.shape
+    lc = trees.node_of_leaf.shape[1]
+    at = jnp.arange(m, dtype=jnp.int32)
+    # each tree's previous valid (non-empty) leaf: its value is what a bound changes from
+    upto = jax.lax.cummax(jnp.where(valid, at, -1), axis=2)
+    before = jnp.concatenate([jnp.full((t, n, 1), -1, jnp.int32), upto[..., :-1]], axis=2)
+    base = (jnp.arange(t, dtype=jnp.int32) * lc)[:, None, None]
+    none = jnp.int32(t * lc)
+    src = jnp.where(valid, base + jnp.minimum(rows, lc - 1), none)
+    prev_leaf = jnp.take_along_axis(rows, jnp.maximum(before, 0), axis=2)
+    prev = jnp.where(valid & (before >= 0), base + jnp.minimum(prev_leaf, lc - 1), none)
+    flat = lambda x: jnp.moveaxis(x, 0, 1).reshape(n, t * m)  # noqa: E731
+    # each percept's valid bounds first, in their order (by tree, then position): then a
+    # stable sort of ``width`` bounds orders them as _order_1d's of all ``T * M``
+    keep = flat(valid)
+    slot = jnp.where(keep, jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1, width)
+    row = jnp.arange(n, dtype=jnp.int32)[:, None]
+
+    def packed(x, fill):
+        out = jnp.full((n, width + 1), fill, x.dtype).at[row, slot].set(flat(x))
+        return out[:, :width]
+
+    pos, src, prev = jax.lax.sort(
+        (packed(low[..., 0], jnp.inf), packed(src, none), packed(prev, none)),
+        dimension=1, num_keys=1, is_stable=True,
+    )  # fmt: skip
+    nxt = jnp.concatenate([pos[:, 1:], jnp.full((n, 1), jnp.inf, pos.dtype)], axis=1)
+    last = (nxt != pos) & jnp.isfinite(pos)
+    return MaxPlan(src, prev, last, pos, nxt)
+
+
+def max_plan(trees: TreeArrays, rows) -> MaxPlan:
+    """The :class:`MaxPlan` of compatible rows ``int32[T, n, M]`` (one action component): the
+    sort of every percept's ``T * M`` bounds along the action, made once for a structure;
+    :func:`max_over_plan` then takes the exact max for any values in ``n * W`` work, ``W``
+    the most valid bounds of a percept (a power of two) where :func:`max_over_rows` sorts
+    and sums all ``T * M`` (most are padding: a row is as wide as the widest). One host read
+    (the width)."""
+    most = int(_plan_width(trees, rows))
+    width = min(rows.shape[0] * rows.shape[2], max(1, 1 << (max(most, 1) - 1).bit_length()))
+    return _max_plan(trees, rows, width=width)
+
+
+@jax.jit
+def max_over_plan(values, plan: MaxPlan, full_low, full_high):
+    """:func:`max_over_rows` for one action component from a :class:`MaxPlan`: ``(value
+    float32[n], action float32[n, 1])``, the same cells and values (the prefix sums run over
+    ``W`` bounds instead of ``T * M``, the same adds in the same order)."""
+    t = values.shape[0]
+    table = jnp.concatenate([values.reshape(-1), jnp.zeros((1,), values.dtype)])
+    delta = jnp.where(plan.src < t * values.shape[1], table[plan.src] - table[plan.prev], 0.0)
+    total = jnp.cumsum(delta, axis=1) / t
+    q = jnp.where(plan.last, total, -jnp.inf)
+    best = jnp.argmax(q, axis=1)
+    value = jnp.take_along_axis(q, best[:, None], axis=1)[:, 0]
+    start = jnp.take_along_axis(plan.start, best[:, None], axis=1)[:, 0]
+    end = jnp.take_along_axis(plan.end, best[:, None], axis=1)[:, 0]
+    end = jnp.where(jnp.isfinite(end), end, full_high[0])
+    action = jnp.clip(0.5 * (start + end), full_low[0], full_high[0])
+    return value, action[:, None]
 
 
 @partial(jax.jit, static_argnames=("per_tree", "sweeps", "line"))

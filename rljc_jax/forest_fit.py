@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _prep
-from .forest import forest_compatible, line_width, max_over_rows, row_order
+from .forest import MaxPlan, forest_compatible, line_width, max_over_plan, max_over_rows, max_plan
 from .forest_model import ForestStats, RLJCForest
 from .learner import initial_capacity
 from .splits import (
@@ -87,6 +87,19 @@ MIN_SLOTS = 512
 """The fewest slots of a growth's word store (``word_store``; more when a round needs them):
 each size is a compilation of the store's round, and a round's loops run over the slots it
 uses, not the store's size."""
+
+
+MIN_PVALUE_SLOTS = 256
+"""The fewest segments a round's t-test runs on (:func:`pvalue_slots`)."""
+
+
+def pvalue_slots(n_aliased: int, num_segments: int) -> int:
+    """The static size of a round's t-test (``choose_splits(test_size=)``): the aliased
+    segments, as a power of two from :data:`MIN_PVALUE_SLOTS` (few compilations of the round),
+    at most ``num_segments``. The test's tail (three ``lgamma`` and a continued fraction per
+    segment) over all ``Lc`` slots was the largest part of a round at visual 10k."""
+    want = max(MIN_PVALUE_SLOTS, 1 << (max(int(n_aliased), 1) - 1).bit_length())
+    return min(want, int(num_segments))
 
 
 def over_trees(f, *args, batch: int):
@@ -152,11 +165,13 @@ def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, open_segments, *, num
 
 @partial(
     jax.jit,
-    static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni", "batch"),
-)
+    static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni", "batch",
+                     "test_size"),
+)  # fmt: skip
 def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, tau, alpha,
            min_leaf, max_leaves, action_alpha, cuts, open_segments, *, vocab_size: int,
-           percept_splits: bool, action_splits: bool, bonferroni: bool, batch: int):  # fmt: skip
+           percept_splits: bool, action_splits: bool, bonferroni: bool, batch: int,
+           test_size: int | None = None):  # fmt: skip
     """One split round of every tree: residuals, split search (t-test inside), the room cap,
     growth of the flat arrays and the refinement of every sample's leaf and of the kept
     threshold orders. Returns the new state, the splits made per tree, the aliased count of the
@@ -179,7 +194,7 @@ def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, t
             vocab_size=vocab_size, tau=tau, alpha=alpha, min_leaf_size=min_leaf,
             percept_splits=percept_splits, action_splits=action_splits, bonferroni=bonferroni,
             bit=bit, orders=orders, action_alpha=action_alpha, cuts=cuts,
-            open_segments=open_segments,
+            open_segments=open_segments, test_size=test_size,
         )  # fmt: skip
         ids = jnp.arange(lc, dtype=jnp.int32)
         cand = choice.accept[:lc] & (ids < nl)
@@ -367,6 +382,7 @@ class _Grower:
                 cuts, open_segments,
                 vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,
                 action_splits=c.action_splits, bonferroni=c.bonferroni, batch=self.batch,
+                test_size=pvalue_slots(n_aliased, self.lc),
             )  # fmt: skip
             made, aliased = np.asarray(jnp.stack([jnp.sum(made), jnp.max(aliased)])).tolist()
             if made == 0:
@@ -453,7 +469,7 @@ class _Structure(NamedTuple):
     rounds: int  # split rounds of the growth (bounds the depth)
     rows: jax.Array  # int32[T, n, M]: each tree's compatible leaves at the next percepts
     line: int | None  # several action components: the boxes on a line (``line_width``)
-    order: jax.Array | None  # one component: the rows' bounds sorted (``row_order``)
+    plan: MaxPlan | None  # one component: the rows' bounds in action order (``max_plan``)
 
 
 def fit_forest(
@@ -540,8 +556,10 @@ def fit_forest(
             s, width = _grow(grower, y_b, jax.random.fold_in(jax.random.fold_in(key, 2), k),
                              low.shape[0], width)  # fmt: skip
         values = _leaf_means(y_b, s.leaf, zeros)
-        v_next = max_over_rows(s.trees, values, s.rows, low_d, high_d, line=s.line,
-                               order=s.order)[0]  # fmt: skip
+        if s.plan is not None:  # one component: the exact max from the growth's plan
+            v_next = max_over_plan(values, s.plan, low_d, high_d)[0]
+        else:
+            v_next = max_over_rows(s.trees, values, s.rows, low_d, high_d, line=s.line)[0]
         stats = _iteration_stats(k, s, regrown, y_b, values, v_next, v_prev, t0)
         history.append(stats)
         if verbose:
@@ -583,8 +601,8 @@ def _grow(grower: _Grower, y, key, action_dim: int, width: int) -> tuple[_Struct
     trees, n_nodes, n_leaves, leaf, rounds = grower.grow(y, key)
     rows, width = _next_rows(trees, prep.walk_next_bits, prep.next_real, rounds + 1, width)
     line = line_width(trees, action_dim, rounds + 1) if action_dim > 1 else None
-    order = row_order(trees, rows) if action_dim == 1 else None  # sorted once per growth
-    return _Structure(trees, n_nodes, n_leaves, leaf, rounds, rows, line, order), width
+    plan = max_plan(trees, rows) if action_dim == 1 else None  # sorted once per growth
+    return _Structure(trees, n_nodes, n_leaves, leaf, rounds, rows, line, plan), width
 
 
 def _iteration_stats(k: int, s: _Structure, regrown: bool, y, values, v_next, v_prev, t0):

@@ -299,6 +299,25 @@ def _threshold_candidates(x, order, centred, segment, count, seg_sum, live, num_
     return best, thr[at], n_left[at], sum_left[at], n_valid
 
 
+def _compacted_pvalue(has, n_true, n_false, mean_diff, within_ss, size: int):
+    """:func:`t_test_pvalue` with ``mask=has`` on the ``has`` segments gathered into ``size``
+    slots and scattered back (a ``lax.cond`` takes every segment when more than ``size``
+    have a candidate)."""
+    total = has.shape[0]
+
+    def compacted(_):
+        idx = jnp.nonzero(has, size=size, fill_value=total)[0]
+        take = lambda x: x.at[idx].get(mode="fill", fill_value=0)  # noqa: E731
+        p = t_test_pvalue(take(n_true), take(n_false), take(mean_diff), take(within_ss),
+                          mask=idx < total)  # fmt: skip
+        return jnp.ones((total,), jnp.float32).at[idx].set(p, mode="drop")
+
+    def every(_):
+        return t_test_pvalue(n_true, n_false, mean_diff, within_ss, mask=has)
+
+    return jax.lax.cond(jnp.sum(has.astype(jnp.int32)) <= size, compacted, every, None)
+
+
 def t_test_pvalue(n_true, n_false, mean_diff, within_ss, mask=None):
     """Two-sided p-value of Student's two-sample t-test with pooled variance.
 
@@ -517,6 +536,7 @@ def bit_search(residual, segment, entries, *, num_segments: int, vocab_size: int
         "percept_splits",
         "action_splits",
         "bonferroni",
+        "test_size",
     ),
 )
 def choose_splits(
@@ -540,6 +560,7 @@ def choose_splits(
     action_alpha=None,
     cuts=None,
     open_segments=None,
+    test_size: int | None = None,
 ) -> SplitChoice:
     """The split search of one outer iteration, residuals to chosen splits (Eq. 19, s. 3.4).
 
@@ -572,6 +593,10 @@ def choose_splits(
         others are treated as not aliased). A growth on fixed targets gives the segments that
         its last round left unchanged their last round's answer again, so it searches only
         the new ones (``forest_fit``); ``bit`` must then be scored with the same mask.
+      test_size: optional static bound of the segments with a candidate (e.g. the aliased
+        count, as a power of two): the t-test's tail (three ``lgamma`` and a continued
+        fraction per segment) then runs on that many compacted segments instead of all
+        ``num_segments`` (:func:`accept_splits`); the same p-values.
     """
     min_leaf = jnp.asarray(min_leaf_size, jnp.float32)
     count, centred, seg_sum, sse, variance, aliased = aliasing(
@@ -592,7 +617,7 @@ def choose_splits(
     if not candidates:  # nothing can be split
         candidates = [_no_candidate(num_segments)]
 
-    gate = (count, seg_sum, sse, aliased, n_cand, alpha, bonferroni)
+    gate = (count, seg_sum, sse, aliased, n_cand, alpha, bonferroni, test_size)
     best = _decide(candidates, *gate)  # ties: BIT, then REAL, then ACTION; lower index
     if action_alpha is not None:
         # an action test must also pass the stricter gate; where it does not, the segment's
@@ -661,7 +686,7 @@ def _no_candidate(num_segments: int) -> _Column:
 
 
 def _decide(candidates: list[_Column], count, seg_sum, sse, aliased, n_cand, alpha,
-            bonferroni: bool) -> dict:  # fmt: skip
+            bonferroni: bool, test_size: int | None) -> dict:  # fmt: skip
     """The best candidate per segment, its statistics and its gate."""
     # argmax's rule (the first of the best columns) as a running select over the few
     # columns: elementwise, where a stack and a gather per field made a kernel each
@@ -685,7 +710,7 @@ def _decide(candidates: list[_Column], count, seg_sum, sse, aliased, n_cand, alp
     mean_diff = mean_true - mean_false
     within = jnp.maximum(sse - score, 0.0)
     p, accept = accept_splits(has, n_true, n_false, mean_diff, within, n_cand, alpha,
-                              bonferroni)  # fmt: skip
+                              bonferroni, test_size)  # fmt: skip
     return {"accept": accept, "kind": jnp.where(has, take("kind"), LEAF),
             "index": take("feature"), "threshold": take("threshold"),
             "score": jnp.where(has, score, 0.0), "p_value": p, "n_true": n_true,
@@ -693,9 +718,18 @@ def _decide(candidates: list[_Column], count, seg_sum, sse, aliased, n_cand, alp
 
 
 def accept_splits(
-    has, n_true, n_false, mean_diff, within_ss, n_candidates, alpha, bonferroni: bool = True
-):
-    """The t-test gate: ``(p_value, accept)`` per segment, Bonferroni-corrected."""
-    p = t_test_pvalue(n_true, n_false, mean_diff, within_ss, mask=has)
+    has, n_true, n_false, mean_diff, within_ss, n_candidates, alpha, bonferroni: bool = True,
+    test_size: int | None = None,
+):  # fmt: skip
+    """The t-test gate: ``(p_value, accept)`` per segment, Bonferroni-corrected.
+
+    ``test_size`` (static): the p-values of the ``has`` segments are computed on them alone,
+    gathered into that many slots (the others' p is 1, as the mask gives them), unless more
+    segments than that have a candidate (then on all of them, as without it): the same
+    values in a fraction of the work when few of many segments can split."""
+    if test_size is None or test_size >= has.shape[0]:
+        p = t_test_pvalue(n_true, n_false, mean_diff, within_ss, mask=has)
+    else:
+        p = _compacted_pvalue(has, n_true, n_false, mean_diff, within_ss, test_size)
     level = alpha / jnp.maximum(n_candidates, 1).astype(jnp.float32) if bonferroni else alpha
     return p, has & (p < level)

@@ -28,6 +28,9 @@ from rljc_jax.forest import (
     forest_max,
     forest_q,
     line_width,
+    max_over_plan,
+    max_over_rows,
+    max_plan,
 )
 from rljc_jax.learner import Decision, grow
 from rljc_jax.testing import reference
@@ -135,6 +138,29 @@ def test_one_dimensional_max_is_exact(seed, n_trees):
     # the greedy action attains the max
     at = _oracle_q(trees, values, obs, np.asarray(act))
     np.testing.assert_allclose(at, brute, rtol=1e-5, atol=1e-6)
+
+
+@SETTINGS
+@given(seeds, st.sampled_from([1, 3, 5]))
+def test_the_planned_max_equals_the_max_over_rows(seed, n_trees):
+    """``max_plan`` sorts a structure's bounds once; ``max_over_plan`` then gives the same
+    value and action as ``max_over_rows`` for any values (brute force: the exact-max test)."""
+    rng = np.random.default_rng(seed)
+    trees, values, stacked = _forest(rng, n_trees, 1)
+    cap, width = _statics(trees)
+    obs = random_percepts(rng)
+    rows, _ = forest_compatible(stacked, obs.bits, obs.real, stack_cap=cap, width=width)
+    low, high = jnp.zeros(1), jnp.ones(1)
+    plan = max_plan(stacked, rows)
+    valid = np.asarray(rows) < stacked.node_of_leaf.shape[1]
+    assert plan.src.shape[1] >= valid.sum(axis=(0, 2)).max()  # no percept's bound is cut
+    assert plan.src.shape[1] <= rows.shape[0] * rows.shape[2]
+    for k in range(2):  # two value sets on one plan
+        v = jnp.asarray(values if k == 0 else rng.normal(size=values.shape).astype(np.float32))
+        want_v, want_a = max_over_rows(stacked, v, rows, low, high)
+        got_v, got_a = max_over_plan(v, plan, low, high)
+        np.testing.assert_allclose(np.asarray(got_v), np.asarray(want_v), rtol=1e-6, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(got_a), np.asarray(want_a))
 
 
 @SETTINGS

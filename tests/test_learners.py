@@ -61,8 +61,20 @@ def _compare_fit(entry: L.Learner) -> rj.QModel:
     return entry.fit(T.real_transitions(*moves), task)
 
 
-FITS = {"scaling-actions": _scaling_fit, "compare": _compare_fit}
-CASES = [(x, name) for x, offered in L.EXPERIMENTS.items() for name in offered]
+def _gym_fit(entry: L.Learner) -> rj.QModel:
+    """``entry`` with ``rljc gym``'s settings (the forest's recipe for real percepts: random
+    cuts, staying self-loops) on the hypercube's interactions."""
+    params = hc.make_cube(2)
+    settings = {**TINY, "forest_cuts": "random", "forest_self_loops": "stay"}
+    task = L.Task(rj.RLJCConfig(gamma=hc.GAMMA, seed=0), [-1.0] * 2, [1.0] * 2, settings,
+                  et_actions=(8, 16))  # fmt: skip
+    return entry.fit(scaling_cube.cube_data(params, 150, 0), task)
+
+
+FITS = {"scaling-actions": _scaling_fit, "compare": _compare_fit, "gym": _gym_fit}
+# the gym's learners fit as scaling-actions' do, but its forest's recipe: that one only
+CASES = [(x, name) for x, offered in L.EXPERIMENTS.items() for name in offered
+         if x != "gym" or name == "rljc-forest"]  # fmt: skip
 
 
 @pytest.mark.parametrize(("experiment", "name"), CASES)

@@ -240,3 +240,32 @@ def test_t_test_is_clean_at_zero_variance():
         )
     )
     np.testing.assert_allclose(got, want, rtol=1e-3)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seeds, st.sampled_from([4, 16, 64]))
+def test_the_t_test_on_compacted_segments_gives_the_same_p_values(seed, size):
+    """``accept_splits(test_size=)``: the p-values of the segments with a candidate, computed
+    on them alone, equal the mask's (every segment's) to float32 rounding (XLA:CPU may
+    evaluate the tail's functions in another kernel, 1 ulp apart), whether they fit in the
+    compacted slots or overflow them (then every segment is tested); the decisions agree
+    wherever a p-value is not within that rounding of its level."""
+    from rljc_jax.splits import accept_splits
+
+    rng = np.random.default_rng(seed)
+    s = 64
+    has = jnp.asarray(rng.random(s) < rng.uniform(0.02, 0.5))
+    n_true = jnp.asarray(rng.integers(0, 40, s).astype(np.float32))
+    n_false = jnp.asarray(rng.integers(0, 40, s).astype(np.float32))
+    mean_diff = jnp.asarray(rng.normal(size=s).astype(np.float32))
+    within = jnp.asarray(rng.uniform(0, 30, s).astype(np.float32))
+    n_cand = jnp.asarray(rng.integers(1, 50, s).astype(np.int32))
+    args = (has, n_true, n_false, mean_diff, within, n_cand, jnp.float32(0.05))
+    gate = jax.jit(accept_splits, static_argnames=("bonferroni", "test_size"))
+    want_p, want_accept = gate(*args, bonferroni=True)
+    got_p, got_accept = gate(*args, bonferroni=True, test_size=size)
+    np.testing.assert_allclose(np.asarray(got_p), np.asarray(want_p), rtol=2e-6, atol=1e-12)
+    level = 0.05 / np.maximum(np.asarray(n_cand), 1)
+    clear = np.abs(np.asarray(want_p) - level) > 1e-5 * level
+    np.testing.assert_array_equal(np.asarray(got_accept)[clear], np.asarray(want_accept)[clear])
+    assert np.all(np.asarray(got_p)[~np.asarray(has)] == 1.0)

@@ -1,5 +1,5 @@
-"""The forest's fit on the maze's position percepts at 10k (issue 10's 30 s target), and what
-sorting the compatible rows once per growth saves in the iterations between growths.
+"""The forest's fit on the maze's position percepts at 10k, and what sorting the compatible
+rows once per growth saves in the iterations between growths.
 
 Run: ``.venv/bin/python benchmarks/bench_forest.py [--no-append]``. On the 10,000 random
 interactions of ``rljc train`` (seed 0) seen as positions, it fits ``rj.fit_forest`` (10
@@ -7,9 +7,9 @@ trees, 40 FQI iterations, re-grown every 4) with the default split search (best 
 bootstraps, alpha 0.5) and with random cuts on all the data at alpha 0.9, each a cold fit
 then a warm one in the same process, and splits the warm fit into its 10 growths and 30
 value iterations. Then, on the warm random-cut forest's compatible rows at the next percepts,
-it times ``forest.max_over_rows`` with the rows' order along the heading given
-(``forest.row_order``, what ``fit_forest`` computes once per growth) against sorting inside
-every call (the same maxima, checked), and prints the ratio. Prints a markdown table and
+it times ``forest.max_over_plan`` (from ``forest.max_plan``, what ``fit_forest`` makes once
+per growth) against ``forest.max_over_rows``, which sorts inside every call (the same maxima,
+checked), and prints the ratio. Prints a markdown table and
 appends it to BENCHMARKS.md (machine, versions, date).
 """
 
@@ -61,13 +61,13 @@ def main(argv=None) -> int:
     trees, values, cap, width, low, high, _ = model._static()
     rows_next, counts = F.forest_compatible(trees, None, jnp.asarray(data.next_obs.real),
                                             stack_cap=cap, width=width)  # fmt: skip
-    order = F.row_order(trees, rows_next)
-    with_order = F.max_over_rows(trees, values, rows_next, low, high, order=order)
+    plan = F.max_plan(trees, rows_next)
+    planned = F.max_over_plan(values, plan, low, high)
     sorting = F.max_over_rows(trees, values, rows_next, low, high)
-    assert np.array_equal(np.asarray(with_order[0]), np.asarray(sorting[0]))
+    np.testing.assert_allclose(np.asarray(planned[0]), np.asarray(sorting[0]), rtol=1e-6)
     t_sort = best_of(lambda: F.max_over_rows(trees, values, rows_next, low, high), 5)
-    t_order = best_of(lambda: F.max_over_rows(trees, values, rows_next, low, high, order=order), 5)
-    t_make = best_of(lambda: F.row_order(trees, rows_next), 5)
+    t_order = best_of(lambda: F.max_over_plan(values, plan, low, high), 5)
+    t_make = best_of(lambda: F.max_plan(trees, rows_next), 5)
     head = ("| split search | leaves (10 trees) | cold fit (s) | warm fit (s) | 10 growths (s) "
             "| one value iteration (s) |\n|---|---|---|---|---|---|")  # fmt: skip
     body = "\n".join(f"| {c} cuts | {lv} | {co:.1f} | {w:.1f} | {g:.1f} | {k:.3f} |"
@@ -75,8 +75,8 @@ def main(argv=None) -> int:
     ratio = (
         f"The max over the heading at the {args.n} next percepts (random-cut forest, rows of "
         f"{rows_next.shape[2]} leaves per tree): sorting inside the call {t_sort * 1e3:.1f} ms, "
-        f"with the rows' order given {t_order * 1e3:.1f} ms ({t_sort / t_order:.1f}x; the "
-        f"order itself {t_make * 1e3:.1f} ms, once per growth); the same maxima."
+        f"from the growth's plan {t_order * 1e3:.1f} ms ({t_sort / t_order:.1f}x; the "
+        f"plan itself {t_make * 1e3:.1f} ms, once per growth); the same maxima."
     )
     setting = (
         f"Maze, position percepts, {args.n} random interactions (seed 0); `rj.fit_forest`, 10 "

@@ -52,7 +52,6 @@ __all__ = [
     "forest_compatible",
     "forest_max",
     "max_over_rows",
-    "row_order",
     "MaxPlan",
     "max_plan",
     "max_over_plan",
@@ -143,18 +142,11 @@ def _gather(table, rows):
     return jax.vmap(lambda t, r: t[r])(table, safe)
 
 
-def _order_1d(low):
-    """``int32[n, T * M]``: the order of the bounds ``low float32[T, n, M]`` of every percept's
-    row along the action (stable: ties by tree, then position)."""
-    t, n, m = low.shape
-    return jnp.argsort(jnp.moveaxis(low, 0, 1).reshape(n, t * m), axis=1, stable=True)
-
-
-def _max_1d(low, high_full, values, order=None):
+def _max_1d(low, high_full, values):
     """Exact max for one action component: ``low, values float32[T, n, M]`` (the valid entries
     of each row in ascending action order, the others ``low = +inf``) -> ``(value [n],
-    action [n])``. ``order``: optional :func:`_order_1d` of ``low`` (it depends on the
-    structure only, so a caller that keeps the structure sorts once); default: sorted here."""
+    action [n])``. Every call sorts the bounds; a caller that keeps the structure makes a
+    :func:`max_plan` once instead."""
     t, n, m = low.shape
     valid = jnp.isfinite(low)
     # each tree's change of value at its bounds, from its previous valid (non-empty) leaf
@@ -165,11 +157,7 @@ def _max_1d(low, high_full, values, order=None):
     delta = jnp.where(valid, values - jnp.where(before >= 0, prev, 0.0), 0.0)
     pos = jnp.moveaxis(low, 0, 1).reshape(n, t * m)
     delta = jnp.moveaxis(delta, 0, 1).reshape(n, t * m)
-    if order is None:
-        pos, delta = jax.lax.sort((pos, delta), dimension=1, num_keys=1)
-    else:
-        pos = jnp.take_along_axis(pos, order, axis=1)
-        delta = jnp.take_along_axis(delta, order, axis=1)
+    pos, delta = jax.lax.sort((pos, delta), dimension=1, num_keys=1)  # stable
     total = jnp.cumsum(delta, axis=1) / t
     nxt = jnp.concatenate([pos[:, 1:], jnp.full((n, 1), jnp.inf, pos.dtype)], axis=1)
     last = (nxt != pos) & jnp.isfinite(pos)  # the value of a cell: after all its bounds
@@ -283,16 +271,6 @@ def _row_bounds(trees: TreeArrays, rows):
     return low, high, valid
 
 
-@jax.jit
-def row_order(trees: TreeArrays, rows):
-    """``int32[n, T * M]``: for a one-component action, the order along the action of the
-    bounds of the compatible rows ``int32[T, n, M]``: what :func:`max_over_rows` sorts, which
-    depends on the structure only. Given to it (``order=``), each call with the same rows
-    and new values skips the sort (``fit_forest``'s iterations between growths)."""
-    low, _, _ = _row_bounds(trees, rows)
-    return _order_1d(low[..., 0])
-
-
 class MaxPlan(NamedTuple):
     """What the exact one-component max of a fixed structure reads at every call (its values
     aside), each ``[n, W]``: every percept's compatible bounds in action order, cut to the
@@ -328,7 +306,7 @@ def _max_plan(trees: TreeArrays, rows, *, width: int) -> MaxPlan:
     prev = jnp.where(valid & (before >= 0), base + jnp.minimum(prev_leaf, lc - 1), none)
     flat = lambda x: jnp.moveaxis(x, 0, 1).reshape(n, t * m)  # noqa: E731
     # each percept's valid bounds first, in their order (by tree, then position): then a
-    # stable sort of ``width`` bounds orders them as _order_1d's of all ``T * M``
+    # stable sort of ``width`` bounds orders them as _max_1d's of all ``T * M``
     keep = flat(valid)
     slot = jnp.where(keep, jnp.cumsum(keep, axis=1, dtype=jnp.int32) - 1, width)
     row = jnp.arange(n, dtype=jnp.int32)[:, None]
@@ -380,21 +358,20 @@ def max_over_plan(values, plan: MaxPlan, full_low, full_high):
 @partial(jax.jit, static_argnames=("per_tree", "sweeps", "line"))
 def max_over_rows(trees: TreeArrays, values, rows, full_low, full_high, *,
                   per_tree: int = CANDIDATES_PER_TREE, sweeps: int = LINE_SWEEPS,
-                  line: int | None = None, order=None):  # fmt: skip
+                  line: int | None = None):  # fmt: skip
     """The max of :func:`forest_max` from given compatible rows ``int32[T, n, M]`` (as
     :func:`forest_compatible` returns them): with the structure fixed, only ``values``
     changes between calls, and the walk of the trees is not repeated. ``per_tree`` and
     ``sweeps``: candidate boxes per tree and sweeps of coordinate ascent when the action has
     several components (see the module docstring). ``line``: a bound of any tree's boxes on
     one line (:func:`line_width`; ``None``: the row width), which makes the ascent's sweeps
-    cost ``T * line`` instead of ``T * M`` per percept. ``order``: for one component, the
-    :func:`row_order` of ``rows`` (default: computed here; the result is the same)."""
+    cost ``T * line`` instead of ``T * M`` per percept. For one component and a fixed
+    structure, :func:`max_plan` / :func:`max_over_plan` sort once instead of every call."""
     low, high, valid = _row_bounds(trees, rows)
     v = jnp.where(valid, _gather(values, rows), 0.0)
     a = full_low.shape[0]
     if a == 1:
-        order = _order_1d(low[..., 0]) if order is None else order
-        value, act = _max_1d(low[..., 0], full_high[0], v, order)
+        value, act = _max_1d(low[..., 0], full_high[0], v)
         action = act[:, None]
     else:
         line = rows.shape[2] if line is None else line

@@ -37,7 +37,8 @@ class Walk(gym.Env):
 
 
 class Stub:
-    """A QModel whose greedy policy is a given jittable ``(bits, real) -> actions``."""
+    """A QModel whose greedy policy is a given jittable ``(bits, real) -> actions``: the
+    adapter calls only ``policy_fn`` and ``act``, so the protocol's other methods refuse."""
 
     def __init__(self, policy):
         self.policy = policy

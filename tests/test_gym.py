@@ -1,6 +1,7 @@
 """Gymnasium tasks (``rljc_jax.envs.gym``, the ``gym`` extra): the adapter against Gymnasium
 stepped by hand, truncation against termination, deterministic evaluation with a known
-return, one-line refusals, pixel percepts, a fit on Pendulum and ``rljc gym`` end to end."""
+return, uniform starts against the unwrapped task stepped by hand, one-line refusals, pixel
+percepts, a fit on Pendulum and ``rljc gym`` end to end."""
 
 from __future__ import annotations
 
@@ -34,6 +35,12 @@ class Walk(gym.Env):
         self.x = (self.x + np.asarray(action, np.float32)).astype(np.float32)
         end = bool(abs(self.x[0]) >= 1.5)
         return self.x.copy(), -1.0, end, False, {"is_success": bool(self.x[0] >= 1.5)}
+
+
+WALK_ID = "rljc-test/Walk-v0"
+"""``Walk`` registered as an id: a Box task whose state ``collect`` cannot draw."""
+if WALK_ID not in gym.registry:
+    gym.register(WALK_ID, entry_point=Walk, max_episode_steps=20)
 
 
 class Stub:
@@ -158,6 +165,9 @@ class DictObs(Walk):
         self.observation_space = gym.spaces.Dict({"x": gym.spaces.Box(-5.0, 5.0, (1,))})
 
 
+SENSOR = rg.FrameSensor(None, 32)  # type: ignore[arg-type]  # refused before it is used
+
+
 @pytest.mark.parametrize(
     "call, words",
     [
@@ -167,6 +177,20 @@ class DictObs(Walk):
         (lambda: rg.collect("Pendulum-v1", 0, 0), ["'Pendulum-v1'", "n must be"]),
         (lambda: rg.evaluate(Stub(None), "Pendulum-v1", 0, 0), ["'Pendulum-v1'", "episodes"]),
         (lambda: rg.evaluate(Stub(None), Walk(), 2, 0), ["'Walk'", "horizon"]),
+        (lambda: rg.collect(WALK_ID, 10, 0, starts="uniform"), [f"'{WALK_ID}'", "uniform"]),
+        (lambda: rg.collect(Walk(), 10, 0, starts="uniform"), ["'Walk'", "Pendulum-v1"]),
+        (
+            lambda: rg.collect("Pendulum-v1", 10, 0, starts="random"),  # type: ignore[arg-type]
+            ["starts", "'random'"],
+        ),
+        (
+            lambda: rg.collect("Pendulum-v1", 10, 0, starts="uniform", episode_steps=5),
+            ["'Pendulum-v1'", "episode_steps"],
+        ),
+        (
+            lambda: rg.collect("Pendulum-v1", 10, 0, starts="uniform", sensor=SENSOR),
+            ["'Pendulum-v1'", "sensor"],
+        ),
     ],
 )
 def test_refusals_are_one_line_naming_the_task(call, words):
@@ -176,6 +200,95 @@ def test_refusals_are_one_line_naming_the_task(call, words):
     assert "\n" not in message
     for w in words:
         assert w in message
+
+
+# ------------------------------------------------------------------ uniform starts
+def _state(task, obs):
+    """The state a uniform start set, from its observation: ``float[m, 2]``."""
+    if task == "Pendulum-v1":  # (cos theta, sin theta, theta-dot)
+        return np.stack([np.arctan2(obs[:, 1], obs[:, 0]), obs[:, 2]], axis=1)
+    return obs  # MountainCarContinuous-v0: the observation is the state
+
+
+def _fields(data):
+    return [data.obs.real, data.action, data.reward, data.next_obs.real, data.done]
+
+
+STATE_BOXES = {
+    "MountainCarContinuous-v0": ([-1.2, -0.07], [0.6, 0.07]),
+    "Pendulum-v1": ([-np.pi, -8.0], [np.pi, 8.0]),
+}
+
+
+@pytest.mark.parametrize("task", list(STATE_BOXES))
+def test_uniform_starts_cover_the_state_box_and_are_deterministic(task):
+    data = rg.collect(task, 2000, seed=5, starts="uniform")
+    low, high = (np.array(b) for b in STATE_BOXES[task])
+    state = _state(task, data.obs.real)
+    assert np.all(state >= low - 1e-6) and np.all(state <= high + 1e-6)
+    for k in range(2):  # spread over the box: each tenth of each dimension holds 6-14 %
+        counts = np.histogram(state[:, k], bins=10, range=(low[k], high[k]))[0]
+        assert counts.min() > 120 and counts.max() < 280, counts
+    top = rg.action_box(task)[1][0]
+    assert data.action.shape == (2000, 1) and np.all(np.abs(data.action) <= top)
+    again = rg.collect(task, 2000, seed=5, starts="uniform")
+    for a, b in zip(_fields(again), _fields(data), strict=True):
+        np.testing.assert_array_equal(a, b)
+    start = rg.collect(task, 101, seed=5, starts="uniform")  # the start of the longer draw
+    np.testing.assert_array_equal(start.obs.real, data.obs.real[:101])
+    np.testing.assert_array_equal(start.action, data.action[:101])
+    other = rg.collect(task, 2000, seed=6, starts="uniform")
+    assert not np.array_equal(other.obs.real, data.obs.real)
+
+
+@pytest.mark.parametrize("task", list(STATE_BOXES))
+def test_uniform_starts_are_the_unwrapped_task_stepped_by_hand(task):
+    n, m, seed = 45, 8, 2
+    data = rg.collect(task, n, seed, num_envs=m, starts="uniform")
+    env = gym.make(task)
+    env.reset(seed=seed)
+    u = env.unwrapped
+    low, high = rg.action_box(task)
+    box = np.array(STATE_BOXES[task], np.float32)
+    rng = np.random.default_rng(seed)
+    rows = []
+    while len(rows) < n:  # the module docstring's draws, one block of m at a time
+        states = rng.uniform(box[0], box[1], (m, 2)).astype(np.float32)
+        actions = rng.uniform(low, high, (m, 1)).astype(np.float32)
+        for state, action in zip(states, actions, strict=True):
+            u.state = state.astype(np.float64)
+            obs = u._get_obs() if task == "Pendulum-v1" else state
+            nxt, r, term, trunc, _ = u.step(action)
+            assert not trunc
+            rows.append((obs, action, np.float32(r), np.asarray(nxt, np.float32), term))
+    hand = [np.stack([row[k] for row in rows[:n]]) for k in range(5)]
+    for a, b in zip(_fields(data), hand, strict=True):
+        np.testing.assert_array_equal(a, b)
+    env.close()
+
+
+def test_uniform_starts_done_is_reaching_the_goal():
+    data = rg.collect("MountainCarContinuous-v0", 3000, seed=0, starts="uniform")
+    position, velocity = data.next_obs.real[:, 0], data.next_obs.real[:, 1]
+    np.testing.assert_array_equal(data.done, (position >= 0.45) & (velocity >= 0.0))
+    assert 0 < data.done.sum() < 3000  # the sparse reward is in the data
+    bonus = 100.0 * data.done - 0.1 * data.action[:, 0] ** 2
+    np.testing.assert_allclose(data.reward, bonus, rtol=1e-6)
+    assert not rg.collect("Pendulum-v1", 200, seed=0, starts="uniform").done.any()
+
+
+def test_uniform_starts_follow_a_policy_with_epsilon_greedy_exploration():
+    def push(obs):
+        return np.ones((len(obs), 1))
+
+    greedy = rg.collect("MountainCarContinuous-v0", 40, 1, push, starts="uniform")
+    np.testing.assert_array_equal(greedy.action, np.ones((40, 1), np.float32))
+    mixed = rg.collect("MountainCarContinuous-v0", 400, 1, push, epsilon=0.5, starts="uniform")
+    assert 0.35 < np.mean(mixed.action[:, 0] == 1.0) < 0.65
+    random = rg.collect("MountainCarContinuous-v0", 8, 1, starts="uniform")
+    np.testing.assert_array_equal(mixed.obs.real[:8], random.obs.real)  # a block's states
+    explored = mixed.action[:8, 0] != 1.0  # ... and its random actions come first
+    np.testing.assert_array_equal(mixed.action[:8][explored], random.action[explored])
 
 
 def test_pixel_percepts_shapes_and_determinism():
@@ -295,6 +408,12 @@ def test_rljc_gym_end_to_end_and_its_resume(tmp_path, monkeypatch, capsys):
         (["--env", "NoSuchTask-v0"], ["NoSuchTask-v0"]),
         (["--env", "Pendulum-v1", "--learners", "rlvc"], ["--learners"]),
         (["--env", "Pendulum-v1", "--sizes", "0"], ["--sizes"]),
+        (["--env", WALK_ID, "--starts", "uniform"], [WALK_ID, "uniform"]),
+        (["--env", "Pendulum-v1", "--starts", "random"], ["--starts", "random"]),
+        (
+            ["--env", "Pendulum-v1", "--starts", "uniform", "--episode-steps", "5"],
+            ["--episode-steps", "--starts uniform"],
+        ),
     ],
 )
 def test_rljc_gym_refusals_are_one_line(tmp_path, capsys, argv, words):
@@ -306,3 +425,23 @@ def test_rljc_gym_refusals_are_one_line(tmp_path, capsys, argv, words):
     for w in words:
         assert w in err
     assert not (tmp_path / "x").exists()
+
+
+def test_rljc_gym_uniform_starts_are_recorded_and_never_resumed_as_reset(tmp_path, capsys):
+    import json
+
+    pytest.importorskip("sklearn", reason='fqi-extra-trees: pip install -e ".[baselines]"')
+    from rljc_jax.cli import main
+
+    out = str(tmp_path / "car")
+    tiny = "--env MountainCarContinuous-v0 --learners fqi-extra-trees --sizes 100 --seeds 0"
+    tiny += " --episodes 1 --horizon 3 --et-trees 2 --et-iterations 1"
+    assert main(["gym", *tiny.split(), "--starts", "uniform", "--out", out]) == 0
+    saved = json.loads((tmp_path / "car" / "results.json").read_text())
+    assert saved["settings"]["starts"] == "uniform"
+    [row] = saved["runs"]
+    assert row["starts"] == "uniform" and row["n"] == 100 and len(row["returns"]) == 1
+    capsys.readouterr()
+    assert main(["gym", *tiny.split(), "--out", out, "--resume"]) == 2  # reset starts
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--starts 'uniform' / 'reset'" in err

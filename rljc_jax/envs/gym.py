@@ -6,8 +6,9 @@ space is a bounded ``Box``::
     from rljc_jax.envs import gym as rg
 
     data = rg.collect("Pendulum-v1", 10_000, seed=0)               # uniform random torques
-    model = rj.fit_forest(data, rj.FOREST_CONFIG.replace(gamma=0.95), 30, cuts="random",
-                          self_loops="stay")
+    car = rg.collect("MountainCarContinuous-v0", 10_000, seed=0, starts="uniform")
+    config = rj.FOREST_CONFIG.replace(gamma=0.95, alpha=0.9)      # the recipe for real percepts
+    model = rj.fit_forest(data, config, 30, cuts="random", bootstrap=False, self_loops="stay")
     scores = rg.evaluate(model, "Pendulum-v1", episodes=20, seed=1)  # scores["return_mean"]
 
 Gymnasium is the optional ``gym`` extra (``pip install -e ".[gym]"``); this module imports it
@@ -22,9 +23,10 @@ Shapes (``n`` interactions, ``d`` the observation's flattened size, ``a`` the ac
   can hold more words);
 - ``action: float32[n, a]`` within the box, ``reward: float32[n]``, ``done: bool[n]``.
 
-Episodes and seeds. Both functions step ``gymnasium.vector.SyncVectorEnv`` (next-step
-autoreset): sub-environment ``i`` is reset with seed ``seed + i`` once, and later episodes
-continue its own random stream, so a seed fixes every episode. ``collect`` draws from
+Episodes and seeds. Both functions (``collect`` with ``starts="reset"``, the default) step
+``gymnasium.vector.SyncVectorEnv`` (next-step autoreset): sub-environment ``i`` is reset with
+seed ``seed + i`` once, and later episodes continue its own random stream, so a seed fixes
+every episode. ``collect`` draws from
 ``numpy.random.default_rng(seed)``, at every vector step, the random actions
 ``uniform(low, high, (num_envs, a))`` and, when it follows a policy, the exploration draws
 ``random(num_envs)`` (``< epsilon``: the random action). ``done`` is termination only: a
@@ -33,6 +35,27 @@ interaction's ``next_obs`` is the observation its step returned (at an episode's
 final observation, never the next episode's first); the vector step that resets a finished
 sub-environment makes no interaction. The interactions are in step order, sub-environments in
 order within a step, the first ``n`` kept.
+
+Uniform starts (``collect(..., starts="uniform")``). A task whose reward is sparse
+(``MountainCarContinuous-v0``: +100 at the goal, which random actions from the reset states
+seldom reach) is better covered by interactions from states drawn over its whole state space.
+Each interaction then starts from a state drawn uniformly from the task's state box, set on
+the unwrapped environment (``env.unwrapped.state = state``), and is one step of the unwrapped
+environment: ``obs`` is the observation of the set state, ``next_obs`` the step's, and ``done``
+its termination (no episode, so no truncation). The state box is the task's own, for the tasks
+whose state is known (:data:`UNIFORM_STARTS`, by id or as an instance of the same class; any
+other is refused):
+
+- ``MountainCarContinuous-v0``: the observation box (position in ``[-1.2, 0.6]``, velocity in
+  ``[-0.07, 0.07]``); the observation is the state;
+- ``Pendulum-v1``: theta in ``[-pi, pi]``, theta-dot in ``[-max_speed, max_speed]`` (``[-8,
+  8]``); the observation is ``(cos theta, sin theta, theta-dot)``.
+
+The environment is reset once with ``seed``, and ``numpy.random.default_rng(seed)`` draws, for
+each block of ``num_envs`` interactions, the states ``uniform(low, high, (num_envs, s))``
+(rounded to float32, then set), the random actions ``uniform(low, high, (num_envs, a))`` and,
+with a policy, the exploration draws ``random(num_envs)``; the policy is called once a block.
+So a seed fixes the data, and ``collect(n)`` is the start of ``collect(n')`` for ``n < n'``.
 """
 
 from __future__ import annotations
@@ -41,7 +64,7 @@ import copy
 import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import jax
@@ -51,9 +74,16 @@ from rljc_jax.qmodel import QModel
 from rljc_jax.types import Percepts, Transitions
 from rljc_jax.vision.sift import Vocabulary, build_vocabulary, percepts_from_images
 
-__all__ = ["FrameSensor", "collect", "evaluate", "pixel_sensor", "action_box"]
+__all__ = ["FrameSensor", "collect", "evaluate", "pixel_sensor", "action_box", "UNIFORM_STARTS"]
 
 INSTALL = 'rljc_jax.envs.gym needs Gymnasium: pip install -e ".[gym]"'
+
+UNIFORM_STARTS = ("MountainCarContinuous-v0", "Pendulum-v1")
+"""The tasks whose interactions :func:`collect` can start from uniformly drawn states."""
+
+Starts = Literal["reset", "uniform"]
+"""Where :func:`collect`'s interactions start: along episodes from the task's reset states, or
+each from a state drawn uniformly from the task's state box (the module docstring)."""
 
 Policy = Callable[[np.ndarray], Any]
 """A policy as a callable: ``float32[m, d]`` observations (flattened) -> ``[m, a]`` actions."""
@@ -298,6 +328,79 @@ def _steps(
         obs, seen = next_obs, next_seen
 
 
+@dataclass(frozen=True)
+class _StateBox:
+    """The state space of a task whose unwrapped environment's ``state`` can be set."""
+
+    low: np.ndarray  # float32[s]
+    high: np.ndarray  # float32[s]
+    observe: Callable[[Any], np.ndarray]  # the unwrapped env -> the observation of its state
+
+
+def _state_box(unwrapped: Any, label: str) -> _StateBox:
+    """The state box of one of :data:`UNIFORM_STARTS` (the exact classes; else one line)."""
+    from gymnasium.envs.classic_control import continuous_mountain_car, pendulum
+
+    kind = type(unwrapped)
+    if kind is continuous_mountain_car.Continuous_MountainCarEnv:  # the observation is the state
+        space = unwrapped.observation_space
+        return _StateBox(
+            np.asarray(space.low, np.float32),
+            np.asarray(space.high, np.float32),
+            lambda env: np.asarray(env.state, np.float32),
+        )
+    if kind is pendulum.PendulumEnv:  # (theta, theta-dot), seen as (cos, sin, theta-dot)
+        speed = float(unwrapped.max_speed)
+        return _StateBox(
+            np.array([-np.pi, -speed], np.float32),
+            np.array([np.pi, speed], np.float32),
+            lambda env: np.asarray(env._get_obs(), np.float32),
+        )
+    raise ValueError(
+        f"Gymnasium environment {label!r}: starts='uniform' draws the states of "
+        f"{' and '.join(UNIFORM_STARTS)} only, not of {kind.__name__}"
+    )
+
+
+def _uniform_steps(
+    unwrapped: Any,
+    box: _StateBox,
+    task: _Task,
+    seed: int,
+    act: Callable[[np.ndarray, Any], Any] | None,
+    epsilon: float,
+    m: int,
+) -> Iterator[_Step]:
+    """Blocks of ``m`` one-step interactions of ``unwrapped`` from uniformly drawn states, for
+    ever (the module docstring's uniform starts and their draws)."""
+    rng = np.random.default_rng(seed)
+    s, a = box.low.shape[0], task.low.shape[0]
+
+    def set_state(state: np.ndarray) -> None:
+        unwrapped.state = state.astype(np.float64)  # as the task's reset sets it
+
+    while True:
+        states = rng.uniform(box.low, box.high, (m, s)).astype(np.float32)
+        action = rng.uniform(task.low, task.high, (m, a)).astype(np.float32)
+        obs = np.empty((m, task.obs_dim), np.float32)
+        for i in range(m):
+            set_state(states[i])
+            obs[i] = box.observe(unwrapped).reshape(-1)
+        if act is not None:
+            explore = rng.random(m) < epsilon
+            greedy = np.asarray(act(obs, None), np.float32).reshape(m, a)
+            greedy = np.clip(greedy, task.low, task.high)
+            action = np.where(explore[:, None], action, greedy)
+        next_obs = np.empty_like(obs)
+        reward, terminated = np.empty(m, np.float64), np.empty(m, bool)
+        for i in range(m):
+            set_state(states[i])
+            nxt, reward[i], terminated[i], _, _ = unwrapped.step(action[i])
+            next_obs[i] = np.asarray(nxt, np.float32).reshape(-1)
+        no = np.zeros(m, bool)
+        yield _Step(obs, action, reward, next_obs, terminated, no, ~no, {})
+
+
 def _check_count(name: str, value: Any, label: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(
@@ -330,6 +433,7 @@ def collect(
     num_envs: int = 8,
     episode_steps: int | None = None,
     sensor: FrameSensor | None = None,
+    starts: Starts = "reset",
 ) -> Transitions:
     """``n`` interactions with ``env`` (an id or an instance with a bounded ``Box`` action).
 
@@ -343,12 +447,18 @@ def collect(
         actions. Its actions are clipped to the box.
       epsilon: with a policy, each action is a uniform random one with this probability
         (refinement rounds' exploration).
-      num_envs: sub-environments stepped together (the data depend on it).
+      num_envs: sub-environments stepped together, or with uniform starts the interactions
+        drawn together (the data depend on it).
       episode_steps: a time limit of this many steps instead of the task's (``1``: every
-        interaction starts from a reset state); a truncation is not terminal.
+        interaction starts from a reset state); a truncation is not terminal. Not with uniform
+        starts.
       sensor: None: state percepts (the observation); a :class:`FrameSensor`: pixel percepts,
         the words of the frames rendered before and after each step (``env`` must render
-        ``rgb_array``: an id is made so).
+        ``rgb_array``: an id is made so). Not with uniform starts.
+      starts: ``"reset"``: the interactions follow episodes from the task's reset states;
+        ``"uniform"``: each is one step from a state drawn uniformly from the task's state
+        box, set on the unwrapped environment (one of :data:`UNIFORM_STARTS`; the module
+        docstring).
 
     Returns:
       :class:`rljc_jax.Transitions` (shapes in the module docstring).
@@ -360,12 +470,38 @@ def collect(
         raise ValueError(
             f"Gymnasium environment {task.label!r}: epsilon must lie in [0, 1], got {epsilon}"
         )
+    if starts not in ("reset", "uniform"):
+        raise ValueError(
+            f"Gymnasium environment {task.label!r}: starts must be 'reset' or 'uniform', "
+            f"got {starts!r}"
+        )
+    if starts == "uniform" and (sensor is not None or episode_steps is not None):
+        given = "sensor" if sensor is not None else "episode_steps"
+        raise ValueError(
+            f"Gymnasium environment {task.label!r}: starts='uniform' takes no {given} "
+            "(each interaction is one step from a drawn state, seen as its observation)"
+        )
     act = None if policy is None else _policy(policy, sensor is not None)
     view = None if sensor is None else (lambda frames: sensor(frames).bits)
     parts: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "done")}
-    count, vec = 0, _vector(task, m)
+    steps: Iterator[_Step]
+    if starts == "uniform":
+        made = task.make()
+        close = made.close
+        try:
+            made.reset(seed=int(seed))
+            box = _state_box(made.unwrapped, task.label)
+        except BaseException:
+            close()
+            raise
+        steps = _uniform_steps(made.unwrapped, box, task, seed, act, float(epsilon), m)
+    else:
+        vec = _vector(task, m)
+        close = vec.close
+        steps = _steps(vec, task, seed, act, float(epsilon), view)
+    count = 0
     try:
-        for step in _steps(vec, task, seed, act, float(epsilon), view):
+        for step in steps:
             rows = np.nonzero(step.real)[0][: n - count]
             before, after = (
                 (step.obs, step.next_obs) if view is None else (step.seen, step.next_seen)
@@ -379,7 +515,7 @@ def collect(
             if count >= n:
                 break
     finally:
-        vec.close()
+        close()
 
     def percepts(rows: list[np.ndarray]) -> Percepts:
         joined = np.concatenate(rows)

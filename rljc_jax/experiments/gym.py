@@ -3,15 +3,17 @@ real environment.
 
 For each data seed and size ``n``, ``n`` interactions with uniform random actions are collected
 once (``rljc_jax.envs.gym.collect``: the observation as real percepts, a truncation not
-terminal); every learner fits them and its greedy policy is scored over ``--episodes``
-episodes of the task (``envs.gym.evaluate``, the same reset seeds for every learner and data
-seed: ``--eval-seed``). Each run appends a row (env, learner, n, seed, the undiscounted
-return's mean and standard deviation over the episodes, the success rate where the task
-reports one, fit seconds, the model's size and bytes) to ``results.json`` (``{"settings": ...,
-"runs": [...]}``) as it finishes; ``--resume`` skips the rows already there (and refuses a
-file made with other settings); a fresh run into a folder that holds another is refused unless
-``--overwrite``. ``return.png`` plots the mean return against the interactions, one line per
-learner.
+terminal; with ``--starts uniform`` each interaction is one step from a state drawn uniformly
+from the task's state box, which covers a sparse reward such as ``MountainCarContinuous-v0``'s
+goal); every learner fits them and its greedy policy is scored over ``--episodes`` episodes of
+the task (``envs.gym.evaluate``, the same reset seeds for every learner and data seed:
+``--eval-seed``). Each run appends a row (env, learner, n, seed, the collection's starts, the
+undiscounted return's mean and standard deviation over the episodes, the success rate where
+the task reports one, fit seconds, the model's size and bytes) to ``results.json``
+(``{"settings": ..., "runs": [...]}``) as it finishes; ``--resume`` skips the rows already
+there (and refuses a file made with other settings, ``--starts`` among them); a fresh run into
+a folder that holds another is refused unless ``--overwrite``. ``return.png`` plots the mean
+return against the interactions, one line per learner.
 
 The learners are those of :mod:`rljc_jax.experiments.learners` that take real percepts and
 continuous actions; ``rljc-forest`` is fitted with the forest's recipe for real-valued
@@ -21,6 +23,8 @@ Usage::
 
     rljc gym --env Pendulum-v1 --learners rljc-forest fqi-extra-trees --sizes 10000 40000 \\
         --seeds 0 1 2 --out out/gym_pendulum
+    rljc gym --env MountainCarContinuous-v0 --starts uniform --sizes 10000 --seeds 0 1 2 \\
+        --out out/gym_mountain_car
 """
 
 from __future__ import annotations
@@ -62,23 +66,27 @@ DEFAULTS = {
     "horizon": None,
     "episode_steps": None,
     "num_envs": 8,
+    "starts": "reset",
     "forest_trees": 30,
     "forest_iterations": 40,
     "forest_cuts": "random",
     "forest_self_loops": "stay",
+    "forest_bootstrap": False,
+    "forest_alpha": 0.9,
     "et_trees": 50,
     "et_iterations": 50,
     "et_actions": 41,
     "neural_iterations": 30,
     "nfq_samples": 64,
 }
-"""The settings of a run (``et_actions``: the actions Extra-Trees' max samples)."""
+"""The settings of a run (``et_actions``: the actions Extra-Trees' max samples; ``starts``:
+``collect``'s, where each interaction starts)."""
 
 
 def learner(name: str) -> L.Learner:
     """The registry's entry of ``name`` (one of :data:`LEARNERS`; else ``ValueError``); the
     forest takes the recipe for real-valued percepts from :data:`DEFAULTS` (random cuts,
-    self-loops valued as staying)."""
+    self-loops valued as staying, every tree on all the data, the gate at alpha 0.9)."""
     return L.get(name, LEARNERS)
 
 
@@ -103,6 +111,7 @@ def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict
         "learner": name,
         "n": data.n,
         "seed": seed,
+        "starts": settings["starts"],
         "return_mean": scores["return_mean"],
         "return_std": scores["return_std"],
         "success_rate": scores["success_rate"],
@@ -153,24 +162,39 @@ def run(
         raise usage.UsageError(f"--seeds must lie in [0, 2**32), got {list(seeds)}")
     learners = list(dict.fromkeys(learners))
     sizes, seeds = list(dict.fromkeys(sizes)), list(dict.fromkeys(seeds))
-    rg.action_box(env)  # the task is one rljc_jax.envs.gym takes (else one line naming it)
+    if settings["starts"] == "uniform" and settings["episode_steps"] is not None:
+        raise usage.UsageError(
+            "--episode-steps has no effect with --starts uniform (each interaction is one step)"
+        )
+    # the task and its starts are ones rljc_jax.envs.gym takes (else one line naming them)
+    rg.collect(env, 1, 0, starts=settings["starts"], num_envs=1)
     folder = usage.check_out(out)
     path = folder / "results.json"
     saved = _settings(env, settings)
-    rows = load_finished(path, saved) if resume else []
+    # a file from before --starts existed collected from reset states
+    rows = load_finished(path, saved, {"starts": "reset"}) if resume else []
     if not resume:
         usage.check_fresh(folder, RUN_FILES, overwrite, resumable=True)
     folder = usage.make_out(folder, RUN_FILES, overwrite)
     if compile_cache:
         enable_compilation_cache()
-    done = {(r["learner"], r["n"], r["seed"]) for r in rows}
+    done = {
+        (r["learner"], r["n"], r["seed"])
+        for r in rows
+        if r.get("starts", "reset") == settings["starts"]
+    }
     for seed in seeds:
         for n in sizes:
             todo = [name for name in learners if (name, n, seed) not in done]
             if not todo:
                 continue
             data = rg.collect(
-                env, n, seed, num_envs=settings["num_envs"], episode_steps=settings["episode_steps"]
+                env,
+                n,
+                seed,
+                num_envs=settings["num_envs"],
+                episode_steps=settings["episode_steps"],
+                starts=settings["starts"],
             )
             for name in todo:
                 row = run_one(env, name, data, seed, settings)
@@ -206,6 +230,8 @@ def plot(rows: list[dict], path: str | Path | None = None):
         ax.plot(sizes, mean, "o-", label=name)
         ax.plot([r["n"] for r in rs], [r["return_mean"] for r in rs], ".", color="grey", alpha=0.5)
     envs = sorted({r["env"] for r in rows})
+    starts = sorted({r.get("starts", "reset") for r in rows} - {"reset"})
+    envs += [f"{s} starts" for s in starts]
     ax.set_xscale("log")
     ax.set_xlabel("random interactions")
     ax.set_ylabel("mean undiscounted return")
@@ -277,6 +303,15 @@ def parser() -> usage.Parser:
         "task's time limit; 1: every interaction starts from a reset)",
     )
     p.add_argument(
+        "--starts",
+        choices=("reset", "uniform"),
+        default=DEFAULTS["starts"],
+        help="Where each collected interaction starts. reset: along the task's episodes from "
+        "its reset states. uniform: each interaction is one step from a state drawn uniformly "
+        "from the task's state box and set on the unwrapped environment, which covers a "
+        "sparse reward; it takes " + " and ".join(rg.UNIFORM_STARTS) + ". reset is the default.",
+    )
+    p.add_argument(
         "--gamma",
         type=usage.number(0.0, 1.0),
         default=DEFAULTS["gamma"],
@@ -333,6 +368,7 @@ def _main(argv) -> int:
         "eval_seed",
         "horizon",
         "episode_steps",
+        "starts",
         "gamma",
         "forest_trees",
         "forest_iterations",

@@ -110,14 +110,18 @@ def _forest(data: rj.Transitions, task: Task, columns=None) -> rj.QModel:
     """The run's forest recipe (``refine.fit_forest``), else :data:`rljc_jax.FOREST_CONFIG`
     with the task's seed, discount and gate, ``forest_trees`` trees re-grown over
     ``forest_iterations`` FQI iterations (on the action ``columns``: all if None), with the
-    settings' ``forest_cuts`` and ``forest_self_loops`` where given."""
+    settings' ``forest_cuts``, ``forest_self_loops``, ``forest_bootstrap`` and ``forest_alpha``
+    (the gate's level) where given."""
     if task.run is not None:
         from rljc_jax.experiments import refine
 
         return refine.fit_forest(task.run, data, label=f"{task.percepts} forest")
     s, config = task.settings, task.config
     forest = rj.FOREST_CONFIG.replace(seed=config.seed, gamma=config.gamma, **rljc_gate(s))
+    if s.get("forest_alpha") is not None:
+        forest = forest.replace(alpha=float(s["forest_alpha"]))
     return rj.fit_forest(data, forest, s["forest_trees"], iterations=s["forest_iterations"],
+                         bootstrap=bool(s.get("forest_bootstrap", True)),
                          cuts=s.get("forest_cuts", "best"),
                          self_loops=s.get("forest_self_loops", "bootstrap"),
                          action_low=task.low, action_high=task.high,

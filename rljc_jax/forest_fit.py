@@ -37,10 +37,10 @@ from .forest import MaxPlan, forest_compatible, line_width, max_over_plan, max_o
 from .forest_model import ForestStats, RLJCForest
 from .learner import initial_capacity
 from .splits import (
+    aliasing,
     bit_pass_chunk,
     choose_splits,
     chunk_for,
-    count_aliased,
     entry_blocks,
     refine_orders,
     segment_orders,
@@ -91,6 +91,21 @@ uses, not the store's size."""
 
 MIN_PVALUE_SLOTS = 256
 """The fewest segments a round's t-test runs on (:func:`pvalue_slots`)."""
+
+
+COMPACT_FROM = 4096
+"""A growth's rounds are compacted (:meth:`_Grower.grow`) from arrays of this many rows a
+tree: smaller ones (the tests' databases) keep one size, so one compilation."""
+
+MIN_COMPACT = 2048
+"""The fewest rows a tree of a compacted growth's arrays (a power of two; each size is a
+compilation of the rounds)."""
+
+COMPACT_VMAP_ROWS = 1 << 15
+"""Compacted rounds ``vmap`` all their trees up to this many rows in all (visual 10k's 10 trees
+of 2,048 rows: a growth 3.96 -> 3.62 s against one tree after another)."""
+
+NO_SAMPLE = np.iinfo(np.int32).max  # a padding row's sample: its leaf is never written
 
 
 def pvalue_slots(n_aliased: int, num_segments: int) -> int:
@@ -163,71 +178,113 @@ def _bit_pass(y, leaf, entries, tau, min_leaf, start, acc, open_segments, *, num
     return over_trees(one, y, leaf, entries[0], entries[1], acc, open_segments, batch=batch)
 
 
+class _Classes(NamedTuple):
+    """The classes a growth's rounds search, per tree (leading axis ``T``; :func:`_round`)."""
+
+    of: jax.Array  # int32[T, m]: each sample's class
+    leaf: jax.Array  # int32[T, S]: each class's leaf id (Lc: no class)
+    used: jax.Array  # int32[T]: classes in use (the next free one)
+
+
+def _needed(searched, born, sibling, of):
+    """``bool[m]``: the samples a round needs, those of the classes it searches
+    (``searched bool[S]``) and of their siblings where the last round made them: a searched
+    class's row may be its parent's minus its sibling's (``word_store``)."""
+    sib = jnp.maximum(sibling, 0)
+    return (searched | ((born >= 0) & searched[sib]))[of]
+
+
 @partial(
     jax.jit,
     static_argnames=("vocab_size", "percept_splits", "action_splits", "bonferroni", "batch",
-                     "test_size"),
+                     "test_size", "padded"),
 )  # fmt: skip
-def _round(trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit, tau, alpha,
-           min_leaf, max_leaves, action_alpha, cuts, open_segments, *, vocab_size: int,
-           percept_splits: bool, action_splits: bool, bonferroni: bool, batch: int,
-           test_size: int | None = None):  # fmt: skip
+def _round(trees, n_nodes, n_leaves, leaf, classes: _Classes, orders, y, bits, real, action,
+           bit, tau, alpha, min_leaf, max_leaves, action_alpha, cuts, open_segments, *,
+           vocab_size: int, percept_splits: bool, action_splits: bool, bonferroni: bool,
+           batch: int, test_size: int | None = None, padded: bool = False):  # fmt: skip
     """One split round of every tree: residuals, split search (t-test inside), the room cap,
-    growth of the flat arrays and the refinement of every sample's leaf and of the kept
-    threshold orders. Returns the new state, the splits made per tree, the aliased count of the
-    next round (which sizes its BIT passes) and the round's ``(born, sibling)``
+    growth of the flat arrays and the refinement of every sample's leaf and class and of the
+    kept threshold orders. Returns the new state, the splits made per tree, the aliased count
+    of the next round (which sizes its BIT passes), the samples the next round needs
+    (:func:`_needed`; they size a compaction), and the round's ``(born, sibling)``
     (``word_store.relations``).
-    ``cuts``: ``None``, or (random cuts) ``float32[T, segments, columns]`` uniform in
-    ``[0, 1)``, drawn afresh each round: each threshold column's one candidate per class
-    (``choose_splits``). ``open_segments``: ``None``, or (fixed targets, every partition a
-    candidate) each tree's segments to search ``bool[T, segments]``; returned for the next
-    round: the leaves this round made or left room-capped. A segment the round searched and
-    did not split has the same data, so the same refused or absent candidate, in every later
-    round of the growth: searching only the open ones gives the same trees."""
-    lc = trees.node_of_leaf.shape[1]
-    ns = lc
 
-    def one(tree, nn, nl, leaf, orders, y, bits, real, action, bit, cuts, open_segments):
-        residual = _residuals(y, leaf, lc)
+    The search runs on *classes* (:class:`_Classes`): each sample's class ``classes.of``
+    among ``S`` slots, class ``c`` the leaf ``classes.leaf[c]``. Before the first compaction
+    they are the leaves themselves (``S = Lc``); a compacted growth (:meth:`_Grower.grow`)
+    keeps only the samples of the leaves that can still split, numbered afresh, and its last
+    class (``S - 1``) holds the padding samples, never searched. A split's false child is the
+    next free class (``classes.used``), numbered in class order; its leaf id comes from
+    :func:`split_leaves`, which numbers the false children in leaf order, as ever.
+    ``cuts``: ``None``, or (random cuts) ``float32[T, Lc, columns]`` uniform in ``[0, 1)``,
+    drawn afresh each round, per leaf: each threshold column's one candidate per class
+    (``choose_splits``). ``open_segments``: ``None``, or (fixed targets, every partition a
+    candidate) each tree's classes to search ``bool[T, S]``; returned for the next round: the
+    classes this round made or left room-capped. A class the round searched and did not split
+    has the same data, so the same refused or absent candidate, in every later round of the
+    growth: searching only the open ones gives the same trees."""
+    lc = trees.node_of_leaf.shape[1]
+
+    def one(tree, nn, nl, leaf, cls, orders, y, bits, real, action, bit, cuts, open_segments):
+        ns = cls.leaf.shape[0]
+        residual = _residuals(y, cls.of, ns)
+        if cuts is not None:  # the draws of each class's leaf
+            cuts = cuts[jnp.minimum(cls.leaf, lc - 1)]
         choice = choose_splits(
-            residual, leaf, bits, real, action, num_segments=ns,
+            residual, cls.of, bits, real, action, num_segments=ns,
             vocab_size=vocab_size, tau=tau, alpha=alpha, min_leaf_size=min_leaf,
             percept_splits=percept_splits, action_splits=action_splits, bonferroni=bonferroni,
             bit=bit, orders=orders, action_alpha=action_alpha, cuts=cuts,
             open_segments=open_segments, test_size=test_size,
         )  # fmt: skip
-        ids = jnp.arange(lc, dtype=jnp.int32)
-        cand = choice.accept[:lc] & (ids < nl)
-        # the room cap: the best scores first, ties to the lower id (learner.select_best)
-        split = _room_cap(cand, choice.score[:lc], max_leaves - nl)
-        nl_before = nl
+        ids = jnp.arange(ns, dtype=jnp.int32)
+        cand = choice.accept & (ids < cls.used)
+        # the room cap: the best scores first, ties to the lower leaf id (learner.select_best)
+        split = _room_cap(cand, choice.score, max_leaves - nl, cls.leaf)
+        at = jnp.where(split, cls.leaf, lc)  # each split class's leaf
+
+        def on_leaves(x, fill):  # a per-class field at its class's leaf
+            return jnp.full((lc,), fill, x.dtype).at[at].set(x, mode="drop")
+
         tree, nn, nl, split_node, new_leaf = split_leaves(
-            tree, nn, nl, split, choice.kind[:lc], choice.index[:lc], choice.threshold[:lc]
-        )
-        born, sibling = relations(split, new_leaf, ns)
+            tree, nn, nl, on_leaves(split, False), on_leaves(choice.kind, 0),
+            on_leaves(choice.index, 0), on_leaves(choice.threshold, 0.0),
+        )  # fmt: skip
+        pad = cls.of == ns - 1 if padded else jnp.zeros_like(cls.of, bool)
         new = refine_leaves(tree, split_node, new_leaf, leaf, bits, real, action)
+        new = jnp.where(pad, leaf, new)
+        # each split class's false child: the next free class, in class order
+        child = cls.used + jnp.cumsum(split.astype(jnp.int32)) - 1
+        of = jnp.where(new != leaf, child[cls.of], cls.of)
+        child_leaf = new_leaf[jnp.minimum(cls.leaf, lc - 1)]
+        used = cls.used + jnp.sum(split.astype(jnp.int32))
         if orders is not None:
-            orders = refine_orders(orders, leaf, new, num_segments=lc)
-        if open_segments is not None:  # the split leaves (both children), the capped ones
-            reopened = cand | ((ids >= nl_before) & (ids < nl))
-            open_segments = jnp.zeros((ns,), bool).at[:lc].set(reopened)
-        n_aliased = count_aliased(_residuals(y, new, lc), new, ns, tau, min_leaf, open_segments)
-        return tree, nn, nl, new, orders, jnp.sum(split), n_aliased, open_segments, born, sibling
+            orders = refine_orders(orders, cls.of, of, num_segments=ns)
+        cls = _Classes(of, cls.leaf.at[jnp.where(split, child, ns)].set(child_leaf, mode="drop"),
+                       used)  # fmt: skip
+        born, sibling = relations(split, child, ns)
+        if open_segments is not None:  # the split classes (both children), the capped ones
+            open_segments = cand | ((ids >= used - jnp.sum(split)) & (ids < used))
+        searched = aliasing(_residuals(y, of, ns), of, ns, tau, min_leaf, open_segments)[-1]
+        n_needed = jnp.sum(_needed(searched, born, sibling, of).astype(jnp.int32))
+        return (tree, nn, nl, new, cls, orders, jnp.sum(split), jnp.sum(searched), n_needed,
+                open_segments, born, sibling)  # fmt: skip
 
-    return over_trees(one, trees, n_nodes, n_leaves, leaf, orders, y, bits, real, action, bit,
-                      cuts, open_segments, batch=batch)  # fmt: skip
+    return over_trees(one, trees, n_nodes, n_leaves, leaf, classes, orders, y, bits, real,
+                      action, bit, cuts, open_segments, batch=batch)  # fmt: skip
 
 
-def _room_cap(cand, score, room):
-    """``bool[Lc]``: the candidates ``cand`` that fit in ``room`` more leaves, the best scores
-    first, ties to the lower id (``learner.select_best``). The rank is sorted for only when the
-    cap binds (``lax.cond``): a stable argsort over the leaf slots cost a fifth of a round and
-    almost never changes the answer."""
+def _room_cap(cand, score, room, tie):
+    """``bool[S]``: the candidates ``cand`` that fit in ``room`` more leaves, the best scores
+    first, ties to the lower ``tie`` (each class's leaf id; ``learner.select_best``). The rank
+    is sorted for only when the cap binds (``lax.cond``): a sort over the classes cost a fifth
+    of a round and almost never changes the answer."""
 
     def capped(_):
         ids = jnp.arange(cand.shape[0], dtype=jnp.int32)
         key = jnp.where(cand, -score, jnp.inf)
-        rank = jnp.zeros(cand.shape, jnp.int32).at[jnp.argsort(key, stable=True)].set(ids)
+        rank = jnp.zeros(cand.shape, jnp.int32).at[jnp.lexsort((tie, key))].set(ids)
         return cand & (rank < room)
 
     return jax.lax.cond(jnp.sum(cand.astype(jnp.int32)) > room, capped, lambda _: cand, None)
@@ -274,7 +331,8 @@ class _Grower:
             self.action = jnp.where(jnp.asarray(action_mask)[:, None, :], self.action, 0.0)
         self.action = place(self.action)
         self.n_trees, self.n = idx.shape
-        self.batch = tree_batch(self.n_trees, self.n, sharded=sharding is not None)
+        self.sharded = sharding is not None
+        self.batch = tree_batch(self.n_trees, self.n, sharded=self.sharded)
         self.capacity = initial_capacity(prep.n, config)
         self.lc = self.capacity // 2
         self.has_words = config.percept_splits and prep.bits is not None and prep.vocab_size > 0
@@ -288,6 +346,10 @@ class _Grower:
         if self.entries is not None and self.batch == 1 and jax.default_backend() == "cpu":
             self.blocks = entry_blocks(self.entries[0].shape[1])
         self.slots, self.min_slots = 0, MIN_SLOTS
+        # compacted rounds (grow); the full passes read entry lists by sample position
+        self.compact = self.entries is None
+        self.compact_from, self.min_compact = COMPACT_FROM, MIN_COMPACT
+        self.min_leaf_int = max(1, int(config.min_leaf_size))
         self.pair: tuple = ()  # the store's two buffers (word_store.store_buffer)
         if self.stored:
             self.chunks = place(row_chunks(self.bits))
@@ -296,7 +358,7 @@ class _Grower:
         self.test_bits = self.bits
         if self.stored and prep.words is not None:
             self.test_bits = place(_take(prep.words, idx))
-        columns = _columns(self.real, self.action, config)
+        columns = _columns(self.real, self.action, config.percept_splits, config.action_splits)
         self.n_columns = len(columns) if random_cuts else 0  # 0: every partition a candidate
         self.orders0 = None
         # the root's orders: every sample in segment 0, sorted by value
@@ -333,7 +395,16 @@ class _Grower:
         """Trees grown from the root on targets ``y float32[T, n]``: ``(trees, n_nodes,
         n_leaves, leaf int32[T, n], rounds)``. ``key`` draws the random cuts (if any) of
         this growth, afresh each round: a class that a round leaves unsplit is offered new
-        cuts in the next (measured against one draw per node in ``docs/studies/forests.md``)."""
+        cuts in the next (measured against one draw per node in ``docs/studies/forests.md``).
+
+        Once the samples a round needs (:func:`_needed`) fit in a quarter of the rounds'
+        arrays, and those arrays hold at least ``compact_from`` (:data:`COMPACT_FROM`) rows
+        a tree, the next rounds run on those samples only (:func:`_compact`: a power of two
+        of rows, at least ``min_compact``, :data:`MIN_COMPACT`): a class the round will not
+        search never splits again (the targets are fixed), so its samples' leaves are final.
+        The same trees (their partitions: a float tie may swap a split's sides), in smaller
+        rounds. Random cuts search every aliased class again, so they rarely compact."""
+
         t, c = self.n_trees, self.config
         if self.n_columns and key is None:
             raise ValueError("_Grower.grow: random cuts need a key")
@@ -341,24 +412,30 @@ class _Grower:
         n_nodes = self.place(jnp.ones((t,), jnp.int32))
         n_leaves = self.place(jnp.ones((t,), jnp.int32))
         leaf = self.place(jnp.zeros((t, self.n), jnp.int32))
-        orders = self.orders0
-        n_aliased, rounds = 1, 0
         ns = self.lc
-        # fixed targets and every partition a candidate: a round searches only the segments
-        # the last one made (``_round``); random cuts are drawn afresh for every segment
+        classes = jax.tree.map(self.place, _Classes(
+            leaf, jnp.broadcast_to(jnp.arange(ns, dtype=jnp.int32), (t, ns)),
+            jnp.ones((t,), jnp.int32)))  # fmt: skip
+        rows = _Rows(y, self.bits, self.chunks if self.stored else None, self.test_bits,
+                     self.real, self.action, None)  # fmt: skip
+        orders = self.orders0
+        n_aliased, rounds, padded, full = 1, 0, False, None
+        # fixed targets and every partition a candidate: a round searches only the classes
+        # the last one made (``_round``); random cuts are drawn afresh for every class
         open_segments = None
         if not self.n_columns:
             open_segments = self.place(jnp.zeros((t, ns), bool).at[:, 0].set(True))
         born = sibling = prev = None
         if self.stored:
             born = sibling = self.place(jnp.full((t, ns), -1, jnp.int32))
+        batch = self.batch
         while True:
             bit = None
             if self.stored:
                 prev, write = self._store(prev, 2 * n_aliased, ns)
                 bit, store, _ = store_round(
-                    y, leaf, open_segments, born, sibling, self.bits, self.chunks, prev,
-                    self.tau, write, self.min_leaf, num_segments=ns,
+                    rows.y, classes.of, open_segments, born, sibling, rows.bits, rows.chunks,
+                    prev, self.tau, write, self.min_leaf, classes.leaf, num_segments=ns,
                     vocab_size=self.prep.vocab_size, slots=self.slots,
                 )  # fmt: skip
                 self.pair = (store.hist, prev.hist)  # the one read is the next one written
@@ -367,30 +444,154 @@ class _Grower:
                 chunk = chunk_for(n_aliased, self.prep.vocab_size, ns)
                 for start in range(0, max(n_aliased, 1), chunk):
                     bit = _bit_pass(
-                        y, leaf, self.entries, self.tau, self.min_leaf, np.int32(start),
+                        rows.y, leaf, self.entries, self.tau, self.min_leaf, np.int32(start),
                         bit, open_segments, num_segments=ns, vocab_size=self.prep.vocab_size,
                         chunk=chunk, batch=self.batch, blocks=self.blocks,
                     )  # fmt: skip
             cuts = None
             if self.n_columns:
-                shape = (t, ns, self.n_columns)
+                shape = (t, self.lc, self.n_columns)
                 cuts = self.place(jax.random.uniform(jax.random.fold_in(key, rounds), shape))
-            (trees, n_nodes, n_leaves, leaf, orders, made, aliased, open_segments, born,
-             sibling) = _round(
-                trees, n_nodes, n_leaves, leaf, orders, y, self.test_bits, self.real, self.action,
-                bit, self.tau, self.alpha, self.min_leaf, self.max_leaves, self.action_alpha,
-                cuts, open_segments,
+            (trees, n_nodes, n_leaves, leaf, classes, orders, made, aliased, needed,
+             open_segments, born, sibling) = _round(
+                trees, n_nodes, n_leaves, leaf, classes, orders, rows.y, rows.test_bits,
+                rows.real, rows.action, bit, self.tau, self.alpha, self.min_leaf,
+                self.max_leaves, self.action_alpha, cuts, open_segments,
                 vocab_size=self.prep.vocab_size, percept_splits=c.percept_splits,
-                action_splits=c.action_splits, bonferroni=c.bonferroni, batch=self.batch,
-                test_size=pvalue_slots(n_aliased, self.lc),
+                action_splits=c.action_splits, bonferroni=c.bonferroni, batch=batch,
+                test_size=pvalue_slots(n_aliased, ns), padded=padded,
             )  # fmt: skip
-            made, aliased = np.asarray(jnp.stack([jnp.sum(made), jnp.max(aliased)])).tolist()
-            if made == 0:
+            made, aliased, needed = np.asarray(
+                jnp.stack([jnp.sum(made), jnp.max(aliased), jnp.max(needed)])
+            ).tolist()
+            if made:
+                rounds += 1
+            if made == 0 or rounds >= c.max_iterations:
+                if full is not None:  # the last compacted samples' leaves
+                    leaf = _scatter_leaves(full, rows.orig, leaf)
                 return trees, n_nodes, n_leaves, leaf, rounds
-            rounds += 1
             n_aliased = int(aliased)
-            if rounds >= c.max_iterations:
-                return trees, n_nodes, n_leaves, leaf, rounds
+            size = self._compacted_size(int(needed), leaf.shape[1])
+            if size:
+                full = leaf if full is None else _scatter_leaves(full, rows.orig, leaf)
+                (rows, leaf, classes, orders, open_segments, born, sibling, slot) = _compact(
+                    rows, leaf, classes, open_segments, born, sibling,
+                    None if prev is None else prev.slot, self.tau, self.min_leaf,
+                    size=size, num_classes=size // self.min_leaf_int + 1, leaf_slots=self.lc,
+                    sort=self.orders0 is not None, config=(c.percept_splits, c.action_splits),
+                )  # fmt: skip
+                ns, padded = size // self.min_leaf_int + 1, True
+                batch = self.compact_batch(size)
+                if prev is not None:
+                    prev = prev._replace(slot=slot)
+
+    def compact_batch(self, size: int) -> int:
+        """Trees per batch of compacted rounds of ``size`` rows: all of them while the
+        forest's rows fit in :data:`COMPACT_VMAP_ROWS` (small arrays: a ``vmap`` saves the
+        loop's per-tree launches), else as :func:`tree_batch` says."""
+        if self.n_trees * size <= COMPACT_VMAP_ROWS:
+            return self.n_trees
+        return tree_batch(self.n_trees, size, sharded=self.sharded)
+
+    def _compacted_size(self, needed: int, m: int) -> int:
+        """The rows of the next rounds' arrays if they are to be compacted (else 0)."""
+        if not self.compact or m < self.compact_from:
+            return 0
+        size = max(self.min_compact, 1 << (max(needed, 1) - 1).bit_length())
+        return size if 4 * size <= m else 0
+
+
+class _Rows(NamedTuple):
+    """A growth's per-sample arrays, per tree (leading axis ``T``; ``None``: not used)."""
+
+    y: jax.Array  # float32[T, m]: the targets
+    bits: jax.Array | None  # int32[T, m, k]: word ids, the store's rows
+    chunks: jax.Array | None  # int32[T, m]: their chunks (word_store.row_chunks)
+    test_bits: jax.Array | None  # the rounds' word tests (bitmaps or id rows)
+    real: jax.Array | None  # float32[T, m, d]
+    action: jax.Array | None  # float32[T, m, a]
+    orig: jax.Array | None  # int32[T, m]: each row's sample (None: row i is sample i)
+
+
+@jax.jit
+def _scatter_leaves(full, orig, leaf):
+    """``full int32[T, n]`` with the compacted rows' leaves ``leaf int32[T, m]`` written at
+    their samples ``orig`` (``NO_SAMPLE``: a padding row)."""
+    return jax.vmap(lambda f, o, v: f.at[o].set(v, mode="drop"))(full, orig, leaf)
+
+
+@partial(jax.jit, static_argnames=("size", "num_classes", "leaf_slots", "sort", "config"))
+def _compact(rows: _Rows, leaf, classes: _Classes, open_segments, born, sibling, prev_slot, tau,
+             min_leaf, *, size: int, num_classes: int, leaf_slots: int, sort: bool,
+             config: tuple[bool, bool]):  # fmt: skip
+    """The rows the next rounds need (:func:`_needed`), in their order, padded to ``size``
+    per tree, and their classes numbered afresh in class order: ``num_classes`` of them, the
+    last one the padding rows' (never searched: its targets are 0). Every per-class array
+    (``open_segments``, ``born``, ``sibling``, the store's ``prev_slot``) follows the new
+    numbers; the threshold orders are sorted again (``sort``) for the kept rows (``config``:
+    whether percept and action components are split on, as for ``_columns``). A class slot that
+    holds no class gets the leaf ``leaf_slots`` (the trees' ``Lc``: no leaf)."""
+    pad_class = num_classes - 1
+
+    def one(rows, leaf, cls, open_s, born, sibling, prev_slot):
+        m, ns = leaf.shape[0], cls.leaf.shape[0]
+        searched = aliasing(_residuals(rows.y, cls.of, ns), cls.of, ns, tau, min_leaf,
+                            open_s)[-1]  # fmt: skip
+        keep = _needed(searched, born, sibling, cls.of)
+        n_keep = jnp.sum(keep.astype(jnp.int32))
+        at = jnp.where(keep, jnp.cumsum(keep.astype(jnp.int32)) - 1, size)
+        src = jnp.zeros((size,), jnp.int32).at[at].set(jnp.arange(m, dtype=jnp.int32),
+                                                       mode="drop")  # fmt: skip
+        pad = jnp.arange(size) >= n_keep
+        # the classes of the kept rows, renumbered in class order
+        kept = jnp.zeros((ns,), jnp.int32).at[cls.of].add(keep.astype(jnp.int32)) > 0
+        new_id = jnp.where(kept, jnp.cumsum(kept.astype(jnp.int32)) - 1, -1)
+        old = jnp.full((num_classes,), ns, jnp.int32).at[jnp.where(kept, new_id, num_classes)].set(
+            jnp.arange(ns, dtype=jnp.int32), mode="drop")  # fmt: skip
+        valid = old < ns
+        safe = jnp.minimum(old, ns - 1)
+        of = jnp.where(pad, pad_class, new_id[cls.of[src]])
+
+        def renum(ids):  # class ids of the old numbering in the new one (-1: none)
+            return jnp.where(valid & (ids[safe] >= 0), new_id[jnp.maximum(ids[safe], 0)], -1)
+
+        out = {
+            "leaf_of": jnp.where(valid, cls.leaf[safe], -1),
+            "used": jnp.sum(kept.astype(jnp.int32)),
+            "open": None if open_s is None else valid & open_s[safe],
+            "born": renum(born), "sibling": renum(sibling),
+            "slot": None if prev_slot is None else jnp.where(valid, prev_slot[safe], -1),
+        }  # fmt: skip
+
+        def take(x, fill):  # the kept rows of a per-row array, then padding
+            if x is None:
+                return None
+            return jnp.where(pad.reshape((-1,) + (1,) * (x.ndim - 1)), fill, x[src])
+
+        new_rows = _Rows(
+            take(rows.y, 0.0), take(rows.bits, -1), take(rows.chunks, 0),
+            take(rows.test_bits, 0), take(rows.real, 0.0), take(rows.action, 0.0),
+            jnp.where(pad, NO_SAMPLE, src if rows.orig is None else rows.orig[src]),
+        )  # fmt: skip
+        return new_rows, jnp.where(pad, 0, leaf[src]), of, out
+
+    new_rows, new_leaf, of, out = jax.vmap(one)(rows, leaf, classes, open_segments, born,
+                                                 sibling, prev_slot)  # fmt: skip
+    leaf_of = jnp.where(out["leaf_of"] >= 0, out["leaf_of"], leaf_slots)
+    orders = None
+    if sort:
+        cols = _columns(new_rows.real, new_rows.action, *config)
+        orders = jax.vmap(segment_orders)(jnp.stack(cols, axis=2), of)
+    return (
+        new_rows,
+        new_leaf,
+        _Classes(of, leaf_of, out["used"]),
+        orders,
+        out["open"],
+        out["born"],
+        out["sibling"],
+        out["slot"],
+    )
 
 
 def grow_on_targets(prep, config: RLJCConfig, y, action_mask):
@@ -425,11 +626,12 @@ def _tree_entries(bits, idx):
     return jnp.asarray(e_sample), jnp.asarray(e_word)
 
 
-def _columns(real, action, config):
+def _columns(real, action, percept_splits: bool, action_splits: bool):
+    """The threshold columns ``float32[T, m]`` a growth sorts (percept, then action)."""
     cols = []
-    if config.percept_splits and real is not None:
+    if percept_splits and real is not None:
         cols += [real[..., i] for i in range(real.shape[-1])]
-    if config.action_splits and action is not None:
+    if action_splits and action is not None:
         cols += [action[..., i] for i in range(action.shape[-1])]
     return cols
 

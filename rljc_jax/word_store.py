@@ -92,19 +92,17 @@ def relations(split, new_leaf, num_segments: int):
     return born, sibling
 
 
-def _plan(searched, born, sibling, size, prev_slot, slots: int):
+def _plan(searched, born, sibling, size, prev_slot, tie, slots: int):
     """Each class's role in the round: ``(slot, mode, source, partner, n_slots, counted)``,
     all ``[ns]`` but the count: its slot (-1: none), mode 0 counted / 1 kept / 2 derived, the
     previous store's slot it reads (kept, derived), the slot of its sibling (derived) and
     whether its samples are scattered. ``size``: the class's entries (the smaller child of a
-    pair is counted; ties: the true child, the lower id)."""
-    ns = searched.shape[0]
+    pair is counted; ties: the true child, the lower ``tie``, each class's leaf id)."""
     p = jnp.maximum(born, 0)
     parent_slot = jnp.where(born >= 0, prev_slot[p], -1)
     sib = jnp.maximum(sibling, 0)
     own_slot = jnp.where(born < 0, prev_slot, -1)
-    ids = jnp.arange(ns, dtype=jnp.int32)
-    larger = (size > size[sib]) | ((size == size[sib]) & (ids > sib))
+    larger = (size > size[sib]) | ((size == size[sib]) & (tie > tie[sib]))
     derived = searched & (born >= 0) & (parent_slot >= 0) & larger
     kept = searched & (own_slot >= 0)
     partner_of = derived[sib] & (born >= 0)  # the smaller sibling of a derived class
@@ -146,8 +144,8 @@ def _scatter_rows(hist, rows, chunks, slots_of, updates, vocab_size: int, steps)
     return jax.lax.fori_loop(0, steps, step, hist)
 
 
-def _plan_tree(y, segment, open_segments, born, sibling, chunks, prev_slot, tau, min_leaf, *,
-               num_segments: int, slots: int):  # fmt: skip
+def _plan_tree(y, segment, open_segments, born, sibling, chunks, prev_slot, tie, tau, min_leaf,
+               *, num_segments: int, slots: int):  # fmt: skip
     """One tree's plan of the round (module docstring): per class and per slot, what the
     fill does; and the counts that size its loops."""
     ns = num_segments
@@ -163,7 +161,7 @@ def _plan_tree(y, segment, open_segments, born, sibling, chunks, prev_slot, tau,
     centre = (y - centred)[jnp.clip(first, 0, n - 1)]
     size = jax.ops.segment_sum(chunks, segment, ns)
     slot, mode, source, partner, n_slots, counted = _plan(
-        searched, born, sibling, size, prev_slot, slots
+        searched, born, sibling, size, prev_slot, tie, slots
     )
     # a counted sample adds (1, its centred target) to its class's row and, if its class is
     # the smaller sibling of a derived one, (-1, -(y - that class's centre)) to the sibling's
@@ -246,7 +244,8 @@ def _fill_tree(pc, ps, rows, prev_hist, prev_centre, hist, min_leaf, blocks, ste
 
 @partial(jax.jit, static_argnames=("num_segments", "vocab_size", "slots"), donate_argnums=(9,))
 def store_round(y, segment, open_segments, born, sibling, rows, chunks, prev: WordStore, tau,
-                hist, min_leaf, *, num_segments: int, vocab_size: int, slots: int):  # fmt: skip
+                hist, min_leaf, tie=None, *, num_segments: int, vocab_size: int,
+                slots: int):  # fmt: skip
     """One round's BIT candidates of every tree (``[T, ns]`` each, as
     :func:`rljc_jax.splits.bit_search` returns them) and the new store, written into ``hist``
     (donated: the previous round's ``prev.hist`` is read, not written). Also returns the
@@ -258,12 +257,18 @@ def store_round(y, segment, open_segments, born, sibling, rows, chunks, prev: Wo
     (ascending, padding last), ``chunks int32[T, n]`` each row's chunks of :data:`ROW_CHUNK`
     ids, ``prev`` the last round's store (its ``slot`` all -1 when it holds nothing), ``hist``
     a buffer of the store's shape. ``slots`` must hold twice the searched classes of a tree.
+    ``tie int32[T, ns]``: each class's leaf id, where ``segment`` numbers the classes otherwise
+    (a compacted growth, ``forest_fit``; default: the class ids themselves); it breaks the
+    size ties of a pair's two children.
     """
+    t = segment.shape[0]
     if open_segments is None:
-        open_segments = jnp.ones(segment.shape[:1] + (num_segments,), bool)
+        open_segments = jnp.ones((t, num_segments), bool)
+    if tie is None:
+        tie = jnp.broadcast_to(jnp.arange(num_segments, dtype=jnp.int32), (t, num_segments))
     plan = partial(_plan_tree, num_segments=num_segments, slots=slots)
-    pc, ps, sizes = jax.vmap(plan, in_axes=(0,) * 7 + (None, None))(
-        y, segment, open_segments, born, sibling, chunks, prev.slot, tau, min_leaf
+    pc, ps, sizes = jax.vmap(plan, in_axes=(0,) * 8 + (None, None))(
+        y, segment, open_segments, born, sibling, chunks, prev.slot, tie, tau, min_leaf
     )
     most = jnp.max(sizes, axis=0)  # the loops run the same steps for every tree
     blocks = (most[0] + SLOT_BLOCK - 1) // SLOT_BLOCK

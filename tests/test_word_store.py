@@ -119,26 +119,17 @@ def test_relations_name_each_childs_parent_and_sibling():
 
 @pytest.mark.slow  # 12 forest growths, about 50 s cold: make test runs it, make test-fast not
 @settings(max_examples=6, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.sampled_from([1, 512]))
+@given(st.integers(0, 2**31 - 1), st.sampled_from([16, 512]))
 def test_a_growth_by_subtraction_grows_the_full_passes_trees(seed, min_slots):
     """The forest's growth by subtraction makes the full BIT passes' trees: the same leaves
     and rounds, and the same partition of every tree's samples. (A leaf's ids may differ: a
     word whose samples in a class are the complement of another's scores the same partition
     with the sides swapped; the two sums of that exact tie round differently.) With
-    ``min_slots`` 1 the store outgrows its buffers round after round and starts empty."""
-    import jax
-    from helpers import random_data
+    ``min_slots`` 16 the store outgrows its buffers from 16 slots and starts empty."""
+    from rljc_jax import FOREST_CONFIG
+    from rljc_jax.forest_fit import _Grower
 
-    from rljc_jax import FOREST_CONFIG, _prep
-    from rljc_jax.forest_fit import _Grower, tree_samples
-
-    rng = np.random.default_rng(seed)
-    data = random_data(rng, n=300)
-    prep, host = _prep.prepare(data, discrete=False)
-    low, high = _prep.check_action_bounds(host.action, None, None)
-    idx = tree_samples(jax.random.key(seed), 3, prep.n, True)
-    y = jnp.asarray(rng.normal(0, 2, (3, prep.n)), jnp.float32)
-    y = y + 3.0 * jnp.asarray(np.asarray(prep.bits)[np.asarray(idx)] == 2).any(2)
+    prep, idx, low, high, y = _growth_case(seed, n=300)
     config = FOREST_CONFIG.replace(min_leaf_size=3, action_splits=bool(seed % 2))
     grown = []
     for subtract in (True, False):
@@ -152,6 +143,25 @@ def test_a_growth_by_subtraction_grows_the_full_passes_trees(seed, min_slots):
     assert grown[0][1].max() > 2  # the trees did grow
 
 
+def _growth_case(seed: int, n: int):
+    """A random database of ``n`` interactions, 3 trees' bootstraps and targets on which
+    visual word 2 matters: ``(prep, idx, low, high, y float32[3, n])``."""
+    import jax
+    from helpers import random_data
+
+    from rljc_jax import _prep
+    from rljc_jax.forest_fit import tree_samples
+
+    rng = np.random.default_rng(seed)
+    data = random_data(rng, n=n)
+    prep, host = _prep.prepare(data, discrete=False)
+    low, high = _prep.check_action_bounds(host.action, None, None)
+    idx = tree_samples(jax.random.key(seed), 3, prep.n, True)
+    y = jnp.asarray(rng.normal(0, 2, (3, prep.n)), jnp.float32)
+    y = y + 3.0 * jnp.asarray(np.asarray(prep.bits)[np.asarray(idx)] == 2).any(2)
+    return prep, idx, low, high, y
+
+
 def _partition(leaf):
     """Each tree's leaf ids renamed in the order of their first sample."""
     out = np.empty_like(leaf)
@@ -159,3 +169,34 @@ def _partition(leaf):
         _, first, inverse = np.unique(row, return_index=True, return_inverse=True)
         out[b] = np.argsort(np.argsort(first))[inverse]
     return out
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_a_compacted_growth_grows_the_same_trees(seed, monkeypatch):
+    """Rounds on the samples that can still split only (``_Grower.grow``'s compaction, here
+    from 600 rows a tree to 128) make the same trees as rounds on every sample: the same
+    leaves and rounds, and the same partition of every tree's samples (a float tie may swap a
+    split's sides: the compacted prefix sums round differently)."""
+    from rljc_jax import FOREST_CONFIG, forest_fit
+    from rljc_jax.forest_fit import _Grower
+
+    sizes = []
+    compact = forest_fit._compact
+
+    def spy(*args, **kw):
+        sizes.append(kw["size"])
+        return compact(*args, **kw)
+
+    monkeypatch.setattr(forest_fit, "_compact", spy)
+    prep, idx, low, high, y = _growth_case(seed, n=600)
+    config = FOREST_CONFIG.replace(min_leaf_size=2)
+    grown = []
+    for compact_from in (0, 10**9):
+        g = _Grower(prep, config, idx, low, high)
+        g.compact_from, g.min_compact = compact_from, 128
+        trees, n_nodes, n_leaves, leaf, rounds = g.grow(y)
+        grown.append((_partition(np.asarray(leaf)), np.asarray(n_leaves), rounds))
+    assert sizes == [128]  # compacted once, the other growth not at all
+    for a, b in zip(*grown, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert grown[0][1].min() > 100  # the trees did grow

@@ -30,6 +30,7 @@ from typing import Literal, NamedTuple, get_args
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental import multihost_utils
 from numpy.typing import ArrayLike
 
 from . import _prep
@@ -308,6 +309,19 @@ def tree_samples(key, n_trees: int, n: int, bootstrap: bool) -> jax.Array:
 
 def _take(x, idx):
     return None if x is None else x[idx]
+
+
+def _host(tree):
+    """``tree``'s arrays, whole: an array split over several processes' devices (a forest
+    sharded over ``jax.distributed`` processes) is gathered from all of them onto every host
+    (``process_allgather``: a collective, so every process calls it); any other is as it is."""
+
+    def whole(x):
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            return multihost_utils.process_allgather(x, tiled=True)
+        return x
+
+    return jax.tree.map(whole, tree)
 
 
 def _placer(sharding):
@@ -613,7 +627,7 @@ def _tree_entries(bits, idx):
     """Each tree's present ``(position in its sample, word)`` pairs, in row order, padded
     (word ``-1``) to the longest tree: ``(int32[T, E], int32[T, E])``. Only the words a percept
     holds cost a scatter in the BIT passes (a canonical row is mostly padding)."""
-    bits, idx = np.asarray(bits), np.asarray(idx)
+    bits, idx = np.asarray(bits), np.asarray(_host(idx))
     present = (bits >= 0) & (bits < PAD_KEY)
     counts = present.sum(axis=1)
     length = int(max(1, counts[idx].sum(axis=1).max()))
@@ -729,7 +743,9 @@ def fit_forest(
         ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
         per-tree array is placed with it, so each device grows its share of the trees; the
         database is replicated. ``n_trees`` must be a multiple of its device count. The result
-        equals the one-device forest.
+        equals the one-device forest. Its devices may be those of several processes
+        (``jax.distributed``, one per machine): each process runs the same fit on the whole
+        database (host arrays), and each gets the whole forest (README, scale-out).
       verbose: one progress line per FQI iteration.
       callback: called with each iteration's :class:`ForestStats`.
     Returns:
@@ -772,8 +788,9 @@ def fit_forest(
         if k + 1 < iterations:
             y_b = place(_targets(prep.reward, prep.done, v_next, gamma, idx, stay))
 
+    trees, values, n_nodes, n_leaves = _host((s.trees, values, s.n_nodes, s.n_leaves))
     return RLJCForest.from_device(
-        s.trees, values, s.n_nodes, s.n_leaves, config=config, action_low=low, action_high=high,
+        trees, values, n_nodes, n_leaves, config=config, action_low=low, action_high=high,
         vocab_size=prep.vocab_size, real_dim=prep.real_dim, has_bits=prep.bits is not None,
         history=history, n_samples=prep.n, bootstrap=bootstrap, cuts=cuts, self_loops=self_loops,
         action_columns=columns,

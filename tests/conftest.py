@@ -1,6 +1,15 @@
 import os
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+# the suite's kernels compiled without XLA's expensive optimization passes: its data are tiny, so
+# compiling is most of its time (what the tests compare, results against the oracles and against
+# each other, does not depend on them). The subprocesses of the end-to-end tests and the
+# notebooks' kernels inherit it; a test marked ``optimized`` (its kernels' running costs more
+# than their compiling) gets XLA's optimizations (pytest_runtest_setup below).
+# RLJC_TEST_XLA_OPTIMIZE=1 keeps them for every test.
+NO_OPT = os.environ.get("RLJC_TEST_XLA_OPTIMIZE") != "1"
+if NO_OPT:
+    os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
@@ -14,6 +23,45 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
+if "RLJC_CACHE_DIR" not in os.environ:  # the library's caches (vocabularies, fine references)
+    # in a folder of this process's own, never the user's (the subprocesses inherit it)
+    import atexit
+    import shutil
+    import tempfile
+
+    os.environ["RLJC_CACHE_DIR"] = tempfile.mkdtemp(prefix="rljc-cache-tests-")
+    atexit.register(shutil.rmtree, os.environ["RLJC_CACHE_DIR"], ignore_errors=True)
+
+
+def _atomic_compilation_cache_writes():
+    """JAX's file cache (without its size bound, which needs ``filelock``) writes an entry in
+    place, so a process reading it meanwhile may read half of it: each entry is written beside
+    and renamed into place instead, so that the two workers can share one folder. Patches a
+    private class of JAX's; where it is not there, the cache works as JAX wrote it."""
+    try:
+        from jax._src import lru_cache
+    except ImportError:
+        return
+    cls = getattr(lru_cache, "LRUCache", None)
+    suffix = getattr(lru_cache, "_CACHE_SUFFIX", None)
+    if cls is None or suffix is None or getattr(cls, "_rljc_atomic", False):
+        return
+    put = cls.put
+
+    def atomic_put(self, key: str, value: bytes) -> None:
+        if getattr(self, "eviction_enabled", True):  # locked by JAX's own file lock
+            return put(self, key, value)
+        path = self.path / f"{key}{suffix}"
+        if path.exists():
+            return None
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(value)
+        os.replace(tmp, path)
+        return None
+
+    cls.put, cls._rljc_atomic = atomic_put, True
+
+
 _CACHE = os.environ.get("RLJC_TEST_COMPILE_CACHE")
 if _CACHE:  # reuse compiled kernels: make test-fast across runs, make test within one
     import atexit
@@ -22,11 +70,14 @@ if _CACHE:  # reuse compiled kernels: make test-fast across runs, make test with
 
     from rljc_jax.cache import enable_compilation_cache
 
-    if _CACHE == "fresh":  # a folder of this process's own, deleted at its exit (make test:
-        # a module's kernels, dropped after it by _release_compiled_kernels, are read back
-        # by the later modules of the same worker instead of compiled again)
-        _CACHE = tempfile.mkdtemp(prefix="rljc-xla-tests-")
+    if _CACHE == "fresh":  # a new folder, deleted at the exit of the process that made it
+        # (make test: pytest's main process, before it starts the workers, which inherit the
+        # path and share the folder: a kernel compiled by one is read by the other, and a
+        # module's kernels, dropped after it by _release_compiled_kernels, are read back by
+        # the later modules instead of compiled again)
+        _CACHE = os.environ["RLJC_TEST_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="rljc-xla-")
         atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
+    _atomic_compilation_cache_writes()
     enable_compilation_cache(_CACHE)
 
 
@@ -42,6 +93,7 @@ SLOWEST_FIRST = (
     "test_learners.py",
     "test_data_scaling.py",
     "test_sharding.py",
+    "test_distributed.py",
     "test_word_store.py",
     "test_maze.py",
     "test_screen.py",
@@ -58,6 +110,15 @@ SLOWEST_FIRST = (
     "test_tree.py",
     "test_compare.py",  # 22 s
 )
+
+
+def pytest_runtest_setup(item):
+    """XLA's optimizations on for a test marked ``optimized``, off for the others (before any
+    of the test's fixtures is set up: a module fixture's kernels compile under its first
+    test's setting)."""
+    if NO_OPT:
+        optimized = item.get_closest_marker("optimized") is not None
+        jax.config.update("jax_disable_most_optimizations", not optimized)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -26,6 +26,7 @@ def east(positions):
     return jnp.zeros(positions.shape[:1], jnp.float32)
 
 
+@pytest.mark.optimized  # compute-bound (tests/conftest.py)
 def test_reference_scores_one_and_random_zero():
     ref = fine_reference(paper_maze())
     best = evaluate(ref.policy)
@@ -48,6 +49,7 @@ def test_reference_scores_one_and_random_zero():
     assert set(d) >= {"J", "success_rate", "mean_steps", "score", "random", "reference"}
 
 
+@pytest.mark.optimized  # compute-bound (tests/conftest.py)
 def test_baselines_are_cached_per_setting():
     params, coarse = paper_maze(), ReferenceSettings(grid=30)  # coarse: a quick solve
     r = evaluate(east, params=params, n_starts=200, horizon=50, seed=3, reference=coarse)

@@ -177,6 +177,7 @@ def test_one_tree_max_equals_the_single_tree_model(seed):
     np.testing.assert_allclose(np.asarray(v), model.value(obs), rtol=1e-6)
 
 
+@pytest.mark.optimized  # compute-bound (tests/conftest.py)
 @pytest.mark.parametrize(("per_tree", "sweeps", "mean_gap", "median_gap"),
                          [(1024, 0, 0.1, 0.01), (1, 0, 0.12, 0.01),
                           (4, 2, 0.02, 1e-6)])  # fmt: skip

@@ -14,6 +14,8 @@ from rljc_jax.envs.maze.ground_truth import (
     grid_value_iteration,
 )
 
+pytestmark = pytest.mark.optimized  # compute-bound solves and sensing (tests/conftest.py)
+
 G = 0.9
 
 
@@ -108,6 +110,45 @@ def test_fine_reference_small_and_hard_mazes_fast_settings():
         starts = sample_free_positions(jax.random.PRNGKey(1), params, 300)
         res = rollout(jax.random.PRNGKey(2), params, ref.policy, starts, 100)
         assert float(np.mean(np.asarray(res.success))) >= 0.97
+
+
+def test_fine_reference_is_read_back_from_its_file_and_solved_again_when_it_is_unreadable(
+    tmp_path, monkeypatch
+):
+    from rljc_jax.envs.maze import ground_truth as gt
+    from rljc_jax.envs.maze import small_maze
+
+    params, args = small_maze(), {"grid": 8, "headings": 8, "samples": 2}
+    solved = fine_reference(params, **args, cache=tmp_path)
+    (path,) = tmp_path.glob("fine_*.npz")
+    monkeypatch.setattr(gt, "_FINE_CACHE", {})
+
+    def no_solve(*a):
+        raise AssertionError("solved again")
+
+    with monkeypatch.context() as m:
+        m.setattr(gt, "_solve_fine", no_solve)
+        read = fine_reference(params, **args, cache=tmp_path)
+    np.testing.assert_array_equal(np.asarray(read.values), np.asarray(solved.values))
+    np.testing.assert_array_equal(np.asarray(read.q), np.asarray(solved.q))
+    assert read.iterations == solved.iterations
+    # another argument is another file; a corrupt file is solved again and rewritten
+    monkeypatch.setattr(gt, "_FINE_CACHE", {})
+    fine_reference(params, **args, gamma=0.8, cache=tmp_path)
+    assert len(list(tmp_path.glob("fine_*.npz"))) == 2
+    path.write_bytes(b"not a solution")
+    monkeypatch.setattr(gt, "_FINE_CACHE", {})
+    again = fine_reference(params, **args, cache=tmp_path)
+    np.testing.assert_array_equal(np.asarray(again.values), np.asarray(solved.values))
+    assert np.load(path)["v"].shape == (64,)
+    # no cache: nothing written; an unwritable cache folder is skipped
+    monkeypatch.setattr(gt, "_FINE_CACHE", {})
+    fine_reference(params, **args, cache=False, seed=1)
+    assert len(list(tmp_path.glob("fine_*.npz"))) == 2
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    monkeypatch.setattr(gt, "_FINE_CACHE", {})
+    fine_reference(params, **args, cache=blocker / "sub")
 
 
 def test_fine_reference_rejects_bad_settings():

@@ -50,6 +50,7 @@ def test_cube_every_learner_runs_and_resume_skips_finished_runs(tmp_path, capsys
                             settings={**TINY, "action_alpha": 0.01}, resume=True)  # fmt: skip
 
 
+@pytest.mark.optimized  # compute-bound (tests/conftest.py)
 def test_maze_family_counts_action_tests_on_the_ignored_components(tmp_path):
     out = tmp_path / "maze"
     rows = scaling_actions.run("maze", [3], 600, seeds=[0], learners=["rljc"], out=out,

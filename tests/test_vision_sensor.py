@@ -15,6 +15,8 @@ from rljc_jax.vision import (
 )
 from rljc_jax.words import bitmap_rows, word_bitmap
 
+pytestmark = pytest.mark.optimized  # compute-bound solves and sensing (tests/conftest.py)
+
 STEP = 0.05
 
 

@@ -29,15 +29,22 @@ Grid convention (both solvers): value arrays are indexed ``values[iy, ix]`` with
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ... import fixed_point
+from ...cache import cache_dir
 from ...fixed_point import iterate
+from ...io import write_npz
+from . import dynamics
 from .dynamics import EXIT_REWARD, GAMMA, MazeParams, resolve_move, segments_intersect
 
 __all__ = [
@@ -269,6 +276,50 @@ class FineReference:
 _FINE_CACHE: dict = {}
 
 
+def _solution_key(key) -> str:
+    """A file name's key for a solve: its arguments and the source of the code that solves it
+    (a changed solver or simulator never reads an old solution)."""
+    h = hashlib.sha256()
+    for part in key[0]:
+        h.update(part)
+    h.update(json.dumps([float(x) for x in key[1:]]).encode())
+    for module in (__file__, dynamics.__file__, fixed_point.__file__):
+        h.update(Path(module).read_bytes())
+    return h.hexdigest()[:32]
+
+
+def _load_solution(path: Path, g: int, k: int):
+    """``(v, q, iterations)`` stored at ``path``, or None if it is missing or unreadable."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            v, q, it = z["v"], z["q"], int(z["iterations"])
+    except Exception:  # missing, corrupt, truncated or foreign: solve again
+        return None
+    if v.shape != (g * g,) or q.shape != (g * g, k) or v.dtype != np.float32:
+        return None
+    return jnp.asarray(v), jnp.asarray(q.astype(np.float32)), it
+
+
+def _solve_cached(params, grid, headings, samples, gamma, tol, max_iters, seed, key, cache):
+    """:func:`_solve_fine`, read from or written to ``fine_<key>.npz`` in the cache folder
+    (``cache``: True = :func:`rljc_jax.cache.cache_dir`, a path = that folder, False = none).
+    A cache that cannot be written is skipped."""
+    path = None
+    if cache is not False:
+        folder = cache_dir() if cache is True else Path(cache)
+        path = folder / f"fine_{_solution_key(key)}.npz"
+        found = _load_solution(path, grid, headings)
+        if found is not None:
+            return found
+    v, q, it = _solve_fine(params, grid, headings, samples, gamma, tol, max_iters, seed)
+    if path is not None:
+        try:
+            write_npz(path, v=np.asarray(v), q=np.asarray(q), iterations=np.asarray(it))
+        except OSError:
+            pass
+    return v, q, int(it)
+
+
 def params_key(params: MazeParams):
     return tuple(
         np.asarray(x, np.float32).tobytes()
@@ -285,19 +336,27 @@ def fine_reference(
     tol: float = 1e-3,
     max_iters: int = 1000,
     seed: int = 0,
+    *,
+    cache: bool | str | Path = True,
 ) -> FineReference:
-    """Solve the continuous task on a fine grid (see module docstring); cached per arguments.
+    """Solve the continuous task on a fine grid (see module docstring); cached per arguments
+    in memory and on disk.
 
     Args:
       grid: ``G``, grid points per axis (cell centres). headings: ``K``. samples: ``S`` noise
       samples per heading. tol: stop when ``max |V_new - V| < tol``. seed: of the noise samples.
+      cache: the solution's file ``fine_<key>.npz``: True = in :func:`rljc_jax.cache.cache_dir`,
+        a path = in that folder, False = solve without one. The key hashes the arguments and the
+        solver's and simulator's source, so a changed solver solves again; an unreadable file
+        is solved again and overwritten.
     """
     if grid < 2 or headings < 4 or samples < 1:
         raise ValueError("fine_reference needs grid >= 2, headings >= 4, samples >= 1")
     key = (params_key(params), grid, headings, samples, gamma, tol, max_iters, seed)
     if key in _FINE_CACHE:
         return _FINE_CACHE[key]
-    v, q, it = _solve_fine(params, grid, headings, samples, gamma, tol, max_iters, seed)
+    v, q, it = _solve_cached(params, grid, headings, samples, gamma, tol, max_iters, seed, key,
+                             cache)  # fmt: skip
     heading_values, _ = _heading_vectors(headings)
 
     def value_at(positions):

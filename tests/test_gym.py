@@ -445,3 +445,119 @@ def test_rljc_gym_uniform_starts_are_recorded_and_never_resumed_as_reset(tmp_pat
     assert main(["gym", *tiny.split(), "--out", out, "--resume"]) == 2  # reset starts
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--starts 'uniform' / 'reset'" in err
+
+
+# --------------------------------------------------------------------------- MuJoCo tasks
+MUJOCO = [("InvertedPendulum-v5", 4, 1), ("Reacher-v5", 10, 2)]
+"""The MuJoCo tasks (the ``gym`` extra's mujoco): id, observation and action sizes."""
+
+
+def _mujoco():
+    pytest.importorskip("mujoco", reason='the MuJoCo tasks: pip install -e ".[gym]"')
+
+
+@pytest.mark.parametrize("task, d, a", MUJOCO)
+def test_mujoco_collect_is_gymnasium_stepped_by_hand(task, d, a):
+    _mujoco()
+    # InvertedPendulum's random episodes fall in a few steps; Reacher's are truncated at 50
+    data = rg.collect(task, 160, seed=5, num_envs=2)
+    hand = _hand_collect(lambda: gym.make(task), 160, 5, 2)
+    got = [data.obs.real, data.action, data.reward, data.next_obs.real, data.done]
+    for x, y in zip(got, hand, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert data.obs.real.dtype == np.float32 and data.obs.real.shape == (160, d)
+    assert data.next_obs.real.shape == (160, d) and data.action.shape == (160, a)
+    low, high = rg.action_box(task)
+    assert low.shape == high.shape == (a,)
+    assert np.all(data.action >= low) and np.all(data.action <= high)
+    np.testing.assert_array_equal(rg.collect(task, 160, seed=5, num_envs=2).action, data.action)
+
+
+def test_inverted_pendulum_termination_is_done_and_truncation_is_not():
+    _mujoco()
+    data = rg.collect("InvertedPendulum-v5", 400, seed=0, num_envs=1, episode_steps=5)
+    obs, nxt = data.obs.real, data.next_obs.real
+    # the task terminates once the pole leans past 0.2 rad; its reward is 1 while it stands
+    np.testing.assert_array_equal(data.done, np.abs(nxt[:, 1]) > 0.2)
+    np.testing.assert_array_equal(data.reward, (~data.done).astype(np.float32))
+    ends = np.any(nxt[:-1] != obs[1:], axis=1)  # the next interaction starts a new episode
+    np.testing.assert_array_equal(ends & data.done[:-1], data.done[:-1])
+    truncated = ends & ~data.done[:-1]
+    assert data.done.sum() > 10 and truncated.sum() > 10  # both kinds of episode end
+    lengths = np.diff(np.nonzero(np.r_[True, ends])[0])
+    assert lengths.max() <= 5  # the time limit of 5 steps
+
+
+def test_inverted_pendulum_evaluate_ends_an_episode_at_its_fall():
+    _mujoco()
+    still = Stub(lambda bits, real: jnp.zeros((real.shape[0], 1), jnp.float32))
+    scores = rg.evaluate(still, "InvertedPendulum-v5", episodes=3, seed=11)
+    assert scores == rg.evaluate(still, "InvertedPendulum-v5", episodes=3, seed=11)
+    for i in range(3):
+        env = gym.make("InvertedPendulum-v5")
+        env.reset(seed=11 + i)
+        steps, total, terminated = 0, 0.0, False
+        while not terminated:
+            _, r, terminated, truncated, _ = env.step(np.zeros(1, np.float32))
+            steps, total = steps + 1, total + r
+            assert not truncated
+        assert scores["lengths"][i] == steps < 1000 and scores["returns"][i] == total
+
+
+def test_reacher_two_component_action_reaches_the_model_and_the_task():
+    _mujoco()
+    seen = []
+
+    def push(bits, real):  # outside the box [-1, 1]^2 in both components: clipped
+        seen.append(real.shape)
+        return jnp.tile(jnp.array([[3.0, -0.25]], jnp.float32), (real.shape[0], 1))
+
+    scores = rg.evaluate(Stub(push), "Reacher-v5", episodes=2, seed=3, horizon=6)
+    assert scores["lengths"] == [6, 6] and seen[0] == (2, 10)
+    for i in range(2):
+        env = gym.make("Reacher-v5")
+        env.reset(seed=3 + i)
+        total = 0.0
+        for _ in range(6):
+            _, r, _, _, info = env.step(np.array([1.0, -0.25], np.float32))
+            assert info["reward_ctrl"] == pytest.approx(-(1.0 + 0.0625))
+            total += r
+        assert scores["returns"][i] == pytest.approx(total, rel=1e-12)
+    # a model fitted on Reacher's data takes and gives both components, within the box
+    data = rg.collect("Reacher-v5", 300, seed=0)
+    low, high = rg.action_box("Reacher-v5")
+    np.testing.assert_array_equal(low, [-1.0, -1.0])
+    np.testing.assert_array_equal(high, [1.0, 1.0])
+    forest = rj.fit_forest(
+        data,
+        rj.FOREST_CONFIG.replace(gamma=0.9),
+        2,
+        iterations=2,
+        cuts="random",
+        self_loops="stay",
+        action_low=low,
+        action_high=high,
+    )
+    actions = np.asarray(forest.act(data.obs))
+    assert actions.shape == (300, 2) and np.all(actions >= low) and np.all(actions <= high)
+    assert np.unique(actions, axis=0).shape[0] > 1
+    scores = rg.evaluate(forest, "Reacher-v5", episodes=2, seed=0, horizon=5)
+    assert scores["lengths"] == [5, 5] and np.isfinite(scores["return_mean"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["InvertedPendulum-v5", "Reacher-v5"])
+def test_rljc_gym_runs_the_mujoco_tasks(tmp_path, task):
+    import json
+
+    _mujoco()
+    pytest.importorskip("sklearn", reason='fqi-extra-trees: pip install -e ".[baselines]"')
+    from rljc_jax.cli import main
+
+    out = tmp_path / "run"
+    argv = ["gym", "--env", task, *TINY[2:], "--out", str(out)]
+    assert main(argv) == 0
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert [r["learner"] for r in rows] == ["rljc-forest", "fqi-extra-trees"]
+    for r in rows:
+        assert r["env"] == task and np.isfinite(r["return_mean"]) and len(r["returns"]) == 2

@@ -11,9 +11,9 @@ space is a bounded ``Box``::
     model = rj.fit_forest(data, config, 30, cuts="random", bootstrap=False, self_loops="stay")
     scores = rg.evaluate(model, "Pendulum-v1", episodes=20, seed=1)  # scores["return_mean"]
 
-Gymnasium is the optional ``gym`` extra (``pip install -e ".[gym]"``); this module imports it
-when a function needs it. An instance is never stepped itself: every sub-environment is a deep
-copy of it.
+Gymnasium is the optional ``gym`` extra (``pip install -e ".[gym]"``, MuJoCo included); this
+module imports it when a function needs it. An instance is never stepped itself: every
+sub-environment is a deep copy of it.
 
 Shapes (``n`` interactions, ``d`` the observation's flattened size, ``a`` the action's):
 
@@ -56,6 +56,22 @@ each block of ``num_envs`` interactions, the states ``uniform(low, high, (num_en
 (rounded to float32, then set), the random actions ``uniform(low, high, (num_envs, a))`` and,
 with a policy, the exploration draws ``random(num_envs)``; the policy is called once a block.
 So a seed fixes the data, and ``collect(n)`` is the start of ``collect(n')`` for ``n < n'``.
+
+MuJoCo tasks (the ``gym`` extra's ``mujoco``; no screen needed for state percepts) take reset
+starts only, like any task outside :data:`UNIFORM_STARTS`:
+
+- ``InvertedPendulum-v5``: ``d = 4`` (cart position, pole angle, their velocities), one force
+  in ``[-3, 3]``; reward 1 a step while the pole stands, 0 on the step that terminates (the
+  angle past 0.2 rad), 1000-step episodes. Random forces from the reset states (every
+  coordinate within 0.01 of rest) fall in about 6 steps, so 10,000 interactions are some 1,600
+  short episodes near the upright state, about one in six of them terminal;
+- ``Reacher-v5``: ``d = 10`` (the two joints' cos, sin and velocities, the target's position,
+  the fingertip's offset from it), two torques in ``[-1, 1]``; reward minus the fingertip's
+  distance to the target after the step, less the squared action; never terminal, truncated
+  at 50 steps, so every ``done`` is False.
+
+Pixel percepts of a MuJoCo task (:func:`pixel_sensor`) need an OpenGL back end (``MUJOCO_GL=egl``
+or ``osmesa`` on a machine without a screen) and are not tested.
 """
 
 from __future__ import annotations

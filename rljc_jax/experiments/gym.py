@@ -25,6 +25,12 @@ Usage::
         --seeds 0 1 2 --out out/gym_pendulum
     rljc gym --env MountainCarContinuous-v0 --starts uniform --sizes 10000 --seeds 0 1 2 \\
         --out out/gym_mountain_car
+    rljc gym --env InvertedPendulum-v5 --sizes 10000 --seeds 0 1 2 --out out/gym_invpend
+    rljc gym --env Reacher-v5 --gamma 0.9 --learners fqi-extra-trees --sizes 10000 --seeds 0 1 2 \\
+        --out out/gym_reacher
+
+(On Reacher-v5's two action components the forest's fit is too slow for 10k interactions on a
+CPU as yet: its max over two components is not the planned one; ``docs/studies/gym.md``.)
 """
 
 from __future__ import annotations

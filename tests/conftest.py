@@ -129,10 +129,14 @@ def pytest_collection_modifyitems(config, items):
 
 
 @pytest.fixture(scope="session")
-def shared_cache_dir(tmp_path_factory):
-    """One ``RLJC_CACHE_DIR`` for the session's experiments, notebooks and ``rljc train``
-    runs: the SIFT vocabulary is built once per worker, not once per test."""
-    return tmp_path_factory.mktemp("rljc-cache")
+def shared_cache_dir():
+    """The session's one ``RLJC_CACHE_DIR`` (set above, shared by both workers) for its
+    experiments, notebooks and ``rljc train`` runs: the SIFT vocabulary and the fine
+    references are made once, not once per test, and a subprocess's compiled kernels
+    (``rljc train``'s cache, ``xla/`` in it) are read by the later ones."""
+    from pathlib import Path
+
+    return Path(os.environ["RLJC_CACHE_DIR"])
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -76,7 +76,7 @@ def _shared_cache(shared_cache_dir):
 
 def _train(out: Path, *extra: str, env_extra: dict | None = None) -> subprocess.CompletedProcess:
     env = dict(os.environ, **(env_extra or {}))
-    env.setdefault("RLJC_CACHE_DIR", str(_SHARED.get("dir", out.parent / "cache")))
+    env["RLJC_CACHE_DIR"] = str(_SHARED.get("dir", out.parent / "cache"))
     cmd = [sys.executable, "-m", "rljc_jax.cli", "train", *TINY, "--out", str(out), *extra]
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 

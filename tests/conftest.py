@@ -1,4 +1,8 @@
+import atexit
 import os
+import shutil
+import tempfile
+from pathlib import Path
 
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 # the suite's kernels compiled without XLA's expensive optimization passes: its data are tiny, so
@@ -25,10 +29,6 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 
 if "RLJC_CACHE_DIR" not in os.environ:  # the library's caches (vocabularies, fine references)
     # in a folder of this process's own, never the user's (the subprocesses inherit it)
-    import atexit
-    import shutil
-    import tempfile
-
     os.environ["RLJC_CACHE_DIR"] = tempfile.mkdtemp(prefix="rljc-cache-tests-")
     atexit.register(shutil.rmtree, os.environ["RLJC_CACHE_DIR"], ignore_errors=True)
 
@@ -64,10 +64,6 @@ def _atomic_compilation_cache_writes():
 
 _CACHE = os.environ.get("RLJC_TEST_COMPILE_CACHE")
 if _CACHE:  # reuse compiled kernels: make test-fast across runs, make test within one
-    import atexit
-    import shutil
-    import tempfile
-
     from rljc_jax.cache import enable_compilation_cache
 
     if _CACHE == "fresh":  # a new folder, deleted at the exit of the process that made it
@@ -134,8 +130,6 @@ def shared_cache_dir():
     experiments, notebooks and ``rljc train`` runs: the SIFT vocabulary and the fine
     references are made once, not once per test, and a subprocess's compiled kernels
     (``rljc train``'s cache, ``xla/`` in it) are read by the later ones."""
-    from pathlib import Path
-
     return Path(os.environ["RLJC_CACHE_DIR"])
 
 

@@ -323,20 +323,20 @@ def test_pixel_percepts_shapes_and_determinism():
     assert scores["lengths"] == [3, 3] and seen[0] == (2, sensor.width)
 
 
+def _tiny_forest(task: str, gamma: float):
+    """300 random transitions of ``task``, its action box and a 2-tree, 2-iteration forest of
+    the recipe for real percepts fitted on them."""
+    data = rg.collect(task, 300, seed=0)
+    low, high = rg.action_box(task)
+    forest = rj.fit_forest(data, rj.FOREST_CONFIG.replace(gamma=gamma), 2, iterations=2,
+                           cuts="random", self_loops="stay", action_low=low,
+                           action_high=high)  # fmt: skip
+    return data, low, high, forest
+
+
 @pytest.mark.slow
 def test_collect_then_fit_forest_gives_a_model_evaluate_scores():
-    data = rg.collect("Pendulum-v1", 300, seed=0)
-    low, high = rg.action_box("Pendulum-v1")
-    forest = rj.fit_forest(
-        data,
-        rj.FOREST_CONFIG.replace(gamma=0.95),
-        2,
-        iterations=2,
-        cuts="random",
-        self_loops="stay",
-        action_low=low,
-        action_high=high,
-    )
+    data, low, high, forest = _tiny_forest("Pendulum-v1", 0.95)
     assert isinstance(forest, rj.QModel)
     scores = rg.evaluate(forest, "Pendulum-v1", episodes=2, seed=0, horizon=10)
     assert scores["lengths"] == [10, 10] and np.isfinite(scores["return_mean"])
@@ -524,20 +524,9 @@ def test_reacher_two_component_action_reaches_the_model_and_the_task():
             total += r
         assert scores["returns"][i] == pytest.approx(total, rel=1e-12)
     # a model fitted on Reacher's data takes and gives both components, within the box
-    data = rg.collect("Reacher-v5", 300, seed=0)
-    low, high = rg.action_box("Reacher-v5")
+    data, low, high, forest = _tiny_forest("Reacher-v5", 0.9)
     np.testing.assert_array_equal(low, [-1.0, -1.0])
     np.testing.assert_array_equal(high, [1.0, 1.0])
-    forest = rj.fit_forest(
-        data,
-        rj.FOREST_CONFIG.replace(gamma=0.9),
-        2,
-        iterations=2,
-        cuts="random",
-        self_loops="stay",
-        action_low=low,
-        action_high=high,
-    )
     actions = np.asarray(forest.act(data.obs))
     assert actions.shape == (300, 2) and np.all(actions >= low) and np.all(actions <= high)
     assert np.unique(actions, axis=0).shape[0] > 1

@@ -295,9 +295,9 @@ def _load_solution(path: Path, g: int, k: int):
             v, q, it = z["v"], z["q"], int(z["iterations"])
     except Exception:  # missing, corrupt, truncated or foreign: solve again
         return None
-    if v.shape != (g * g,) or q.shape != (g * g, k) or v.dtype != np.float32:
+    if v.shape != (g * g,) or q.shape != (g * g, k) or not v.dtype == q.dtype == np.float32:
         return None
-    return jnp.asarray(v), jnp.asarray(q.astype(np.float32)), it
+    return jnp.asarray(v), jnp.asarray(q), it
 
 
 def _solve_cached(params, grid, headings, samples, gamma, tol, max_iters, seed, key, cache):
@@ -347,8 +347,8 @@ def fine_reference(
       samples per heading. tol: stop when ``max |V_new - V| < tol``. seed: of the noise samples.
       cache: the solution's file ``fine_<key>.npz``: True = in :func:`rljc_jax.cache.cache_dir`,
         a path = in that folder, False = solve without one. The key hashes the arguments and the
-        solver's and simulator's source, so a changed solver solves again; an unreadable file
-        is solved again and overwritten.
+        source of the solver, the simulator and the fixed-point loop, so a changed solver
+        solves again; an unreadable file is solved again and overwritten.
     """
     if grid < 2 or headings < 4 or samples < 1:
         raise ValueError("fine_reference needs grid >= 2, headings >= 4, samples >= 1")

@@ -6,10 +6,16 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install train test test-fast lint format bench clean
 
+# the install by uv (a bootstrap tool only, not a dependency: it installs the same releases as pip,
+# in about 15 s where pip takes 45 s here, with the bytecode compiled as pip does: this machine
+# sets PYTHONDONTWRITEBYTECODE, so without it every process parses jax afresh, 3 s -> 7 s an
+# import); pip where uv cannot be had or fails
+EXTRAS := .[test,baselines,gym]
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[test,baselines,gym]"
+	( $(BIN)/pip install -q uv && $(BIN)/uv pip install -q --compile-bytecode --python $(BIN)/python \
+		-e "$(EXTRAS)" ) \
+		|| ( $(BIN)/pip install -q --upgrade pip && $(BIN)/pip install -q -e "$(EXTRAS)" )
 	touch $(STAMP)
 
 install: $(STAMP)

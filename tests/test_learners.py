@@ -3,11 +3,9 @@ unique, the commands' ``--learners`` choices come from it, and an unknown name i
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import types
 
-import jax
 import pytest
 
 import rljc_jax as rj
@@ -24,17 +22,6 @@ TINY = {"forest_trees": 2, "forest_iterations": 2, "neural_iterations": 2, "nfq_
         "et_trees": 2, "et_iterations": 2, "action_alpha": 0.0}  # fmt: skip
 RUN = TrainConfig(forest_trees=2, forest_iterations=2, forest_regrow_every=1,
                   extra_trees_trees=2, extra_trees_iterations=2)  # fmt: skip
-
-
-def _scaling_fit(entry: L.Learner) -> rj.QModel:
-    """``entry`` on 150 hypercube interactions (``d = 2``), as ``rljc scaling-actions`` fits."""
-    params = hc.make_cube(2)
-    task = L.Task(rj.RLJCConfig(gamma=hc.GAMMA, seed=0), [-1.0] * 2, [1.0] * 2, TINY,
-                  et_actions=(8, 16))  # fmt: skip
-    if entry.discrete_actions:
-        data, corners = scaling_cube._rlvc_data(params, 150, 0)
-        return entry.fit(data, dataclasses.replace(task, n_actions=corners.shape[0]))
-    return entry.fit(scaling_cube.cube_data(params, 150, 0), task)
 
 
 @functools.cache
@@ -71,10 +58,12 @@ def _gym_fit(entry: L.Learner) -> rj.QModel:
     return entry.fit(scaling_cube.cube_data(params, 150, 0), task)
 
 
-FITS = {"scaling-actions": _scaling_fit, "compare": _compare_fit, "gym": _gym_fit}
-# the gym's learners fit as scaling-actions' do, but its forest's recipe: that one only
+FITS = {"compare": _compare_fit, "gym": _gym_fit}
+# the gym's learners fit as scaling-actions' do, but its forest's recipe: that one only;
+# scaling-actions' every entry fits and is checked a QModel in its own end-to-end test
+# (tests/test_scaling_actions.py, on the hypercube), so the sizes it needs compile once
 CASES = [(x, name) for x, offered in L.EXPERIMENTS.items() for name in offered
-         if x != "gym" or name == "rljc-forest"]  # fmt: skip
+         if x == "compare" or (x == "gym" and name == "rljc-forest")]  # fmt: skip
 
 
 @pytest.mark.parametrize(("experiment", "name"), CASES)
@@ -84,9 +73,6 @@ def test_every_entry_fits_a_qmodel(experiment, name):
     assert isinstance(model, rj.QModel)
     if entry.joint_trees is not None:
         assert len(entry.joint_trees(model)) >= 1
-    if entry.probe is not None:  # NFQ's sample count, on the hypercube's states
-        states = hc.sample_outside(jax.random.PRNGKey(1), hc.make_cube(2), 50)
-        assert entry.probe(model, states, 0)["samples_needed"] >= 1
 
 
 def test_names_are_unique_and_every_experiment_offers_known_learners():

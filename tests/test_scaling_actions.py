@@ -3,14 +3,17 @@ the maze with more to control, the rows, the exponents, the plot, resume and the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
 import numpy as np
 import pytest
 
+import rljc_jax as rj
 from rljc_jax.cli import main as cli
 from rljc_jax.envs.maze import collect_discrete, collect_discrete_actions, get_maze
+from rljc_jax.experiments import learners as L
 from rljc_jax.experiments import scaling_actions, scaling_cube, scaling_maze
 
 pytestmark = pytest.mark.slow  # an experiment
@@ -19,16 +22,37 @@ TINY = {"forest_trees": 2, "forest_iterations": 2, "neural_iterations": 2, "et_t
         "et_iterations": 2, "n_eval_starts": 50, "horizon": 20}  # fmt: skip
 
 
-def test_cube_every_learner_runs_and_resume_skips_finished_runs(tmp_path, capsys):
+def test_cube_every_learner_runs_and_resume_skips_finished_runs(tmp_path, capsys, monkeypatch):
+    """Every learner of the family through the registry: each fits an ``rj.QModel`` (the
+    registry's check for these entries, tests/test_learners.py), scored and sized."""
+    models, get = {}, L.get
+
+    def spy(name, known=None):  # the registry's entry, its fitted model kept
+        entry = get(name, known)
+
+        def fit(data, task):
+            models[name] = model = entry.fit(data, task)
+            return model
+
+        return dataclasses.replace(entry, fit=fit)
+
+    monkeypatch.setattr(L, "get", spy)
     out = tmp_path / "cube"
     rows = scaling_actions.run("cube", [2], 400, seeds=[0], out=out, settings=TINY)
     assert [(r["learner"], r["d"]) for r in rows] == [(x, 2) for x in scaling_cube.LEARNERS]
+    assert list(models) == list(scaling_cube.LEARNERS)
+    for name, model in models.items():
+        assert isinstance(model, rj.QModel), name
+        if L.LEARNERS[name].joint_trees is not None:
+            assert len(L.LEARNERS[name].joint_trees(model)) >= 1, name
     for r in rows:
         assert 0.0 <= r["success_rate"] <= 1.0 and r["size"] >= 1 and r["fit_seconds"] >= 0
         assert r["peak_rss_mb"] > 0
         if r["learner"] in ("rljc", "rljc-forest", "rljc-forest-screened", "rljc-bagged"):
             assert len(r["action_tests_per_component"]) == r["d"]
         assert (r["action_columns"] is None) == (r["learner"] != "rljc-forest-screened")
+        if L.LEARNERS[r["learner"]].probe is not None:  # NFQ's sample count
+            assert r["samples_needed"] >= 1
     rlvc = [r for r in rows if r["learner"] == "rlvc" and r["d"] == 2][0]
     assert rlvc["bytes"] > 0
     assert (out / "scaling.png").read_bytes()[:4] == b"\x89PNG"

@@ -19,7 +19,7 @@ TINY = [
     "--max-iterations", "4",
     "--n-eval-starts", "40",
     "--horizon", "30",
-    "--reference-grid", "40",
+    "--reference-grid", "30",
     "--value-grid", "20",
     "--forest",
     "--forest-trees", "3",

@@ -377,9 +377,9 @@ def test_rljc_gym_end_to_end_and_its_resume(tmp_path, monkeypatch, capsys):
     fitted = []
     real_run_one = gym_command.run_one
 
-    def counting(env, name, data, seed, settings):
+    def counting(env, name, data, seed, settings, sensor=None):
         fitted.append((name, data.n, seed))
-        return real_run_one(env, name, data, seed, settings)
+        return real_run_one(env, name, data, seed, settings, sensor)
 
     monkeypatch.setattr(gym_command, "run_one", counting)
     resumed = [
@@ -550,3 +550,44 @@ def test_rljc_gym_runs_the_mujoco_tasks(tmp_path, task):
     assert [r["learner"] for r in rows] == ["rljc-forest", "fqi-extra-trees"]
     for r in rows:
         assert r["env"] == task and np.isfinite(r["return_mean"]) and len(r["returns"]) == 2
+
+
+@pytest.mark.slow
+def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
+    """``--percepts pixels``: the RLJC learners fit the visual words of the rendered frames
+    (each seed's own vocabulary), and are scored through the same sensor; the rows say so, a
+    resume with state percepts is refused, and so are the baselines and uniform starts."""
+    import json
+
+    pytest.importorskip("pygame", reason="Pendulum-v1 renders with pygame")
+    from rljc_jax.cli import main
+
+    pixels = (
+        "--env Pendulum-v1 --percepts pixels --frames 8 --frame-size 48 --sizes 120 "
+        "--seeds 0 --episodes 2 --horizon 5 --forest-trees 2 --forest-iterations 2"
+    ).split()
+    out = str(tmp_path / "pixels")
+    assert main(["gym", *pixels, "--learners", "rljc-forest", "rljc", "--out", out]) == 0
+    assert "visual words" in capsys.readouterr().out
+    saved = json.loads((tmp_path / "pixels" / "results.json").read_text())
+    assert saved["settings"]["percepts"] == "pixels" and saved["settings"]["frame_size"] == 48
+    assert [(r["learner"], r["percepts"]) for r in saved["runs"]] == [
+        ("rljc-forest", "pixels"),
+        ("rljc", "pixels"),
+    ]
+    for r in saved["runs"]:
+        assert np.isfinite(r["return_mean"]) and r["size"] >= 1 and len(r["returns"]) == 2
+    state = [a for a in pixels if a not in ("--percepts", "pixels")]
+    assert main(["gym", *state, "--learners", "rljc-forest", "--out", out, "--resume"]) == 2
+    assert "percepts" in capsys.readouterr().err
+    refused = [
+        (["--learners", "fqi-extra-trees"], "fqi-extra-trees take real percepts only"),
+        (["--learners", "rljc", "--starts", "uniform"], "--starts reset"),
+        (["--learners", "rljc", "--frame-size", "8"], "--frame-size"),
+    ]
+    for extra, message in refused:
+        other = str(tmp_path / "other")
+        assert main(["gym", *pixels, *extra, "--out", other]) == 2
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+        assert not (tmp_path / "other" / "results.json").exists()

@@ -19,6 +19,13 @@ The learners are those of :mod:`rljc_jax.experiments.learners` that take real pe
 continuous actions; ``rljc-forest`` is fitted with the forest's recipe for real-valued
 percepts (``rj.fit_forest(data, FOREST_CONFIG, trees, cuts="random", self_loops="stay")``).
 
+``--percepts pixels`` gives the learners the task's rendered frames instead of its observation:
+for each data seed a vocabulary of SIFT features is learnt from ``--frames`` frames of random
+play (``rljc_jax.envs.gym.pixel_sensor``, each frame resized to ``--frame-size`` pixels), and
+every percept is the ids of the visual words its frame shows, the paper's visual percepts. The
+RLJC learners take them (``rljc``, ``rljc-bagged``, ``rljc-forest``); the baselines need real
+percepts and are refused, as are uniform starts (a frame is rendered along an episode).
+
 Usage::
 
     rljc gym --env Pendulum-v1 --learners rljc-forest fqi-extra-trees --sizes 10000 40000 \\
@@ -26,6 +33,8 @@ Usage::
     rljc gym --env MountainCarContinuous-v0 --starts uniform --sizes 10000 --seeds 0 1 2 \\
         --out out/gym_mountain_car
     rljc gym --env InvertedPendulum-v5 --sizes 10000 --seeds 0 1 2 --out out/gym_invpend
+    rljc gym --env Pendulum-v1 --percepts pixels --learners rljc-forest --sizes 10000 \\
+        --seeds 0 1 2 --out out/gym_pendulum_pixels
     rljc gym --env Reacher-v5 --gamma 0.9 --learners fqi-extra-trees --sizes 10000 --seeds 0 1 2 \\
         --out out/gym_reacher
 
@@ -73,6 +82,9 @@ DEFAULTS = {
     "episode_steps": None,
     "num_envs": 8,
     "starts": "reset",
+    "percepts": "state",
+    "frames": 64,
+    "frame_size": 64,
     "forest_trees": 30,
     "forest_iterations": 40,
     "forest_cuts": "random",
@@ -86,7 +98,13 @@ DEFAULTS = {
     "nfq_samples": 64,
 }
 """The settings of a run (``et_actions``: the actions Extra-Trees' max samples; ``starts``:
-``collect``'s, where each interaction starts)."""
+``collect``'s, where each interaction starts; ``percepts``: ``"state"``, the observation, or
+``"pixels"``, the visual words of the rendered frame, with a vocabulary learnt from ``frames``
+frames of ``frame_size`` pixels a side)."""
+PERCEPTS = ("state", "pixels")
+"""What ``--percepts`` takes."""
+OLD_DEFAULTS = {"starts": "reset", "percepts": "state"}
+"""What a results file from before a setting existed was made with."""
 
 
 def learner(name: str) -> L.Learner:
@@ -96,8 +114,10 @@ def learner(name: str) -> L.Learner:
     return L.get(name, LEARNERS)
 
 
-def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict) -> dict:
-    """Fit learner ``name`` on ``data`` and score it on ``env``; a ``results.json`` row."""
+def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict,
+            sensor: rg.FrameSensor | None = None) -> dict:  # fmt: skip
+    """Fit learner ``name`` on ``data`` and score it on ``env`` (its percepts through
+    ``sensor`` where the data are pixel percepts); a ``results.json`` row."""
     low, high = rg.action_box(env)
     task = L.Task(
         rj.RLJCConfig(gamma=settings["gamma"], seed=seed),
@@ -110,7 +130,7 @@ def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict
     model = learner(name).fit(data, task)
     seconds = time.perf_counter() - t
     scores = rg.evaluate(
-        model, env, settings["episodes"], settings["eval_seed"], settings["horizon"]
+        model, env, settings["episodes"], settings["eval_seed"], settings["horizon"], sensor=sensor
     )
     return {
         "env": env,
@@ -118,6 +138,7 @@ def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict
         "n": data.n,
         "seed": seed,
         "starts": settings["starts"],
+        "percepts": settings["percepts"],
         "return_mean": scores["return_mean"],
         "return_std": scores["return_std"],
         "success_rate": scores["success_rate"],
@@ -172,13 +193,16 @@ def run(
         raise usage.UsageError(
             "--episode-steps has no effect with --starts uniform (each interaction is one step)"
         )
+    pixels = _check_percepts(learners, settings)
     # the task and its starts are ones rljc_jax.envs.gym takes (else one line naming them)
     rg.collect(env, 1, 0, starts=settings["starts"], num_envs=1)
+    if pixels:  # ... and it renders frames
+        rg.pixel_sensor(env, 0, frames=1, size=settings["frame_size"], num_envs=1)
     folder = usage.check_out(out)
     path = folder / "results.json"
     saved = _settings(env, settings)
     # a file from before --starts existed collected from reset states
-    rows = load_finished(path, saved, {"starts": "reset"}) if resume else []
+    rows = load_finished(path, saved, OLD_DEFAULTS) if resume else []
     if not resume:
         usage.check_fresh(folder, RUN_FILES, overwrite, resumable=True)
     folder = usage.make_out(folder, RUN_FILES, overwrite)
@@ -187,23 +211,35 @@ def run(
     done = {
         (r["learner"], r["n"], r["seed"])
         for r in rows
-        if r.get("starts", "reset") == settings["starts"]
+        if all(r.get(k, v) == settings[k] for k, v in OLD_DEFAULTS.items())
     }
     for seed in seeds:
+        sensor = None
         for n in sizes:
             todo = [name for name in learners if (name, n, seed) not in done]
             if not todo:
                 continue
+            if pixels and sensor is None:  # the seed's vocabulary, for all its sizes
+                sensor = rg.pixel_sensor(
+                    env,
+                    seed,
+                    frames=settings["frames"],
+                    size=settings["frame_size"],
+                    num_envs=settings["num_envs"],
+                    episode_steps=settings["episode_steps"],
+                )
+                print(f"{env} seed {seed}: {sensor.vocab.size} visual words", flush=True)
             data = rg.collect(
                 env,
                 n,
                 seed,
                 num_envs=settings["num_envs"],
                 episode_steps=settings["episode_steps"],
+                sensor=sensor,
                 starts=settings["starts"],
             )
             for name in todo:
-                row = run_one(env, name, data, seed, settings)
+                row = run_one(env, name, data, seed, settings, sensor)
                 rows.append(row)
                 write_json(path, {"settings": saved, "runs": rows})  # atomic
                 success = row["success_rate"]
@@ -217,6 +253,26 @@ def run(
             release_compiled(if_above=0.5)
     plot(rows, folder / "return.png")
     return rows
+
+
+def _check_percepts(learners: Sequence[str], settings: dict) -> bool:
+    """Whether the run takes pixel percepts; refuses (``usage.UsageError``) an unknown
+    ``percepts``, and with pixels a learner of real percepts only or uniform starts."""
+    if settings["percepts"] not in PERCEPTS:
+        raise usage.UsageError(
+            f"--percepts must be one of {', '.join(PERCEPTS)}, got {settings['percepts']!r}"
+        )
+    if settings["percepts"] != "pixels":
+        return False
+    real = [name for name in learners if L.LEARNERS[name].real_percepts]
+    if real:
+        raise usage.UsageError(
+            f"--learners: {', '.join(real)} take real percepts only, not --percepts pixels "
+            "(the RLJC learners take visual words)"
+        )
+    if settings["starts"] != "reset":
+        raise usage.UsageError("--percepts pixels needs --starts reset (frames along episodes)")
+    return True
 
 
 def plot(rows: list[dict], path: str | Path | None = None):
@@ -238,6 +294,7 @@ def plot(rows: list[dict], path: str | Path | None = None):
     envs = sorted({r["env"] for r in rows})
     starts = sorted({r.get("starts", "reset") for r in rows} - {"reset"})
     envs += [f"{s} starts" for s in starts]
+    envs += sorted({r.get("percepts", "state") for r in rows} - {"state"})
     ax.set_xscale("log")
     ax.set_xlabel("random interactions")
     ax.set_ylabel("mean undiscounted return")
@@ -318,6 +375,26 @@ def parser() -> usage.Parser:
         "sparse reward; it takes " + " and ".join(rg.UNIFORM_STARTS) + ". reset is the default.",
     )
     p.add_argument(
+        "--percepts",
+        choices=PERCEPTS,
+        default=DEFAULTS["percepts"],
+        help="What the learners see. state: the task's observation. pixels: the visual words "
+        "of its rendered frame (a SIFT vocabulary learnt from --frames frames of random play); "
+        "the RLJC learners take them. state is the default.",
+    )
+    p.add_argument(
+        "--frames",
+        type=usage.integer(1),
+        default=DEFAULTS["frames"],
+        help="frames of random play the pixel percepts' vocabulary is learnt from",
+    )
+    p.add_argument(
+        "--frame-size",
+        type=usage.integer(16),
+        default=DEFAULTS["frame_size"],
+        help="pixels a side each frame is resized to before SIFT (at least 16)",
+    )
+    p.add_argument(
         "--gamma",
         type=usage.number(0.0, 1.0),
         default=DEFAULTS["gamma"],
@@ -375,6 +452,9 @@ def _main(argv) -> int:
         "horizon",
         "episode_steps",
         "starts",
+        "percepts",
+        "frames",
+        "frame_size",
         "gamma",
         "forest_trees",
         "forest_iterations",

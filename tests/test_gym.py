@@ -552,10 +552,41 @@ def test_rljc_gym_runs_the_mujoco_tasks(tmp_path, task):
         assert r["env"] == task and np.isfinite(r["return_mean"]) and len(r["returns"]) == 2
 
 
+def test_two_frame_percepts_show_the_frame_before():
+    """``history=2``: a percept holds its frame's words and, as ids ``V..2V-1``, the words of
+    the frame before it (an episode's first frame: its own), so the motion is seen."""
+    pytest.importorskip("pygame", reason="Pendulum-v1 renders with pygame")
+    one = rg.pixel_sensor("Pendulum-v1", seed=0, frames=8, size=48, num_envs=2)
+    two = rg.pixel_sensor("Pendulum-v1", seed=0, frames=8, size=48, num_envs=2, history=2)
+    np.testing.assert_array_equal(two.vocab.descriptors, one.vocab.descriptors)
+    v = two.frame_width
+    assert two.width == 2 * v == 2 * one.width
+    single = rg.collect("Pendulum-v1", 5, seed=0, num_envs=1, sensor=one).obs.bits
+    paired = rg.collect("Pendulum-v1", 5, seed=0, num_envs=1, sensor=two)
+    bits = paired.obs.bits
+    assert bits.shape == (5, 2 * v) and bits.max() < 2 * v
+
+    def half(row, upper):
+        ids = row[(row >= v) if upper else ((row >= 0) & (row < v))]
+        return ids - v if upper else ids
+
+    for t, row in enumerate(bits):
+        ids = row[row >= 0]
+        np.testing.assert_array_equal(ids, np.unique(ids))  # sorted, padding last
+        assert np.all(row[ids.size :] == -1)
+        np.testing.assert_array_equal(half(row, False), single[t][single[t] >= 0])
+        before = single[max(t - 1, 0)]  # the reset frame is its own predecessor
+        np.testing.assert_array_equal(half(row, True), before[before >= 0])
+    np.testing.assert_array_equal(paired.next_obs.bits[:-1], bits[1:])
+    with pytest.raises(ValueError, match="history must be 1 or 2"):
+        rg.pixel_sensor("Pendulum-v1", seed=0, frames=8, size=48, history=3)
+
+
 @pytest.mark.slow
 def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
     """``--percepts pixels``: the RLJC learners fit the visual words of the rendered frames
-    (each seed's own vocabulary), and are scored through the same sensor; the rows say so, a
+    (each seed's own vocabulary; here two frames a percept), and are scored through the same
+    sensor; the rows say so, a
     resume with state percepts is refused, and so are the baselines and uniform starts."""
     import json
 
@@ -564,13 +595,15 @@ def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
 
     pixels = (
         "--env Pendulum-v1 --percepts pixels --frames 8 --frame-size 48 --sizes 120 "
-        "--seeds 0 --episodes 2 --horizon 5 --forest-trees 2 --forest-iterations 2"
+        "--seeds 0 --episodes 2 --horizon 5 --forest-trees 2 --forest-iterations 2 "
+        "--frame-history 2"
     ).split()
     out = str(tmp_path / "pixels")
     assert main(["gym", *pixels, "--learners", "rljc-forest", "rljc", "--out", out]) == 0
     assert "visual words" in capsys.readouterr().out
     saved = json.loads((tmp_path / "pixels" / "results.json").read_text())
     assert saved["settings"]["percepts"] == "pixels" and saved["settings"]["frame_size"] == 48
+    assert saved["settings"]["frame_history"] == 2  # each percept: its frame and the one before
     assert [(r["learner"], r["percepts"]) for r in saved["runs"]] == [
         ("rljc-forest", "pixels"),
         ("rljc", "pixels"),

@@ -20,7 +20,8 @@ Shapes (``n`` interactions, ``d`` the observation's flattened size, ``a`` the ac
 - state percepts: ``Percepts(real=float32[n, d])``, the observation flattened;
 - pixel percepts (:func:`pixel_sensor`): ``Percepts(bits=int32[n, V])``, the visual-word ids
   of each rendered frame, sorted, ``-1`` = padding, ``V`` the sensor's vocabulary size (no frame
-  can hold more words);
+  can hold more words); with two frames a percept (``history=2``) ``int32[n, 2V]``, the words
+  of the frame before it as ids ``V .. 2V - 1``;
 - ``action: float32[n, a]`` within the box, ``reward: float32[n]``, ``done: bool[n]``.
 
 Episodes and seeds. Both functions (``collect`` with ``starts="reset"``, the default) step
@@ -214,15 +215,41 @@ class FrameSensor:
     """The visual words: SIFT features learnt from frames of the task."""
     size: int
     """Frames are resized to ``size`` x ``size`` pixels before SIFT."""
+    history: int = 1
+    """Frames per percept: 1, the frame; 2, the frame and the one before it (the words of the
+    earlier frame are ids ``V .. 2V - 1``), so that a motion is seen. An episode's first
+    frame counts as its own predecessor (at rest)."""
+
+    @property
+    def frame_width(self) -> int:
+        """``V``: the padded width of one frame's ids (no frame holds more words)."""
+        return max(self.vocab.size, 1)
 
     @property
     def width(self) -> int:
-        """``V``: the padded width of a percept's ids (no frame holds more words)."""
-        return max(self.vocab.size, 1)
+        """The padded width of a percept's ids: ``history * V``."""
+        return self.history * self.frame_width
+
+    def words(self, frames: Sequence[np.ndarray]) -> np.ndarray:
+        """``uint8[H, W, 3]`` RGB frames -> each frame's word ids ``int32[m, V]``."""
+        images = [self.image(f) for f in frames]
+        return percepts_from_images(images, self.vocab, self.frame_width).bits
+
+    def percepts(self, now: np.ndarray, before: np.ndarray | None = None) -> np.ndarray:
+        """The percepts ``int32[m, width]`` of frames whose ids are ``now`` (``words``), after
+        frames ``before`` (history 2; ``None``: at rest, each frame its own predecessor):
+        sorted ids, ``-1`` padding last."""
+        if self.history == 1:
+            return now
+        before = now if before is None else before
+        both = np.concatenate([now, np.where(before >= 0, before + self.frame_width, -1)], 1)
+        top = np.iinfo(np.int32).max
+        both = np.sort(np.where(both >= 0, both, top), axis=1)
+        return np.where(both == top, -1, both).astype(np.int32)
 
     def __call__(self, frames: Sequence[np.ndarray]) -> Percepts:
-        """``uint8[H, W, 3]`` RGB frames -> ``Percepts(bits=int32[m, V])``."""
-        return percepts_from_images([self.image(f) for f in frames], self.vocab, self.width)
+        """``uint8[H, W, 3]`` RGB frames (at rest) -> ``Percepts(bits=int32[m, width])``."""
+        return Percepts(bits=self.percepts(self.words(frames)))
 
     def image(self, frame: np.ndarray) -> np.ndarray:
         """One RGB frame as SIFT sees it: ``uint8[size, size, 3]`` BGR."""
@@ -254,9 +281,11 @@ def pixel_sensor(
     epsilon: float | None = None,
     num_envs: int = 8,
     episode_steps: int | None = None,
+    history: int = 1,
 ) -> FrameSensor:
     """A :class:`FrameSensor` whose vocabulary is learnt from ``frames`` frames of ``env``
-    under uniform random actions (``render_mode="rgb_array"``).
+    under uniform random actions (``render_mode="rgb_array"``); its percepts show ``history``
+    frames (1, or 2: the frame and the one before it, :attr:`FrameSensor.history`).
 
     The frames (each resized to ``size`` x ``size``) are tiled in one image, and the
     vocabulary is :func:`rljc_jax.vision.build_vocabulary`'s of that image (SIFT, then the
@@ -267,6 +296,8 @@ def pixel_sensor(
         raise ValueError(f"pixel_sensor: frames must be >= 1, got {frames}")
     if size < 16:
         raise ValueError(f"pixel_sensor: size must be >= 16 pixels, got {size}")
+    if history not in (1, 2):
+        raise ValueError(f"pixel_sensor: history must be 1 or 2 frames, got {history!r}")
     task = _task(env, episode_steps, render=True)
     images: list[np.ndarray] = []
     vec = _vector(task, _check_count("num_envs", num_envs, task.label))
@@ -278,7 +309,7 @@ def pixel_sensor(
     finally:
         vec.close()
     vocab = build_vocabulary(_montage(images[:frames], max(2, size // 8)), epsilon, cache=False)
-    return FrameSensor(vocab, int(size))
+    return FrameSensor(vocab, int(size), int(history))
 
 
 # --------------------------------------------------------------------------- stepping
@@ -309,14 +340,18 @@ def _steps(
     act: Callable[[np.ndarray, Any], Any] | None,
     epsilon: float,
     view: Callable[[tuple], Any] | None = None,
+    after: Callable[[Any, Any], Any] | None = None,
 ) -> Iterator[_Step]:
     """Step ``vec`` forever (the module docstring's seeds and draws). ``view(frames)``: what
-    is kept of the frames rendered at each step (None: nothing is rendered); ``act(obs,
-    seen)`` gives the policy's actions (None: uniform random ones)."""
+    is kept of the frames rendered at each step (None: nothing is rendered); ``after(now,
+    before)``: what is seen of a view after the previous one (``before`` ``None``: an
+    episode's first); ``act(obs, seen)`` gives the policy's actions (None: uniform random
+    ones)."""
     m, a = vec.num_envs, task.low.shape[0]
     rng = np.random.default_rng(seed)
     obs = _flat(vec.reset(seed=int(seed))[0], m)
-    seen = None if view is None else view(vec.render())
+    viewed = None if view is None else view(vec.render())
+    seen = viewed if after is None else after(viewed, None)
     resetting = np.zeros(m, bool)
     while True:
         action = rng.uniform(task.low, task.high, (m, a)).astype(np.float32)
@@ -327,7 +362,12 @@ def _steps(
             action = np.where(explore[:, None], action, greedy)
         next_obs, reward, terminated, truncated, info = vec.step(action)
         next_obs = _flat(next_obs, m)
-        next_seen = None if view is None else view(vec.render())
+        next_viewed = None if view is None else view(vec.render())
+        next_seen = next_viewed
+        if after is not None:  # a reset's frame follows none of its episode
+            before = np.where(resetting.reshape((m,) + (1,) * (viewed.ndim - 1)), next_viewed,
+                              viewed)  # fmt: skip
+            next_seen = after(next_viewed, before)
         yield _Step(
             obs,
             action,
@@ -341,7 +381,7 @@ def _steps(
             next_seen,
         )
         resetting = np.asarray(terminated, bool) | np.asarray(truncated, bool)
-        obs, seen = next_obs, next_seen
+        obs, seen, viewed = next_obs, next_seen, next_viewed
 
 
 @dataclass(frozen=True)
@@ -415,6 +455,14 @@ def _uniform_steps(
             next_obs[i] = np.asarray(nxt, np.float32).reshape(-1)
         no = np.zeros(m, bool)
         yield _Step(obs, action, reward, next_obs, terminated, no, ~no, {})
+
+
+def _views(sensor: FrameSensor | None) -> tuple[Callable | None, Callable | None]:
+    """``_steps``' ``view`` and ``after`` of pixel percepts through ``sensor`` (None: state
+    percepts, nothing rendered)."""
+    if sensor is None:
+        return None, None
+    return sensor.words, (sensor.percepts if sensor.history > 1 else None)
 
 
 def _check_count(name: str, value: Any, label: str) -> int:
@@ -498,7 +546,7 @@ def collect(
             "(each interaction is one step from a drawn state, seen as its observation)"
         )
     act = None if policy is None else _policy(policy, sensor is not None)
-    view = None if sensor is None else (lambda frames: sensor(frames).bits)
+    view, pair = _views(sensor)
     parts: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "done")}
     steps: Iterator[_Step]
     if starts == "uniform":
@@ -514,7 +562,7 @@ def collect(
     else:
         vec = _vector(task, m)
         close = vec.close
-        steps = _steps(vec, task, seed, act, float(epsilon), view)
+        steps = _steps(vec, task, seed, act, float(epsilon), view, pair)
     count = 0
     try:
         for step in steps:
@@ -584,13 +632,13 @@ def evaluate(
             f"Gymnasium environment {task.label!r} has no time limit: give evaluate a horizon"
         )
     act = _policy(model, sensor is not None)
-    view = None if sensor is None else (lambda frames: sensor(frames).bits)
+    view, pair = _views(sensor)
     returns, lengths = np.zeros(m, np.float64), np.zeros(m, np.int64)
     running = np.ones(m, bool)
     success = np.full(m, np.nan)
     vec = _vector(task, m)
     try:
-        for step in _steps(vec, task, seed, act, 0.0, view):
+        for step in _steps(vec, task, seed, act, 0.0, view, pair):
             returns += np.where(running, step.reward, 0.0)
             lengths += running
             ended = running & (step.terminated | step.truncated)

@@ -22,7 +22,9 @@ percepts (``rj.fit_forest(data, FOREST_CONFIG, trees, cuts="random", self_loops=
 ``--percepts pixels`` gives the learners the task's rendered frames instead of its observation:
 for each data seed a vocabulary of SIFT features is learnt from ``--frames`` frames of random
 play (``rljc_jax.envs.gym.pixel_sensor``, each frame resized to ``--frame-size`` pixels), and
-every percept is the ids of the visual words its frame shows, the paper's visual percepts. The
+every percept is the ids of the visual words its frame shows, the paper's visual percepts
+(``--frame-history 2``: and, as other words, those of the frame before it, so that a motion
+is seen). The
 RLJC learners take them (``rljc``, ``rljc-bagged``, ``rljc-forest``); the baselines need real
 percepts and are refused, as are uniform starts (a frame is rendered along an episode).
 
@@ -85,6 +87,7 @@ DEFAULTS = {
     "percepts": "state",
     "frames": 64,
     "frame_size": 64,
+    "frame_history": 1,
     "forest_trees": 30,
     "forest_iterations": 40,
     "forest_cuts": "random",
@@ -100,10 +103,11 @@ DEFAULTS = {
 """The settings of a run (``et_actions``: the actions Extra-Trees' max samples; ``starts``:
 ``collect``'s, where each interaction starts; ``percepts``: ``"state"``, the observation, or
 ``"pixels"``, the visual words of the rendered frame, with a vocabulary learnt from ``frames``
-frames of ``frame_size`` pixels a side)."""
+frames of ``frame_size`` pixels a side; ``frame_history``: frames per pixel percept, 1 or 2,
+the frame and the one before it, ``envs.gym.FrameSensor.history``)."""
 PERCEPTS = ("state", "pixels")
 """What ``--percepts`` takes."""
-OLD_DEFAULTS = {"starts": "reset", "percepts": "state"}
+OLD_DEFAULTS = {"starts": "reset", "percepts": "state", "frame_history": 1}
 """What a results file from before a setting existed was made with."""
 
 
@@ -227,6 +231,7 @@ def run(
                     size=settings["frame_size"],
                     num_envs=settings["num_envs"],
                     episode_steps=settings["episode_steps"],
+                    history=settings["frame_history"],
                 )
                 print(f"{env} seed {seed}: {sensor.vocab.size} visual words", flush=True)
             data = rg.collect(
@@ -395,6 +400,14 @@ def parser() -> usage.Parser:
         help="pixels a side each frame is resized to before SIFT (at least 16)",
     )
     p.add_argument(
+        "--frame-history",
+        type=int,
+        choices=(1, 2),
+        default=DEFAULTS["frame_history"],
+        help="frames per pixel percept: 1, the frame; 2, the frame and the one before it (its "
+        "words as other words), so that a motion is seen",
+    )
+    p.add_argument(
         "--gamma",
         type=usage.number(0.0, 1.0),
         default=DEFAULTS["gamma"],
@@ -455,6 +468,7 @@ def _main(argv) -> int:
         "percepts",
         "frames",
         "frame_size",
+        "frame_history",
         "gamma",
         "forest_trees",
         "forest_iterations",

@@ -580,6 +580,15 @@ def test_two_frame_percepts_show_the_frame_before():
     np.testing.assert_array_equal(paired.next_obs.bits[:-1], bits[1:])
     with pytest.raises(ValueError, match="history must be 1 or 2"):
         rg.pixel_sensor("Pendulum-v1", seed=0, frames=8, size=48, history=3)
+    # words in the cells of a grid: each is a feature at a place; merged, the plain words
+    placed = rg.pixel_sensor("Pendulum-v1", seed=0, frames=8, size=48, num_envs=2, cells=2)
+    assert placed.frame_width == 4 * one.frame_width == placed.width
+    where = rg.collect("Pendulum-v1", 5, seed=0, num_envs=1, sensor=placed).obs.bits
+    assert where.shape == (5, placed.width)
+    for row, plain in zip(where, single, strict=True):
+        np.testing.assert_array_equal(np.unique(row[row >= 0] // 4), plain[plain >= 0])
+    with pytest.raises(ValueError, match="cells must be an int >= 1"):
+        rg.pixel_sensor("Pendulum-v1", seed=0, frames=8, size=48, cells=0)
 
 
 @pytest.mark.slow
@@ -596,7 +605,7 @@ def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
     pixels = (
         "--env Pendulum-v1 --percepts pixels --frames 8 --frame-size 48 --sizes 120 "
         "--seeds 0 --episodes 2 --horizon 5 --forest-trees 2 --forest-iterations 2 "
-        "--frame-history 2"
+        "--frame-history 2 --frame-cells 2"
     ).split()
     out = str(tmp_path / "pixels")
     assert main(["gym", *pixels, "--learners", "rljc-forest", "rljc", "--out", out]) == 0
@@ -604,6 +613,7 @@ def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
     saved = json.loads((tmp_path / "pixels" / "results.json").read_text())
     assert saved["settings"]["percepts"] == "pixels" and saved["settings"]["frame_size"] == 48
     assert saved["settings"]["frame_history"] == 2  # each percept: its frame and the one before
+    assert saved["settings"]["frame_cells"] == 2
     assert [(r["learner"], r["percepts"]) for r in saved["runs"]] == [
         ("rljc-forest", "pixels"),
         ("rljc", "pixels"),

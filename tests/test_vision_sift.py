@@ -124,3 +124,22 @@ def test_percepts_from_images(tapestry, vocab):
         percepts_from_images([tile.astype(np.float32)], vocab)
     with pytest.raises(ValueError, match="epsilon"):
         build_vocabulary(tapestry, epsilon=0.0, cache=False)
+
+
+def test_words_in_cells_are_each_feature_at_each_keypoints_place(tapestry, vocab):
+    """``cells``: a feature within epsilon of a keypoint's descriptor is the word ``feature *
+    cells**2 + cell``, the keypoint's cell of the grid (row-major), against a loop over the
+    keypoints; merging the places gives the plain words back."""
+    tile = np.ascontiguousarray(tapestry[128:256, 256:448])  # 128 rows, 192 columns
+    xy, desc = sift_features(tile)
+    for cells in (1, 3):
+        got = sift_mod.match_in_cells(xy, desc, vocab, cells, tile.shape)
+        want = set()
+        for (x, y), d in zip(xy, desc, strict=True):
+            cell = min(int(y * cells / 128), cells - 1) * cells + min(int(x * cells / 192),
+                                                                      cells - 1)  # fmt: skip
+            want |= {int(j) * cells**2 + cell for j in match_descriptors(d[None], vocab)}
+        np.testing.assert_array_equal(got, sorted(want))
+    bits = percepts_from_images([tile], vocab, cells=3).bits[0]
+    plain = percepts_from_images([tile], vocab).bits[0]
+    np.testing.assert_array_equal(np.unique(bits[bits >= 0] // 9), plain[plain >= 0])

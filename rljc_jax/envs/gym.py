@@ -219,11 +219,17 @@ class FrameSensor:
     """Frames per percept: 1, the frame; 2, the frame and the one before it (the words of the
     earlier frame are ids ``V .. 2V - 1``), so that a motion is seen. An episode's first
     frame counts as its own predecessor (at rest)."""
+    cells: int = 1
+    """Where a feature is seen: 1, anywhere in the frame (the paper's words); more, a feature
+    in each cell of a ``cells`` x ``cells`` grid over the frame is a word of its own
+    (``vision.sift.match_in_cells``), so that a part's place shows (SIFT's descriptors turn
+    with the part)."""
 
     @property
     def frame_width(self) -> int:
-        """``V``: the padded width of one frame's ids (no frame holds more words)."""
-        return max(self.vocab.size, 1)
+        """``V``: the padded width of one frame's ids, the number of words (no frame holds
+        more): the vocabulary's size times ``cells**2``."""
+        return max(self.vocab.size * self.cells**2, 1)
 
     @property
     def width(self) -> int:
@@ -233,7 +239,7 @@ class FrameSensor:
     def words(self, frames: Sequence[np.ndarray]) -> np.ndarray:
         """``uint8[H, W, 3]`` RGB frames -> each frame's word ids ``int32[m, V]``."""
         images = [self.image(f) for f in frames]
-        return percepts_from_images(images, self.vocab, self.frame_width).bits
+        return percepts_from_images(images, self.vocab, self.frame_width, self.cells).bits
 
     def percepts(self, now: np.ndarray, before: np.ndarray | None = None) -> np.ndarray:
         """The percepts ``int32[m, width]`` of frames whose ids are ``now`` (``words``), after
@@ -282,10 +288,12 @@ def pixel_sensor(
     num_envs: int = 8,
     episode_steps: int | None = None,
     history: int = 1,
+    cells: int = 1,
 ) -> FrameSensor:
     """A :class:`FrameSensor` whose vocabulary is learnt from ``frames`` frames of ``env``
     under uniform random actions (``render_mode="rgb_array"``); its percepts show ``history``
-    frames (1, or 2: the frame and the one before it, :attr:`FrameSensor.history`).
+    frames (1, or 2: the frame and the one before it, :attr:`FrameSensor.history`), its words
+    a feature in one of ``cells`` x ``cells`` places (:attr:`FrameSensor.cells`; 1: anywhere).
 
     The frames (each resized to ``size`` x ``size``) are tiled in one image, and the
     vocabulary is :func:`rljc_jax.vision.build_vocabulary`'s of that image (SIFT, then the
@@ -298,6 +306,8 @@ def pixel_sensor(
         raise ValueError(f"pixel_sensor: size must be >= 16 pixels, got {size}")
     if history not in (1, 2):
         raise ValueError(f"pixel_sensor: history must be 1 or 2 frames, got {history!r}")
+    if isinstance(cells, bool) or not isinstance(cells, (int, np.integer)) or cells < 1:
+        raise ValueError(f"pixel_sensor: cells must be an int >= 1, got {cells!r}")
     task = _task(env, episode_steps, render=True)
     images: list[np.ndarray] = []
     vec = _vector(task, _check_count("num_envs", num_envs, task.label))
@@ -309,7 +319,7 @@ def pixel_sensor(
     finally:
         vec.close()
     vocab = build_vocabulary(_montage(images[:frames], max(2, size // 8)), epsilon, cache=False)
-    return FrameSensor(vocab, int(size), int(history))
+    return FrameSensor(vocab, int(size), int(history), int(cells))
 
 
 # --------------------------------------------------------------------------- stepping

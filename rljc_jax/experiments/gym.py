@@ -88,6 +88,7 @@ DEFAULTS = {
     "frames": 64,
     "frame_size": 64,
     "frame_history": 1,
+    "frame_cells": 1,
     "forest_trees": 30,
     "forest_iterations": 40,
     "forest_cuts": "random",
@@ -104,10 +105,11 @@ DEFAULTS = {
 ``collect``'s, where each interaction starts; ``percepts``: ``"state"``, the observation, or
 ``"pixels"``, the visual words of the rendered frame, with a vocabulary learnt from ``frames``
 frames of ``frame_size`` pixels a side; ``frame_history``: frames per pixel percept, 1 or 2,
-the frame and the one before it, ``envs.gym.FrameSensor.history``)."""
+the frame and the one before it, ``envs.gym.FrameSensor.history``; ``frame_cells``: a
+feature in each of ``frame_cells**2`` places is a word of its own, ``FrameSensor.cells``)."""
 PERCEPTS = ("state", "pixels")
 """What ``--percepts`` takes."""
-OLD_DEFAULTS = {"starts": "reset", "percepts": "state", "frame_history": 1}
+OLD_DEFAULTS = {"starts": "reset", "percepts": "state", "frame_history": 1, "frame_cells": 1}
 """What a results file from before a setting existed was made with."""
 
 
@@ -232,6 +234,7 @@ def run(
                     num_envs=settings["num_envs"],
                     episode_steps=settings["episode_steps"],
                     history=settings["frame_history"],
+                    cells=settings["frame_cells"],
                 )
                 print(f"{env} seed {seed}: {sensor.vocab.size} visual words", flush=True)
             data = rg.collect(
@@ -408,6 +411,13 @@ def parser() -> usage.Parser:
         "words as other words), so that a motion is seen",
     )
     p.add_argument(
+        "--frame-cells",
+        type=usage.integer(1),
+        default=DEFAULTS["frame_cells"],
+        help="a feature seen in each cell of a CELLS x CELLS grid over the frame is a word of "
+        "its own (1: anywhere, the paper's words), so that a part's place shows",
+    )
+    p.add_argument(
         "--gamma",
         type=usage.number(0.0, 1.0),
         default=DEFAULTS["gamma"],
@@ -469,6 +479,7 @@ def _main(argv) -> int:
         "frames",
         "frame_size",
         "frame_history",
+        "frame_cells",
         "gamma",
         "forest_trees",
         "forest_iterations",

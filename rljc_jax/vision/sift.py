@@ -277,18 +277,42 @@ def match_descriptors(desc: np.ndarray, vocab: Vocabulary) -> np.ndarray:
     return np.unique(j).astype(np.int32)
 
 
-def percepts_from_images(images, vocab: Vocabulary, width: int | None = None) -> Percepts:
+def match_in_cells(xy: np.ndarray, desc: np.ndarray, vocab: Vocabulary, cells: int,
+                   shape: tuple[int, ...]) -> np.ndarray:  # fmt: skip
+    """Sorted unique ids ``int32[q]`` of the (feature, place) pairs an image shows: feature
+    ``j`` within epsilon of a descriptor whose keypoint ``xy`` (col, row) lies in cell ``c``
+    (row-major) of a ``cells`` x ``cells`` grid over an image of ``shape`` is word
+    ``j * cells**2 + c``. SIFT's descriptors do not change as a part turns or moves (that is
+    their point), so where the place of a feature is what matters (a pendulum's angle) the
+    words must carry it."""
+    if desc.shape[0] == 0:
+        return np.zeros(0, np.int32)
+    i, j = _within(desc.astype(np.float32), vocab.descriptors, vocab.epsilon)
+    h, w = shape[:2]
+    col = np.clip((xy[i, 0] * cells / w).astype(np.int64), 0, cells - 1)
+    row = np.clip((xy[i, 1] * cells / h).astype(np.int64), 0, cells - 1)
+    return np.unique(j * cells * cells + row * cells + col).astype(np.int32)
+
+
+def percepts_from_images(images, vocab: Vocabulary, width: int | None = None,
+                         cells: int = 1) -> Percepts:  # fmt: skip
     """The real path: SIFT on each image, descriptors matched to the vocabulary (Eq. 11).
 
     Args:
         images: a sequence of ``uint8[H, W, 3]`` BGR (or grey) images, any sizes.
         vocab: the vocabulary.
         width: the padded width ``k``; None = the largest id count (at least 1).
+        cells: 1: the words are the vocabulary's features; more: a feature in each cell of a
+            ``cells`` x ``cells`` grid over the image is a word of its own
+            (:func:`match_in_cells`, ``vocab.size * cells**2`` words).
 
     Returns:
         ``Percepts(bits=int32[n, k])``: per image the sorted unique ids, ``-1`` padded.
     """
-    sets = [match_descriptors(sift_features(img)[1], vocab) for img in images]
+    if cells == 1:
+        sets = [match_descriptors(sift_features(img)[1], vocab) for img in images]
+    else:
+        sets = [match_in_cells(*sift_features(img), vocab, cells, img.shape) for img in images]
     k = max([1] + [s.size for s in sets]) if width is None else int(width)
     if any(s.size > k for s in sets):
         raise ValueError(f"percepts_from_images: an image has more than width={k} features")

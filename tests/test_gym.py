@@ -620,6 +620,12 @@ def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
     ]
     for r in saved["runs"]:
         assert np.isfinite(r["return_mean"]) and r["size"] >= 1 and len(r["returns"]) == 2
+    # a resume with the same settings finds every run done (the rows record no frame history)
+    assert (
+        main(["gym", *pixels, "--learners", "rljc-forest", "rljc", "--out", out, "--resume"]) == 0
+    )
+    assert "visual words" not in capsys.readouterr().out  # nothing collected, nothing fitted
+    assert json.loads((tmp_path / "pixels" / "results.json").read_text()) == saved
     state = [a for a in pixels if a not in ("--percepts", "pixels")]
     assert main(["gym", *state, "--learners", "rljc-forest", "--out", out, "--resume"]) == 2
     assert "percepts" in capsys.readouterr().err

@@ -214,11 +214,8 @@ def run(
     folder = usage.make_out(folder, RUN_FILES, overwrite)
     if compile_cache:
         enable_compilation_cache()
-    done = {
-        (r["learner"], r["n"], r["seed"])
-        for r in rows
-        if all(r.get(k, v) == settings[k] for k, v in OLD_DEFAULTS.items())
-    }
+    # every row was made with these settings (load_finished refuses a file of others)
+    done = {(r["learner"], r["n"], r["seed"]) for r in rows}
     for seed in seeds:
         sensor = None
         for n in sizes:

@@ -701,6 +701,7 @@ def fit_forest(
     action_low: ArrayLike | None = None,
     action_high: ArrayLike | None = None,
     action_columns: Sequence[int] | None = None,
+    warm_start=None,
     sharding: jax.sharding.Sharding | None = None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
@@ -739,6 +740,10 @@ def fit_forest(
         others are never tested, so the forest's Q does not depend on them (its greedy action
         puts them at the middle of their range); :func:`rljc_jax.screen_actions` finds the
         components that matter.
+      warm_start: a model (any :class:`rljc_jax.QModel`, e.g. the forest of an earlier
+        refinement round) whose values ``V(s')`` at the next percepts start FQI: the first
+        iteration's targets are ``r + gamma V(s')`` instead of ``r``, so fewer iterations
+        reach the fixed point when that model is already close to it.
       sharding: a ``jax.sharding.Sharding`` of the tree axis, e.g.
         ``NamedSharding(Mesh(jax.devices(), ("trees",)), PartitionSpec("trees"))``: every
         per-tree array is placed with it, so each device grows its share of the trees; the
@@ -765,8 +770,12 @@ def fit_forest(
     gamma, low_d, high_d = jnp.float32(config.gamma), jnp.asarray(low), jnp.asarray(high)
     zeros = jnp.zeros((grower.lc,), jnp.float32)
 
-    y_b = place(prep.reward[idx])  # float32[T, m]: each tree's targets on its sample
     v_prev, width, history = None, 16, []
+    if warm_start is None:
+        y_b = place(prep.reward[idx])  # float32[T, m]: each tree's targets on its sample
+    else:
+        v_prev = jnp.asarray(_warm_values(warm_start, data.next_obs, prep.n))
+        y_b = place(_targets(prep.reward, prep.done, v_prev, gamma, idx, stay))
     for k in range(int(iterations)):
         t0 = time.perf_counter()
         regrown = k % int(regrow_every) == 0
@@ -795,6 +804,19 @@ def fit_forest(
         history=history, n_samples=prep.n, bootstrap=bootstrap, cuts=cuts, self_loops=self_loops,
         action_columns=columns,
     )  # fmt: skip
+
+
+def _warm_values(model, next_obs, n: int) -> np.ndarray:
+    """``float32[n]``: ``fit_forest(warm_start=model)``'s ``V(s')`` at the next percepts,
+    refused in one line unless finite and of one value per interaction."""
+    if not callable(getattr(model, "value", None)):
+        raise TypeError(f"fit_forest: warm_start must be a model with .value (an rj.QModel), "
+                        f"got {type(model).__name__}")  # fmt: skip
+    v = np.asarray(model.value(next_obs), np.float32)
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"fit_forest: warm_start's values at the next percepts must be {n} "
+                         f"finite numbers, got shape {v.shape}")  # fmt: skip
+    return v
 
 
 def _check_options(config, n_trees, iterations, regrow_every, cuts, self_loops, sharding):

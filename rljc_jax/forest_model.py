@@ -37,7 +37,7 @@ class ForestStats:
     rounds: int  # split rounds of the growth (the trees' depth); 0: kept, not re-grown
     residual_variance: float  # mean within-leaf variance of the targets
     value_change: float  # max |V_k - V_{k-1}| at the next percepts (NaN at k = 0; per-tree
-    # targets: over every tree's own V)
+    # targets: over every tree's own V; warm-started: against the warm model's V)
     seconds: float = field(default=math.nan, compare=False)  # wall clock: not saved (NaN loaded)
 
 

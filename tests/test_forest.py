@@ -363,6 +363,24 @@ def test_kept_structure_between_regrowths_is_fqi_on_that_structure():
     assert [h.rounds > 0 for h in forest.history] == [True, False, False]
 
 
+def test_a_warm_start_continues_the_fit_from_the_models_values():
+    """``warm_start=`` a forest of ``K`` iterations (``K`` a multiple of ``regrow_every``):
+    ``J`` more iterations are the last ``J`` of one fit of ``K + J`` (the same bootstraps, the
+    re-growths on the same iterations), up to the order of the max's float sums."""
+    data, kw = step_data(), dict(action_low=[0.0], action_high=[1.0], regrow_every=2)
+    whole = rj.fit_forest(data, CONF, 3, iterations=5, **kw)
+    first = rj.fit_forest(data, CONF, 3, iterations=2, **kw)
+    warm = rj.fit_forest(data, CONF, 3, iterations=3, warm_start=first, **kw)
+    np.testing.assert_array_equal(warm.tree_leaves, whole.tree_leaves)
+    np.testing.assert_allclose(warm.values, whole.values, rtol=1e-5, atol=1e-5)
+    assert [h.rounds > 0 for h in warm.history] == [True, False, True]
+    assert np.isfinite(warm.history[0].value_change)
+    cold = rj.fit_forest(data, CONF, 3, iterations=3, **kw)
+    assert not np.allclose(cold.values, warm.values)
+    with pytest.raises(TypeError, match="warm_start"):
+        rj.fit_forest(data, CONF, 3, warm_start=np.zeros(data.n))
+
+
 def test_an_unknown_setting_in_a_forest_file_is_a_one_line_error(tmp_path):
     forest = rj.fit_forest(step_data(), CONF, 2, iterations=1, self_loops="stay")
     forest.save(tmp_path / "f.npz")

@@ -256,6 +256,15 @@ def test_cli_help_and_validation():
         TrainConfig(forest=True, final_trees=20)
     with pytest.raises(ValueError, match="forest_self_loops must be"):  # no longer a choice
         TrainConfig(forest_self_loops="repeat")
+    with pytest.raises(ValueError, match="round_iterations sets"):
+        TrainConfig(forest=True, round_iterations=8)
+    with pytest.raises(ValueError, match="round_iterations must be >= 1"):
+        TrainConfig(forest=True, rounds=1, round_iterations=0)
+    from rljc_jax.experiments.refit_final import _run_config
+
+    warm = TrainConfig(forest=True, rounds=2, round_iterations=8)
+    with pytest.raises(ValueError, match="round-iterations"):
+        _run_config({"config": warm.flat()}, 20)
 
 
 def test_resume_settings_default_a_field_an_older_checkpoint_lacks(tmp_path):

@@ -115,6 +115,10 @@ class TrainConfig:
     final_trees: int | None = _opt(None, "trees of the last round's forest, the one the run "
                                    "returns (default: --forest-trees; the earlier rounds "
                                    "collect with --forest-trees)")  # fmt: skip
+    round_iterations: int | None = _opt(None, "FQI iterations of each refinement round's "
+                                        "forest, started from the last round's forest's "
+                                        "values (default: --forest-iterations, from the "
+                                        "rewards)")  # fmt: skip
     extra_trees: bool = _opt(False, "also fit FQI+Extra-Trees (needs the baselines extra)")
     extra_trees_trees: int = _opt(50, "trees of FQI+Extra-Trees")
     extra_trees_iterations: int = _opt(50, "FQI iterations of FQI+Extra-Trees")
@@ -168,6 +172,14 @@ class TrainConfig:
             if not self.rounds:
                 raise ValueError("TrainConfig.final_trees sizes the last round's forest: it "
                                  "needs --rounds (else use --forest-trees)")  # fmt: skip
+        if self.round_iterations is not None:
+            if self.round_iterations < 1:
+                raise ValueError(f"TrainConfig.round_iterations must be >= 1, got "
+                                 f"{self.round_iterations}")  # fmt: skip
+            if not self.rounds or self.forest_growth != "regrown":
+                raise ValueError("TrainConfig.round_iterations sets the refinement rounds' "
+                                 "re-grown forests: it needs --rounds and --forest-growth "
+                                 "regrown")  # fmt: skip
         if self.forest_min_leaf is not None and self.forest_min_leaf < 1:
             raise ValueError(f"TrainConfig.forest_min_leaf must be >= 1, got "
                              f"{self.forest_min_leaf}")  # fmt: skip

@@ -74,9 +74,11 @@ def final_round(cfg):
     return cfg if cfg.final_trees is None else cfg.replace(forest_trees=cfg.final_trees)
 
 
-def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
+def fit_forest(cfg, data: rj.Transitions, label: str = "forest", warm_start=None):
     """``rj.fit_forest`` (or, ``forest_growth == "fixed-point"``, ``rj.fit_bagged``) with the
-    run's settings; one progress line per FQI iteration (per tree)."""
+    run's settings; one progress line per FQI iteration (per tree). ``warm_start``: the last
+    round's forest, which starts a round's FQI of ``round_iterations`` iterations where that
+    is set (else it is not used)."""
     if cfg.forest_growth == "fixed-point":
 
         def tree_done(s):
@@ -93,8 +95,13 @@ def fit_forest(cfg, data: rj.Transitions, label: str = "forest"):
     def progress(s):
         print(f"{label}: {progress_line(s)}", flush=True)
 
+    iterations = cfg.forest_iterations
+    if warm_start is not None and cfg.round_iterations is not None:
+        iterations = cfg.round_iterations
+    else:
+        warm_start = None
     return rj.fit_forest(
-        data, forest_config(cfg), cfg.forest_trees, iterations=cfg.forest_iterations,
+        data, forest_config(cfg), cfg.forest_trees, iterations=iterations, warm_start=warm_start,
         regrow_every=cfg.forest_regrow_every, bootstrap=cfg.forest_bootstrap,
         cuts=cfg.forest_cuts, self_loops=cfg.forest_self_loops,
         action_low=[0.0], action_high=[360.0], callback=progress,
@@ -211,7 +218,7 @@ def forest_stage(cfg, params, sense, data, folder: Path, scorer, sensed, policy_
         data = concat_transitions(data, sensed(*new))
         t1 = time.perf_counter()
         forest = fit_forest(final_round(cfg) if r == cfg.rounds else cfg, data,
-                            label=f"round {r}")  # fmt: skip
+                            label=f"round {r}", warm_start=forest)  # fmt: skip
         fit_seconds = time.perf_counter() - t1
         scores = scorer(forest)
         entry = {"round": r, "interactions": data.n, "exits_collected": int(new[4].sum()),

@@ -49,6 +49,10 @@ def _run_config(metrics: dict, final_trees: int) -> TrainConfig:
     cfg = TrainConfig.from_flat(metrics["config"])
     if not cfg.forest or not cfg.rounds:
         raise ValueError("the run has no refinement rounds (rljc train --forest --rounds R)")
+    if cfg.round_iterations is not None:
+        raise ValueError("the run's rounds started from the forest of the round before "
+                         "(--round-iterations), which the run does not keep: refit with "
+                         "rljc train --final-trees instead")  # fmt: skip
     return cfg.replace(final_trees=int(final_trees), resume=False)
 
 

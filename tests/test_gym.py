@@ -401,6 +401,40 @@ def test_rljc_gym_end_to_end_and_its_resume(tmp_path, monkeypatch, capsys):
     assert "--gamma" in capsys.readouterr().err
 
 
+def test_rljc_gym_refined_forest_collects_its_rounds_with_its_policy(monkeypatch):
+    """``rljc-forest-refined``: the forest of the run's recipe on the first ``n // (R + 1)``
+    random interactions, then each round the forest's epsilon-greedy interactions
+    (``round_data``: ``rg.collect`` with the model, from its round's seed), ``n`` in all."""
+    from rljc_jax.experiments import gym as G
+    from rljc_jax.experiments import learners as L
+
+    settings = {**G.DEFAULTS, "forest_trees": 2, "forest_iterations": 2, "rounds": 2}
+    data = rg.collect("Pendulum-v1", 300, seed=0)
+    collected, fitted = [], []
+    real_collect, real_forest = G.round_data("Pendulum-v1", 0, settings), L._forest
+
+    def env(model, n, r):
+        assert isinstance(model, rj.RLJCForest) and model.n_samples == fitted[-1]
+        collected.append((n, r))
+        got = real_collect(model, n, r)
+        want = rg.collect("Pendulum-v1", n, G.round_seed(0, r), model, epsilon=0.2)
+        np.testing.assert_array_equal(got.action, want.action)
+        return got
+
+    def forest(part, task, columns=None):
+        fitted.append(part.n)
+        return real_forest(part, task, columns)
+
+    monkeypatch.setattr(L, "_forest", forest)
+    low, high = rg.action_box("Pendulum-v1")
+    task = L.Task(rj.RLJCConfig(gamma=0.95, seed=0), low.tolist(), high.tolist(), settings,
+                  env=env, rounds=2)  # fmt: skip
+    model = L.get("rljc-forest-refined", G.LEARNERS).fit(data, task)
+    assert fitted == [100, 200, 300] and collected == [(100, 1), (100, 2)]
+    assert model.n_samples == 300
+    assert G.round_seed(0, 1) != G.round_seed(0, 2) != G.round_seed(1, 1)
+
+
 @pytest.mark.parametrize(
     "argv, words",
     [
@@ -408,6 +442,8 @@ def test_rljc_gym_end_to_end_and_its_resume(tmp_path, monkeypatch, capsys):
         (["--env", "NoSuchTask-v0"], ["NoSuchTask-v0"]),
         (["--env", "Pendulum-v1", "--learners", "rlvc"], ["--learners"]),
         (["--env", "Pendulum-v1", "--sizes", "0"], ["--sizes"]),
+        (["--env", "Pendulum-v1", "--rounds", "0"], ["--rounds"]),
+        (["--env", "Pendulum-v1", "--round-epsilon", "1.5"], ["--round-epsilon"]),
         (["--env", WALK_ID, "--starts", "uniform"], [WALK_ID, "uniform"]),
         (["--env", "Pendulum-v1", "--starts", "random"], ["--starts", "random"]),
         (

@@ -19,6 +19,12 @@ The learners are those of :mod:`rljc_jax.experiments.learners` that take real pe
 continuous actions; ``rljc-forest`` is fitted with the forest's recipe for real-valued
 percepts (``rj.fit_forest(data, FOREST_CONFIG, trees, cuts="random", self_loops="stay")``).
 
+``rljc-forest-refined`` is the closed-loop one: of a run's ``n`` interactions it takes the
+first ``n // (rounds + 1)`` random ones, fits the forest's recipe, and each of ``--rounds``
+rounds collects as many along episodes from the task's reset states with the forest's
+epsilon-greedy policy (``--round-epsilon``) and fits the forest again on all of them
+(:func:`round_data`): ``n`` interactions in all, as the others' rows.
+
 ``--percepts pixels`` gives the learners the task's rendered frames instead of its observation:
 for each data seed a vocabulary of SIFT features is learnt from ``--frames`` frames of random
 play (``rljc_jax.envs.gym.pixel_sensor``, each frame resized to ``--frame-size`` pixels), and
@@ -95,21 +101,34 @@ DEFAULTS = {
     "forest_self_loops": "stay",
     "forest_bootstrap": False,
     "forest_alpha": 0.9,
+    "forest_min_leaf": 2,
     "et_trees": 50,
     "et_iterations": 50,
     "et_actions": 41,
     "neural_iterations": 30,
     "nfq_samples": 64,
+    "rounds": 1,
+    "round_epsilon": 0.2,
 }
 """The settings of a run (``et_actions``: the actions Extra-Trees' max samples; ``starts``:
 ``collect``'s, where each interaction starts; ``percepts``: ``"state"``, the observation, or
 ``"pixels"``, the visual words of the rendered frame, with a vocabulary learnt from ``frames``
 frames of ``frame_size`` pixels a side; ``frame_history``: frames per pixel percept, 1 or 2,
 the frame and the one before it, ``envs.gym.FrameSensor.history``; ``frame_cells``: a
-feature in each of ``frame_cells**2`` places is a word of its own, ``FrameSensor.cells``)."""
+feature in each of ``frame_cells**2`` places is a word of its own, ``FrameSensor.cells``;
+``rounds``, ``round_epsilon``: ``rljc-forest-refined``'s closed-loop rounds and their
+exploration, :func:`round_data`)."""
 PERCEPTS = ("state", "pixels")
 """What ``--percepts`` takes."""
-OLD_DEFAULTS = {"starts": "reset", "percepts": "state", "frame_history": 1, "frame_cells": 1}
+OLD_DEFAULTS = {
+    "starts": "reset",
+    "percepts": "state",
+    "frame_history": 1,
+    "frame_cells": 1,
+    "rounds": 1,
+    "round_epsilon": 0.2,
+    "forest_min_leaf": 2,
+}
 """What a results file from before a setting existed was made with."""
 
 
@@ -120,10 +139,38 @@ def learner(name: str) -> L.Learner:
     return L.get(name, LEARNERS)
 
 
+def round_seed(seed: int, r: int) -> int:
+    """The collection seed of refinement round ``r`` (1-based) of data seed ``seed``."""
+    return int(np.random.SeedSequence([seed, r]).generate_state(1)[0])
+
+
+def round_data(env: str, seed: int, settings: dict, sensor: rg.FrameSensor | None = None):
+    """``rljc-forest-refined``'s collection: ``(model, n, r) -> Transitions``, ``n``
+    interactions along episodes from the task's reset states (whatever ``starts`` the random
+    data had: a round follows the policy) with ``model``'s greedy action, a uniform random
+    one with probability ``round_epsilon``, seeded by :func:`round_seed`."""
+
+    def collect(model, n: int, r: int) -> rj.Transitions:
+        return rg.collect(
+            env,
+            n,
+            round_seed(seed, r),
+            model,
+            epsilon=settings["round_epsilon"],
+            num_envs=settings["num_envs"],
+            episode_steps=settings["episode_steps"],
+            sensor=sensor,
+        )
+
+    return collect
+
+
 def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict,
             sensor: rg.FrameSensor | None = None) -> dict:  # fmt: skip
     """Fit learner ``name`` on ``data`` and score it on ``env`` (its percepts through
-    ``sensor`` where the data are pixel percepts); a ``results.json`` row."""
+    ``sensor`` where the data are pixel percepts); a ``results.json`` row. The closed-loop
+    learner (``rljc-forest-refined``) takes the first ``n // (rounds + 1)`` of ``data`` and
+    collects the rest itself (:func:`round_data`): its row has as many interactions."""
     low, high = rg.action_box(env)
     task = L.Task(
         rj.RLJCConfig(gamma=settings["gamma"], seed=seed),
@@ -131,6 +178,8 @@ def run_one(env: str, name: str, data: rj.Transitions, seed: int, settings: dict
         high.tolist(),
         settings,
         et_actions=(settings["et_actions"], settings["et_actions"]),
+        env=round_data(env, seed, settings, sensor),
+        rounds=settings["rounds"],
     )
     t = time.perf_counter()
     model = learner(name).fit(data, task)
@@ -433,6 +482,33 @@ def parser() -> usage.Parser:
         help="FQI iterations of rljc-forest",
     )
     p.add_argument(
+        "--forest-alpha",
+        type=usage.number(0.0, 1.0, low_open=True),
+        default=DEFAULTS["forest_alpha"],
+        help="t-test level of the forest trees' gate (rljc-forest, rljc-forest-refined)",
+    )
+    p.add_argument(
+        "--forest-min-leaf",
+        type=usage.integer(1),
+        default=DEFAULTS["forest_min_leaf"],
+        help="smallest class the forest trees' gate keeps (rljc-forest, rljc-forest-refined)",
+    )
+    p.add_argument(
+        "--rounds",
+        type=usage.integer(1),
+        default=DEFAULTS["rounds"],
+        help="closed-loop rounds of rljc-forest-refined: of each run's N interactions, "
+        "N / (ROUNDS + 1) are random and each round collects as many with the forest's "
+        "epsilon-greedy policy, then fits it again on all of them",
+    )
+    p.add_argument(
+        "--round-epsilon",
+        type=usage.number(0.0, 1.0, high_open=False),
+        default=DEFAULTS["round_epsilon"],
+        help="epsilon of rljc-forest-refined's rounds: a uniform random action with this "
+        "probability",
+    )
+    p.add_argument(
         "--et-trees",
         type=usage.integer(1),
         default=DEFAULTS["et_trees"],
@@ -480,6 +556,10 @@ def _main(argv) -> int:
         "gamma",
         "forest_trees",
         "forest_iterations",
+        "forest_alpha",
+        "forest_min_leaf",
+        "rounds",
+        "round_epsilon",
         "et_trees",
         "et_iterations",
         "neural_iterations",

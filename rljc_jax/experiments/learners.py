@@ -48,14 +48,16 @@ class Task:
     """``rljc compare`` / ``rljc train``: the run's ``TrainConfig`` (the forest's, Extra-Trees'
     and the refinement's recipes); ``None`` for ``rljc scaling-actions``."""
     env: Any = None
-    """A closed-loop learner's maze: ``params``, ``sense`` and ``transitions(percepts, *moves)``
-    (``rljc compare``'s task)."""
+    """A closed-loop learner's task: the maze's ``params``, ``sense`` and
+    ``transitions(percepts, *moves)`` (``rljc compare``); ``rljc gym``'s ``(model, n, round)
+    -> Transitions``, ``n`` interactions with the model's epsilon-greedy policy."""
     percepts: str = "position"
     """What the learner sees (``visual`` or ``position``); also its progress lines' label."""
     budget: int = 0
     """A closed-loop learner's interactions in total."""
     rounds: int = 0
-    """A closed-loop learner's refinement rounds."""
+    """A closed-loop learner's refinement rounds (``rljc gym``: of the ``n`` interactions
+    given to ``fit``, the first ``n // (rounds + 1)`` are its random ones)."""
 
 
 Fit = Callable[[rj.Transitions, Task], rj.QModel]
@@ -110,8 +112,8 @@ def _forest(data: rj.Transitions, task: Task, columns=None) -> rj.QModel:
     """The run's forest recipe (``refine.fit_forest``), else :data:`rljc_jax.FOREST_CONFIG`
     with the task's seed, discount and gate, ``forest_trees`` trees re-grown over
     ``forest_iterations`` FQI iterations (on the action ``columns``: all if None), with the
-    settings' ``forest_cuts``, ``forest_self_loops``, ``forest_bootstrap`` and ``forest_alpha``
-    (the gate's level) where given."""
+    settings' ``forest_cuts``, ``forest_self_loops``, ``forest_bootstrap``, ``forest_alpha``
+    (the gate's level) and ``forest_min_leaf`` (its smallest class) where given."""
     if task.run is not None:
         from rljc_jax.experiments import refine
 
@@ -120,6 +122,8 @@ def _forest(data: rj.Transitions, task: Task, columns=None) -> rj.QModel:
     forest = rj.FOREST_CONFIG.replace(seed=config.seed, gamma=config.gamma, **rljc_gate(s))
     if s.get("forest_alpha") is not None:
         forest = forest.replace(alpha=float(s["forest_alpha"]))
+    if s.get("forest_min_leaf") is not None:
+        forest = forest.replace(min_leaf_size=int(s["forest_min_leaf"]))
     return rj.fit_forest(data, forest, s["forest_trees"], iterations=s["forest_iterations"],
                          bootstrap=bool(s.get("forest_bootstrap", True)),
                          cuts=s.get("forest_cuts", "best"),
@@ -146,7 +150,10 @@ def _bagged(data: rj.Transitions, task: Task) -> rj.QModel:
 
 def _refined(data: rj.Transitions, task: Task) -> rj.QModel:
     """The run's forest on ``budget // (rounds + 1)`` random interactions, refined by
-    ``rounds`` closed-loop rounds to ``budget`` in total (``data`` is not used)."""
+    ``rounds`` closed-loop rounds to ``budget`` in total (``data`` is not used). Without a
+    run (``rljc gym``): :func:`_refined_online`."""
+    if task.run is None:
+        return _refined_online(data, task)
     from rljc_jax.envs import collect_policy
     from rljc_jax.experiments import refine
     from rljc_jax.experiments.data_scaling import closed_loop_of, datasets
@@ -162,6 +169,23 @@ def _refined(data: rj.Transitions, task: Task) -> rj.QModel:
                            cfg.round_epsilon)  # fmt: skip
         data = refine.concat_transitions(data, env.transitions(percepts, *t))
         forest = refine.fit_forest(cfg, data, label=f"{percepts} round {r}")
+    return forest
+
+
+def _refined_online(data: rj.Transitions, task: Task) -> rj.QModel:
+    """The settings' forest (:func:`_forest`) on the first ``n // (rounds + 1)`` of the
+    ``n`` interactions ``data``, refined by ``task.rounds`` rounds to ``n`` in total: round
+    ``r`` adds ``task.env(model, size, r)``, interactions collected with the current forest's
+    epsilon-greedy policy, and fits the forest again on all of them."""
+    from rljc_jax.experiments.refine import concat_transitions
+
+    n, rounds = data.n, task.rounds
+    part = data.take(slice(0, max(1, n // (rounds + 1))))
+    forest = _forest(part, task)
+    for r in range(1, rounds + 1):
+        size = (n - part.n) // (rounds + 1 - r)  # the rounds end at n exactly
+        part = concat_transitions(part, task.env(forest, size, r))
+        forest = _forest(part, task)
     return forest
 
 
@@ -262,7 +286,8 @@ EXPERIMENTS: dict[str, tuple[str, ...]] = {
     "scaling-actions": ("rljc", "rljc-forest", "rljc-forest-screened", "rljc-bagged", "rlvc",
                         "nfq", "nfqca", "fqi-extra-trees"),
     "compare": ("rljc-paper", "rljc-forest", "rljc-forest-refined", "fqi-extra-trees", "rlvc"),
-    "gym": ("rljc", "rljc-bagged", "rljc-forest", "fqi-extra-trees", "nfq", "nfqca"),
+    "gym": ("rljc", "rljc-bagged", "rljc-forest", "rljc-forest-refined", "fqi-extra-trees", "nfq",
+            "nfqca"),
 }  # fmt: skip
 """The learners each command offers, in the order of its tables."""
 

@@ -17,7 +17,10 @@ return against the interactions, one line per learner.
 
 The learners are those of :mod:`rljc_jax.experiments.learners` that take real percepts and
 continuous actions; ``rljc-forest`` is fitted with the forest's recipe for real-valued
-percepts (``rj.fit_forest(data, FOREST_CONFIG, trees, cuts="random", self_loops="stay")``).
+percepts, with leaves of one (``rj.fit_forest(data, FOREST_CONFIG.replace(alpha=0.9,
+min_leaf_size=1), 30, cuts="random", bootstrap=False, self_loops="stay")``; leaves of 2 gave
+-210.5 against -183.6 on Pendulum-v1 and 85.1 against 93.3 on InvertedPendulum-v5,
+``docs/studies/gym.md``).
 
 ``rljc-forest-refined`` is the closed-loop one: of a run's ``n`` interactions it takes the
 first ``n // (rounds + 1)`` random ones, fits the forest's recipe, and each of ``--rounds``
@@ -101,7 +104,7 @@ DEFAULTS = {
     "forest_self_loops": "stay",
     "forest_bootstrap": False,
     "forest_alpha": 0.9,
-    "forest_min_leaf": 2,
+    "forest_min_leaf": 1,
     "et_trees": 50,
     "et_iterations": 50,
     "et_actions": 41,
@@ -135,7 +138,8 @@ OLD_DEFAULTS = {
 def learner(name: str) -> L.Learner:
     """The registry's entry of ``name`` (one of :data:`LEARNERS`; else ``ValueError``); the
     forest takes the recipe for real-valued percepts from :data:`DEFAULTS` (random cuts,
-    self-loops valued as staying, every tree on all the data, the gate at alpha 0.9)."""
+    self-loops valued as staying, every tree on all the data, the gate at alpha 0.9 with
+    leaves of one)."""
     return L.get(name, LEARNERS)
 
 

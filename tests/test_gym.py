@@ -644,15 +644,17 @@ def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
         "--frame-history 2 --frame-cells 2"
     ).split()
     out = str(tmp_path / "pixels")
-    assert main(["gym", *pixels, "--learners", "rljc-forest", "rljc", "--out", out]) == 0
+    learners = ["rljc-forest", "rljc", "rljc-forest-refined"]  # the last collects its round
+    assert main(["gym", *pixels, "--learners", *learners, "--out", out]) == 0
     assert "visual words" in capsys.readouterr().out
     saved = json.loads((tmp_path / "pixels" / "results.json").read_text())
     assert saved["settings"]["percepts"] == "pixels" and saved["settings"]["frame_size"] == 48
     assert saved["settings"]["frame_history"] == 2  # each percept: its frame and the one before
     assert saved["settings"]["frame_cells"] == 2
-    assert [(r["learner"], r["percepts"]) for r in saved["runs"]] == [
-        ("rljc-forest", "pixels"),
-        ("rljc", "pixels"),
+    assert [(r["learner"], r["percepts"], r["n"]) for r in saved["runs"]] == [
+        ("rljc-forest", "pixels", 120),
+        ("rljc", "pixels", 120),
+        ("rljc-forest-refined", "pixels", 120),
     ]
     for r in saved["runs"]:
         assert np.isfinite(r["return_mean"]) and r["size"] >= 1 and len(r["returns"]) == 2

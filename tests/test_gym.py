@@ -408,7 +408,9 @@ def test_rljc_gym_refined_forest_collects_its_rounds_with_its_policy(monkeypatch
     from rljc_jax.experiments import gym as G
     from rljc_jax.experiments import learners as L
 
-    settings = {**G.DEFAULTS, "forest_trees": 2, "forest_iterations": 2, "rounds": 2}
+    # leaves of 2, as _tiny_forest's: the fit of all 300 compiles once for both tests
+    settings = {**G.DEFAULTS, "forest_trees": 2, "forest_iterations": 2, "rounds": 1,
+                "forest_min_leaf": 2}  # fmt: skip
     data = rg.collect("Pendulum-v1", 300, seed=0)
     collected, fitted = [], []
     real_collect, real_forest = G.round_data("Pendulum-v1", 0, settings), L._forest
@@ -428,9 +430,9 @@ def test_rljc_gym_refined_forest_collects_its_rounds_with_its_policy(monkeypatch
     monkeypatch.setattr(L, "_forest", forest)
     low, high = rg.action_box("Pendulum-v1")
     task = L.Task(rj.RLJCConfig(gamma=0.95, seed=0), low.tolist(), high.tolist(), settings,
-                  env=env, rounds=2)  # fmt: skip
+                  env=env, rounds=1)  # fmt: skip
     model = L.get("rljc-forest-refined", G.LEARNERS).fit(data, task)
-    assert fitted == [100, 200, 300] and collected == [(100, 1), (100, 2)]
+    assert fitted == [150, 300] and collected == [(150, 1)]
     assert model.n_samples == 300
     assert G.round_seed(0, 1) != G.round_seed(0, 2) != G.round_seed(1, 1)
 

@@ -354,7 +354,7 @@ def plot(rows: list[dict], path: str | Path | None = None):
     envs += [f"{s} starts" for s in starts]
     envs += sorted({r.get("percepts", "state") for r in rows} - {"state"})
     ax.set_xscale("log")
-    ax.set_xlabel("random interactions")
+    ax.set_xlabel("interactions")
     ax.set_ylabel("mean undiscounted return")
     ax.set_title(", ".join(envs))
     ax.legend(fontsize=8)

@@ -37,6 +37,7 @@ from . import _prep
 from .forest import MaxPlan, forest_compatible, line_width, max_over_plan, max_over_rows, max_plan
 from .forest_model import ForestStats, RLJCForest
 from .learner import initial_capacity
+from .qmodel import QModel
 from .splits import (
     aliasing,
     bit_pass_chunk,
@@ -701,7 +702,7 @@ def fit_forest(
     action_low: ArrayLike | None = None,
     action_high: ArrayLike | None = None,
     action_columns: Sequence[int] | None = None,
-    warm_start=None,
+    warm_start: QModel | None = None,
     sharding: jax.sharding.Sharding | None = None,
     verbose: bool = False,
     callback: Callable[[ForestStats], None] | None = None,
@@ -806,7 +807,7 @@ def fit_forest(
     )  # fmt: skip
 
 
-def _warm_values(model, next_obs, n: int) -> np.ndarray:
+def _warm_values(model: QModel, next_obs, n: int) -> np.ndarray:
     """``float32[n]``: ``fit_forest(warm_start=model)``'s ``V(s')`` at the next percepts,
     refused in one line unless finite and of one value per interaction."""
     if not callable(getattr(model, "value", None)):

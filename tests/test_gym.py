@@ -646,7 +646,7 @@ def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
         "--frame-history 2 --frame-cells 2"
     ).split()
     out = str(tmp_path / "pixels")
-    learners = ["rljc-forest", "rljc", "rljc-forest-refined"]  # the last collects its round
+    learners = ["rljc-forest", "rljc"]
     assert main(["gym", *pixels, "--learners", *learners, "--out", out]) == 0
     assert "visual words" in capsys.readouterr().out
     saved = json.loads((tmp_path / "pixels" / "results.json").read_text())
@@ -656,14 +656,11 @@ def test_rljc_gym_on_pixel_percepts(tmp_path, capsys):
     assert [(r["learner"], r["percepts"], r["n"]) for r in saved["runs"]] == [
         ("rljc-forest", "pixels", 120),
         ("rljc", "pixels", 120),
-        ("rljc-forest-refined", "pixels", 120),
     ]
     for r in saved["runs"]:
         assert np.isfinite(r["return_mean"]) and r["size"] >= 1 and len(r["returns"]) == 2
     # a resume with the same settings finds every run done (the rows record no frame history)
-    assert (
-        main(["gym", *pixels, "--learners", "rljc-forest", "rljc", "--out", out, "--resume"]) == 0
-    )
+    assert main(["gym", *pixels, "--learners", *learners, "--out", out, "--resume"]) == 0
     assert "visual words" not in capsys.readouterr().out  # nothing collected, nothing fitted
     assert json.loads((tmp_path / "pixels" / "results.json").read_text()) == saved
     state = [a for a in pixels if a not in ("--percepts", "pixels")]

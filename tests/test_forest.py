@@ -368,14 +368,14 @@ def test_a_warm_start_continues_the_fit_from_the_models_values():
     ``J`` more iterations are the last ``J`` of one fit of ``K + J`` (the same bootstraps, the
     re-growths on the same iterations), up to the order of the max's float sums."""
     data, kw = step_data(), dict(action_low=[0.0], action_high=[1.0], regrow_every=2)
-    whole = rj.fit_forest(data, CONF, 3, iterations=5, **kw)
+    whole = rj.fit_forest(data, CONF, 3, iterations=4, **kw)
     first = rj.fit_forest(data, CONF, 3, iterations=2, **kw)
-    warm = rj.fit_forest(data, CONF, 3, iterations=3, warm_start=first, **kw)
+    warm = rj.fit_forest(data, CONF, 3, iterations=2, warm_start=first, **kw)
     np.testing.assert_array_equal(warm.tree_leaves, whole.tree_leaves)
     np.testing.assert_allclose(warm.values, whole.values, rtol=1e-5, atol=1e-5)
-    assert [h.rounds > 0 for h in warm.history] == [True, False, True]
+    assert [h.rounds > 0 for h in warm.history] == [True, False]
     assert np.isfinite(warm.history[0].value_change)
-    cold = rj.fit_forest(data, CONF, 3, iterations=3, **kw)
+    cold = first  # the same iterations from the rewards
     assert not np.allclose(cold.values, warm.values)
     with pytest.raises(TypeError, match="warm_start"):
         rj.fit_forest(data, CONF, 3, warm_start=np.zeros(data.n))

@@ -814,9 +814,12 @@ def _warm_values(model: QModel, next_obs, n: int) -> np.ndarray:
         raise TypeError(f"fit_forest: warm_start must be a model with .value (an rj.QModel), "
                         f"got {type(model).__name__}")  # fmt: skip
     v = np.asarray(model.value(next_obs), np.float32)
-    if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"fit_forest: warm_start's values at the next percepts must be {n} "
-                         f"finite numbers, got shape {v.shape}")  # fmt: skip
+    if v.shape != (n,):
+        raise ValueError(f"fit_forest: warm_start's values at the next percepts must have "
+                         f"shape ({n},), got {v.shape}")  # fmt: skip
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"fit_forest: warm_start's values at the next percepts must be "
+                         f"finite, got {int(np.sum(~np.isfinite(v)))} NaN or inf")  # fmt: skip
     return v
 
 

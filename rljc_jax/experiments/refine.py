@@ -77,8 +77,8 @@ def final_round(cfg):
 def fit_forest(cfg, data: rj.Transitions, label: str = "forest", warm_start=None):
     """``rj.fit_forest`` (or, ``forest_growth == "fixed-point"``, ``rj.fit_bagged``) with the
     run's settings; one progress line per FQI iteration (per tree). ``warm_start``: the last
-    round's forest, which starts a round's FQI of ``round_iterations`` iterations where that
-    is set (else it is not used)."""
+    round's forest, which starts the FQI of ``round_iterations`` iterations (given only when
+    that is set)."""
     if cfg.forest_growth == "fixed-point":
 
         def tree_done(s):
@@ -95,11 +95,7 @@ def fit_forest(cfg, data: rj.Transitions, label: str = "forest", warm_start=None
     def progress(s):
         print(f"{label}: {progress_line(s)}", flush=True)
 
-    iterations = cfg.forest_iterations
-    if warm_start is not None and cfg.round_iterations is not None:
-        iterations = cfg.round_iterations
-    else:
-        warm_start = None
+    iterations = cfg.forest_iterations if warm_start is None else cfg.round_iterations
     return rj.fit_forest(
         data, forest_config(cfg), cfg.forest_trees, iterations=iterations, warm_start=warm_start,
         regrow_every=cfg.forest_regrow_every, bootstrap=cfg.forest_bootstrap,
@@ -217,8 +213,9 @@ def forest_stage(cfg, params, sense, data, folder: Path, scorer, sensed, policy_
             moves[k].append(v)
         data = concat_transitions(data, sensed(*new))
         t1 = time.perf_counter()
+        warm = forest if cfg.round_iterations is not None else None
         forest = fit_forest(final_round(cfg) if r == cfg.rounds else cfg, data,
-                            label=f"round {r}", warm_start=forest)  # fmt: skip
+                            label=f"round {r}", warm_start=warm)  # fmt: skip
         fit_seconds = time.perf_counter() - t1
         scores = scorer(forest)
         entry = {"round": r, "interactions": data.n, "exits_collected": int(new[4].sum()),

@@ -365,7 +365,7 @@ class _Grower:
         self.compact = self.entries is None
         self.compact_from, self.min_compact = COMPACT_FROM, MIN_COMPACT
         self.min_leaf_int = max(1, int(config.min_leaf_size))
-        self.pair: tuple = ()  # the store's two buffers (word_store.store_buffer)
+        self.buffer = None  # the store's buffer (word_store.store_buffer), updated in place
         if self.stored:
             self.chunks = place(row_chunks(self.bits))
         # the rounds' leaf refinement tests words on the bitmaps where prepared (one load and
@@ -376,8 +376,9 @@ class _Grower:
         columns = _columns(self.real, self.action, config.percept_splits, config.action_splits)
         self.n_columns = len(columns) if random_cuts else 0  # 0: every partition a candidate
         self.orders0 = None
-        # the root's orders: every sample in segment 0, sorted by value
-        if columns:
+        # the root's orders: every sample in segment 0, sorted by value (best cuts only: a
+        # random cut's one partition per column needs no order)
+        if columns and not random_cuts:
             root_segment = jnp.zeros((self.n_trees, self.n), jnp.int32)
             self.orders0 = jax.vmap(segment_orders)(jnp.stack(columns, axis=2), root_segment)
             self.orders0 = place(self.orders0)
@@ -391,20 +392,18 @@ class _Grower:
             None if config.action_alpha is None else jnp.float32(config.action_alpha)
         )
 
-    def _store(self, prev: WordStore | None, need: int, ns: int):
-        """The round's store to read and the buffer to write: ``prev`` and the other buffer
-        of the pair (``prev`` ``None`` at a growth's start: an empty store), unless ``need``
-        slots outgrow the buffers, which are then made anew (a power of two, from
-        :data:`MIN_SLOTS`) and the
-        store starts empty."""
+    def _store(self, prev: WordStore | None, need: int, ns: int) -> WordStore:
+        """The store the round updates: ``prev`` (``None`` at a growth's start: the buffer
+        emptied), unless ``need`` slots outgrow the buffer, which is then made anew (a power
+        of two, from :data:`MIN_SLOTS`) and the store starts empty."""
         v = self.prep.vocab_size
         if need > self.slots:
             self.slots = max(self.min_slots, 1 << (max(need, 1) - 1).bit_length())
-            self.pair = tuple(self.place(store_buffer(self.n_trees, self.slots, v)) for _ in "ab")
+            self.buffer = self.place(store_buffer(self.n_trees, self.slots, v))
             prev = None
         if prev is None:
-            prev = jax.tree.map(self.place, empty_store(self.pair[0], v, ns))
-        return prev, self.pair[1]
+            prev = jax.tree.map(self.place, empty_store(self.buffer, v, ns))
+        return prev
 
     def grow(self, y, key=None):
         """Trees grown from the root on targets ``y float32[T, n]``: ``(trees, n_nodes,
@@ -447,14 +446,13 @@ class _Grower:
         while True:
             bit = None
             if self.stored:
-                prev, write = self._store(prev, 2 * n_aliased, ns)
-                bit, store, _ = store_round(
+                prev = self._store(prev, 2 * n_aliased, ns)
+                bit, prev, _ = store_round(
                     rows.y, classes.of, open_segments, born, sibling, rows.bits, rows.chunks,
-                    prev, self.tau, write, self.min_leaf, classes.leaf, num_segments=ns,
+                    prev, self.tau, self.min_leaf, classes.leaf, num_segments=ns,
                     vocab_size=self.prep.vocab_size, slots=self.slots,
                 )  # fmt: skip
-                self.pair = (store.hist, prev.hist)  # the one read is the next one written
-                prev = store
+                self.buffer = prev.hist  # the donated buffer, updated
             elif self.has_words:
                 chunk = chunk_for(n_aliased, self.prep.vocab_size, ns)
                 for start in range(0, max(n_aliased, 1), chunk):

@@ -10,19 +10,22 @@ next round's parents.
 
 Per tree and round (all trees at once, ``vmap``):
 
-- every searched class (aliased and open, as ``splits.choose_splits`` sees it) gets a slot; so
-  does the smaller sibling of a searched larger child whose parent is in the store;
-- a slot is *derived* (its parent's row, moved to its own centre, minus its sibling's
-  entries), *kept* (a class the last round left unchanged: its own row), or *counted*: only the
+- every searched class (aliased and open, as ``splits.choose_splits`` sees it) holds a slot;
+  so does the smaller sibling of a searched larger child whose parent is in the store;
+- a class is *derived* (it takes its parent's slot and row in place, and its sibling's
+  entries are subtracted there), *kept* (a class the last round left unchanged: its own slot
+  and row), or *counted* (a fresh slot, from those no class holds any longer, zeroed): only the
   samples of the counted classes are scatter-added, each row of word ids cut into chunks of
   :data:`ROW_CHUNK` ids, in a loop over blocks of :data:`QUERY_BLOCK` chunks that runs as many
   steps as those samples need, so the round's cost follows the classes it counts, not the
   database. A counted sample adds ``(1, its centred target)`` to its class's row (the values
   :func:`rljc_jax.splits._bit_candidates` adds, in the same order: the same sums) and, if its
-  class is the smaller sibling of a derived one, ``(-1, -(y - that class's centre))`` to the
+  class is the smaller sibling of a derived one, ``(-1, -(y - that row's centre))`` to the
   sibling's row;
-- every row is thus about its own class's centre, which the store keeps per slot (a derived
-  row's parent is moved from the centre it was stored about).
+- a row stays about the centre its slot was counted about, which the store keeps per slot;
+  the score moves each row to its class's centre as it reads it. So a round writes only the
+  rows it counts and reads each searched row once; the store's one buffer is donated to every
+  round.
 
 The candidates are those of :func:`rljc_jax.splits.bit_search` up to the order of float sums
 (tested against the NumPy oracle, ``tests/test_word_store.py``).
@@ -54,7 +57,7 @@ class WordStore(NamedTuple):
 
     hist: jax.Array  # float32[T, (S + SLOT_BLOCK) * V, 2]: (count, sum of y - centre) per cell
     slot: jax.Array  # int32[T, ns]: each class's slot (-1: not stored)
-    centre: jax.Array  # float32[T, S + SLOT_BLOCK]: the centre of each slot's class
+    centre: jax.Array  # float32[T, S + SLOT_BLOCK]: the centre each slot's row is about
 
 
 def row_chunks(rows):
@@ -66,7 +69,7 @@ def row_chunks(rows):
 
 def store_buffer(n_trees: int, slots: int, vocab_size: int):
     """A ``hist`` buffer of ``slots`` slots; its rows run :data:`SLOT_BLOCK` past the slots
-    (the loops' last block)."""
+    (scratch rows for the loops' padding)."""
     return jnp.zeros((n_trees, (slots + SLOT_BLOCK) * vocab_size, 2), jnp.float32)
 
 
@@ -92,12 +95,20 @@ def relations(split, new_leaf, num_segments: int):
     return born, sibling
 
 
+def _listed(mask, values, size: int, fill):
+    """``values[mask]`` in order, padded with ``fill`` to ``size``; and their number."""
+    rank = jnp.cumsum(mask.astype(jnp.int32)) - 1
+    out = jnp.full((size,), fill, values.dtype)
+    return out.at[jnp.where(mask, rank, size)].set(values, mode="drop"), rank
+
+
 def _plan(searched, born, sibling, size, prev_slot, tie, slots: int):
-    """Each class's role in the round: ``(slot, mode, source, partner, n_slots, counted)``,
-    all ``[ns]`` but the count: its slot (-1: none), mode 0 counted / 1 kept / 2 derived, the
-    previous store's slot it reads (kept, derived), the slot of its sibling (derived) and
-    whether its samples are scattered. ``size``: the class's entries (the smaller child of a
-    pair is counted; ties: the true child, the lower ``tie``, each class's leaf id)."""
+    """Each class's role in the round: ``(slot, derived, kept, partner_of, counted)``, all
+    ``[ns]``. A derived class (the larger child of a split whose parent is stored) takes its
+    parent's slot and row in place; a kept class (searched again, unchanged) keeps its own; a
+    counted class (every other class to search, and the smaller sibling of a derived one)
+    takes a free slot. ``size``: the class's entries (the smaller child of a pair is counted;
+    ties: the true child, the lower ``tie``, each class's leaf id)."""
     p = jnp.maximum(born, 0)
     parent_slot = jnp.where(born >= 0, prev_slot[p], -1)
     sib = jnp.maximum(sibling, 0)
@@ -106,14 +117,14 @@ def _plan(searched, born, sibling, size, prev_slot, tie, slots: int):
     derived = searched & (born >= 0) & (parent_slot >= 0) & larger
     kept = searched & (own_slot >= 0)
     partner_of = derived[sib] & (born >= 0)  # the smaller sibling of a derived class
-    need = searched | partner_of
-    rank = jnp.cumsum(need.astype(jnp.int32)) - 1
-    slot = jnp.where(need & (rank < slots), rank, -1)
-    mode = jnp.where(derived, 2, jnp.where(kept, 1, 0))
-    source = jnp.where(derived | partner_of, parent_slot, jnp.where(kept, own_slot, -1))
-    partner = jnp.where(derived, slot[sib], -1)
-    counted = need & ~derived & ~kept
-    return slot, mode, source, partner, jnp.sum(need.astype(jnp.int32)), counted
+    counted = (searched | partner_of) & ~derived & ~kept
+    held_slot = jnp.where(derived, parent_slot, jnp.where(kept, own_slot, -1))
+    held = jnp.zeros((slots,), bool).at[held_slot].set(True, mode="drop")
+    free, _ = _listed(~held, jnp.arange(slots, dtype=jnp.int32), slots, -1)
+    rank = jnp.cumsum(counted.astype(jnp.int32)) - 1
+    fresh = jnp.where(counted, free[jnp.clip(rank, 0, slots - 1)], -1)
+    slot = jnp.where(derived | kept, held_slot, fresh)
+    return slot, derived, kept, partner_of, counted
 
 
 def _scatter_rows(hist, rows, chunks, slots_of, updates, vocab_size: int, steps):
@@ -144,10 +155,10 @@ def _scatter_rows(hist, rows, chunks, slots_of, updates, vocab_size: int, steps)
     return jax.lax.fori_loop(0, steps, step, hist)
 
 
-def _plan_tree(y, segment, open_segments, born, sibling, chunks, prev_slot, tie, tau, min_leaf,
-               *, num_segments: int, slots: int):  # fmt: skip
-    """One tree's plan of the round (module docstring): per class and per slot, what the
-    fill does; and the counts that size its loops."""
+def _plan_tree(y, segment, open_segments, born, sibling, chunks, prev_slot, prev_centre, tie,
+               tau, min_leaf, *, num_segments: int, slots: int):  # fmt: skip
+    """One tree's plan of the round (module docstring): per class what the scatter adds, the
+    slots to zero and to score, each slot's centre, and the counts that size the loops."""
     ns = num_segments
     # the residuals and the aliasing test exactly as the split search computes them
     count0 = jax.ops.segment_sum(jnp.ones_like(y), segment, ns)
@@ -160,106 +171,110 @@ def _plan_tree(y, segment, open_segments, born, sibling, chunks, prev_slot, tie,
     first = jax.ops.segment_min(jnp.arange(n, dtype=jnp.int32), segment, ns)
     centre = (y - centred)[jnp.clip(first, 0, n - 1)]
     size = jax.ops.segment_sum(chunks, segment, ns)
-    slot, mode, source, partner, n_slots, counted = _plan(
+    slot, derived, kept, partner_of, counted = _plan(
         searched, born, sibling, size, prev_slot, tie, slots
     )
+    # a counted row is about its class's centre; a derived or kept row stays about the centre
+    # its slot was counted about
+    rows = slots + SLOT_BLOCK
+    slot_centre = prev_centre.at[jnp.where(counted, slot, rows)].set(centre, mode="drop")
     # a counted sample adds (1, its centred target) to its class's row and, if its class is
-    # the smaller sibling of a derived one, (-1, -(y - that class's centre)) to the sibling's
+    # the smaller sibling of a derived one, (-1, -(y - the derived row's centre)) to that row
     sib = jnp.maximum(sibling, 0)
-    to_sibling = counted & (source >= 0)  # a counted class with a parent slot: a partner
-    second = jnp.where(to_sibling, slot[sib], -1)
+    second = jnp.where(partner_of, slot[sib], -1)
     slots_of = jnp.stack([slot, second], axis=1)[segment]  # [n, 2]
-    c_sib = centre[sib][segment]
+    c_sib = slot_centre[jnp.clip(second, 0, rows - 1)][segment]
     updates = jnp.stack(
         [jnp.stack([jnp.ones_like(y), centred], axis=1),
          jnp.stack([-jnp.ones_like(y), -(y - c_sib)], axis=1)], axis=1,
     )  # fmt: skip
     chunk_of = jnp.where(counted[segment], chunks, 0)
-    # per slot: its class's fields (``ns``: a slot no class holds)
-    rows_at = jnp.where(slot >= 0, slot, slots + SLOT_BLOCK)
-    cls = (
-        jnp.full((slots + SLOT_BLOCK,), ns, jnp.int32)
-        .at[rows_at]
-        .set(jnp.arange(ns, dtype=jnp.int32), mode="drop")
-    )
-    pad = lambda x, fill: jnp.concatenate([x, jnp.full((1,), fill, x.dtype)])  # noqa: E731
-    per_slot = {
-        "mode": pad(mode, 0)[cls], "source": pad(source, -1)[cls],
-        "searched": pad(searched, False)[cls], "count": pad(count, 0.0)[cls],
-        "seg_sum": pad(seg_sum, 0.0)[cls], "centre": pad(centre, 0.0)[cls],
-    }  # fmt: skip
+    # the slots to zero (counted) and to score (searched), in class order; padding: the
+    # scratch row ``slots``
+    zero, _ = _listed(counted, slot, rows, slots)
+    scored, rank = _listed(searched, slot, rows, slots)
+    # per scored position: its class's fields
+    at = jnp.where(searched, rank, rows)
+    per = lambda x, fill: jnp.full((rows,), fill, x.dtype).at[at].set(x, mode="drop")  # noqa: E731
+    shift = centre - slot_centre[jnp.clip(slot, 0, rows - 1)]
+    per_pos = {"slot": scored, "count": per(count, 0.0), "seg_sum": per(seg_sum, 0.0),
+               "shift": per(shift, 0.0), "valid": per(searched & (slot >= 0), False)}  # fmt: skip
     per_class = {"searched": searched, "slot": slot, "slots_of": slots_of,
-                 "updates": updates, "chunk_of": chunk_of}  # fmt: skip
-    sizes = jnp.stack([n_slots, jnp.sum(chunk_of)])
-    return per_class, per_slot, sizes
+                 "updates": updates, "chunk_of": chunk_of, "rank": rank}  # fmt: skip
+    n_counted = jnp.sum(counted.astype(jnp.int32))
+    n_searched = jnp.sum(searched.astype(jnp.int32))
+    n_slots = n_counted + jnp.sum((derived | kept).astype(jnp.int32))
+    sizes = jnp.stack([n_counted, n_searched, jnp.sum(chunk_of), n_slots])
+    return per_class, per_pos, zero, slot_centre, sizes
 
 
-def _fill_tree(pc, ps, rows, prev_hist, prev_centre, hist, min_leaf, blocks, steps, *,
-               vocab_size: int, slots: int):  # fmt: skip
-    """One tree's histograms and BIT candidates from its plan (:func:`_plan_tree`); ``blocks``
-    and ``steps`` (the most slot blocks and chunk blocks of any tree) bound the loops."""
-    v = vocab_size
-    width = SLOT_BLOCK * v
-    prev_rows = prev_hist.reshape(-1, v, 2)
+def _zero_tree(hist, zero, n_zero, *, vocab_size: int):
+    """One tree's rows ``zero[:n_zero]`` set to zeros (the counted classes' fresh slots)."""
+    row = jnp.zeros((vocab_size, 2), jnp.float32)
 
-    def start(b, hist):  # derived: the parent's row about the class's centre; kept: its own
-        take = lambda x: jax.lax.dynamic_slice(x, (b * SLOT_BLOCK,), (SLOT_BLOCK,))  # noqa: E731
-        md, src = take(ps["mode"]), jnp.clip(take(ps["source"]), 0, slots)
-        parent = prev_rows[src]
-        shift = (take(ps["centre"]) - prev_centre[src])[:, None]
-        moved = jnp.stack([parent[..., 0], parent[..., 1] - parent[..., 0] * shift], axis=-1)
-        row = jnp.where((md == 2)[:, None, None], moved,
-                        jnp.where((md == 1)[:, None, None], parent, 0.0))  # fmt: skip
-        return jax.lax.dynamic_update_slice(hist, row.reshape(width, 2), (b * width, 0))
+    def one(i, hist):
+        return jax.lax.dynamic_update_slice(hist, row, (zero[i] * vocab_size, 0))
 
-    hist = jax.lax.fori_loop(0, blocks, start, hist)
-    hist = _scatter_rows(hist, rows, pc["chunk_of"], pc["slots_of"], pc["updates"], v, steps)
+    return jax.lax.fori_loop(0, n_zero, one, hist)
+
+
+def _score_tree(pc, pp, hist, min_leaf, blocks, *, vocab_size: int, slots: int):
+    """One tree's BIT candidates from its filled rows (``[ns]`` each, as
+    :func:`rljc_jax.splits.bit_search` returns them): the scored slots in blocks of
+    :data:`SLOT_BLOCK`, each row moved to its class's centre as it is read."""
+    v, rows = vocab_size, slots + SLOT_BLOCK
+    table = hist.reshape(rows, v, 2)
     as_f = lambda x: jax.lax.bitcast_convert_type(x, jnp.float32)  # noqa: E731
 
     def score(b, fields):
         r0 = b * SLOT_BLOCK
         take = lambda x: jax.lax.dynamic_slice(x, (r0,), (SLOT_BLOCK,))  # noqa: E731
-        row = jax.lax.dynamic_slice(hist, (r0 * v, 0), (width, 2)).reshape(SLOT_BLOCK, v, 2)
-        cnt, sm = row[..., 0], row[..., 1]
-        total, ssum = take(ps["count"])[:, None], take(ps["seg_sum"])[:, None]
-        valid = (cnt >= min_leaf) & (total - cnt >= min_leaf) & take(ps["searched"])[:, None]
+        ids = take(pp["slot"])
+        row = table[ids]  # read once, by the fusion that scores it
+        shift = take(pp["shift"])[:, None]
+        cnt = row[..., 0]
+        sm = row[..., 1] - cnt * shift
+        total, ssum = take(pp["count"])[:, None], take(pp["seg_sum"])[:, None]
+        valid = (cnt >= min_leaf) & (total - cnt >= min_leaf) & take(pp["valid"])[:, None]
         sc = jnp.where(valid, between_ss(cnt, sm, total, ssum), -jnp.inf)
+        n_valid = jnp.sum(jnp.isfinite(sc), axis=1, dtype=jnp.int32)
         best = jnp.max(sc, axis=1)
         iota = jnp.arange(v, dtype=jnp.int32)[None, :]
         word = jnp.min(jnp.where(sc == best[:, None], iota, v), axis=1)
-        i, wc = jnp.arange(SLOT_BLOCK), jnp.minimum(word, v - 1)
-        out = jnp.stack([best, as_f(word), cnt[i, wc], sm[i, wc],
-                         as_f(valid.sum(axis=1).astype(jnp.int32))], axis=1)  # fmt: skip
+        picked = table[ids, jnp.minimum(word, v - 1)]  # [SLOT_BLOCK, 2]
+        cnt_w = picked[:, 0]
+        sm_w = picked[:, 1] - cnt_w * shift[:, 0]
+        out = jnp.stack([best, as_f(word), cnt_w, sm_w, as_f(n_valid)], axis=1)
         return jax.lax.dynamic_update_slice(fields, out, (r0, 0))
 
-    fields = jnp.zeros((slots + SLOT_BLOCK, 5), jnp.float32)
+    fields = jnp.zeros((rows, 5), jnp.float32)
     fields = jax.lax.fori_loop(0, blocks, score, fields)
     searched, slot = pc["searched"], pc["slot"]
-    got = fields[jnp.where(searched & (slot >= 0), slot, slots + SLOT_BLOCK - 1)]
+    got = fields[jnp.where(searched & (slot >= 0), pc["rank"], rows - 1)]
     as_i = lambda x: jax.lax.bitcast_convert_type(x, jnp.int32)  # noqa: E731
     bit = (got[:, 0], as_i(got[:, 1]), got[:, 2], got[:, 3], as_i(got[:, 4]))
     init = bit_init(searched.shape[0])
-    return tuple(jnp.where(searched, f, i) for f, i in zip(bit, init, strict=True)), hist
+    return tuple(jnp.where(searched, f, i) for f, i in zip(bit, init, strict=True))
 
 
-@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "slots"), donate_argnums=(9,))
-def store_round(y, segment, open_segments, born, sibling, rows, chunks, prev: WordStore, tau,
-                hist, min_leaf, tie=None, *, num_segments: int, vocab_size: int,
+@partial(jax.jit, static_argnames=("num_segments", "vocab_size", "slots"), donate_argnums=(7,))
+def store_round(y, segment, open_segments, born, sibling, rows, chunks, store: WordStore, tau,
+                min_leaf, tie=None, *, num_segments: int, vocab_size: int,
                 slots: int):  # fmt: skip
     """One round's BIT candidates of every tree (``[T, ns]`` each, as
-    :func:`rljc_jax.splits.bit_search` returns them) and the new store, written into ``hist``
-    (donated: the previous round's ``prev.hist`` is read, not written). Also returns the
-    slots the round used (the most of any tree).
+    :func:`rljc_jax.splits.bit_search` returns them) and the store updated in place
+    (``store`` is donated: the returned one reuses its buffer). Also returns the slots the
+    round holds (the most of any tree).
 
     Args: ``y float32[T, n]`` the growth's targets, ``segment int32[T, n]`` each sample's class,
     ``open_segments bool[T, ns]`` or None, ``born, sibling int32[T, ns]`` (:func:`relations`
     of the last round; all -1 before the first), ``rows int32[T, n, k]`` the samples' word ids
     (ascending, padding last), ``chunks int32[T, n]`` each row's chunks of :data:`ROW_CHUNK`
-    ids, ``prev`` the last round's store (its ``slot`` all -1 when it holds nothing), ``hist``
-    a buffer of the store's shape. ``slots`` must hold twice the searched classes of a tree.
-    ``tie int32[T, ns]``: each class's leaf id, where ``segment`` numbers the classes otherwise
-    (a compacted growth, ``forest_fit``; default: the class ids themselves); it breaks the
-    size ties of a pair's two children.
+    ids, ``store`` the last round's store (its ``slot`` all -1 when it holds nothing; the
+    buffer from :func:`store_buffer` of ``slots`` slots), which must hold twice the searched
+    classes of a tree. ``tie int32[T, ns]``: each class's leaf id, where ``segment`` numbers
+    the classes otherwise (a compacted growth, ``forest_fit``; default: the class ids
+    themselves); it breaks the size ties of a pair's two children.
     """
     t = segment.shape[0]
     if open_segments is None:
@@ -267,14 +282,17 @@ def store_round(y, segment, open_segments, born, sibling, rows, chunks, prev: Wo
     if tie is None:
         tie = jnp.broadcast_to(jnp.arange(num_segments, dtype=jnp.int32), (t, num_segments))
     plan = partial(_plan_tree, num_segments=num_segments, slots=slots)
-    pc, ps, sizes = jax.vmap(plan, in_axes=(0,) * 8 + (None, None))(
-        y, segment, open_segments, born, sibling, chunks, prev.slot, tie, tau, min_leaf
-    )
+    pc, pp, zero, centre, sizes = jax.vmap(plan, in_axes=(0,) * 9 + (None, None))(
+        y, segment, open_segments, born, sibling, chunks, store.slot, store.centre, tie, tau,
+        min_leaf,
+    )  # fmt: skip
     most = jnp.max(sizes, axis=0)  # the loops run the same steps for every tree
-    blocks = (most[0] + SLOT_BLOCK - 1) // SLOT_BLOCK
-    steps = (most[1] + QUERY_BLOCK - 1) // QUERY_BLOCK
-    fill = partial(_fill_tree, vocab_size=vocab_size, slots=slots)
-    bit, hist = jax.vmap(fill, in_axes=(0,) * 6 + (None,) * 3)(
-        pc, ps, rows, prev.hist, prev.centre, hist, min_leaf, blocks, steps
-    )
-    return bit, WordStore(hist, pc["slot"], ps["centre"]), most[0]
+    zeroed = partial(_zero_tree, vocab_size=vocab_size)
+    hist = jax.vmap(zeroed, in_axes=(0, 0, None))(store.hist, zero, most[0])
+    steps = (most[2] + QUERY_BLOCK - 1) // QUERY_BLOCK
+    scatter = lambda h, r, c, s, u: _scatter_rows(h, r, c, s, u, vocab_size, steps)  # noqa: E731
+    hist = jax.vmap(scatter)(hist, rows, pc["chunk_of"], pc["slots_of"], pc["updates"])
+    blocks = (most[1] + SLOT_BLOCK - 1) // SLOT_BLOCK
+    score = partial(_score_tree, vocab_size=vocab_size, slots=slots)
+    bit = jax.vmap(score, in_axes=(0, 0, 0, None, None))(pc, pp, hist, min_leaf, blocks)
+    return bit, WordStore(hist, pc["slot"], centre), most[3]

@@ -61,18 +61,26 @@ def test_rounds_of_subtraction_give_the_oracles_candidates(seed, min_leaf, all_o
     born = sibling = jnp.full((t, NS), -1, jnp.int32)
     slots = 2 * NS
     prev = empty_store(store_buffer(t, slots, vocab), vocab, NS)
-    buffer = store_buffer(t, slots, vocab)
     open_segments = np.zeros((t, NS), bool)
     open_segments[:, 0] = True
     for _ in range(4):
         ops = None if all_open else jnp.asarray(open_segments)
-        bit, store, used = store_round(
+        before = np.asarray(prev.slot)
+        bit, prev, used = store_round(
             jnp.asarray(y), jnp.asarray(segment), ops, born, sibling, jnp.asarray(rows),
-            jnp.asarray(chunks), prev, jnp.float32(1e-9), buffer, jnp.float32(min_leaf),
+            jnp.asarray(chunks), prev, jnp.float32(1e-9), jnp.float32(min_leaf),
             num_segments=NS, vocab_size=vocab, slots=slots,
         )  # fmt: skip
         assert int(used) <= slots
-        buffer, prev = prev.hist, store
+        slot = np.asarray(prev.slot)
+        for b in range(t):  # the classes stored hold distinct slots
+            held = slot[b][slot[b] >= 0]
+            assert len(set(held.tolist())) == len(held)
+            # a class that is its parent's larger child took the parent's slot in place
+            for g in np.flatnonzero((np.asarray(born)[b] >= 0) & (slot[b] >= 0)):
+                parent = before[b][np.asarray(born)[b, g]]
+                if parent >= 0 and slot[b, g] != parent:
+                    assert parent not in held or slot[b, np.asarray(sibling)[b, g]] == parent
         score, word, n_true, sum_true, n_valid = (np.asarray(f) for f in bit)
         for b in range(t):
             searched = _aliased(y[b], segment[b], min_leaf)

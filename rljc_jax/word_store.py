@@ -96,7 +96,8 @@ def relations(split, new_leaf, num_segments: int):
 
 
 def _listed(mask, values, size: int, fill):
-    """``values[mask]`` in order, padded with ``fill`` to ``size``; and their number."""
+    """``values[mask]`` in order, padded with ``fill`` to ``size``; and each element's place
+    in that list (``rank``, meaningful where ``mask``)."""
     rank = jnp.cumsum(mask.astype(jnp.int32)) - 1
     out = jnp.full((size,), fill, values.dtype)
     return out.at[jnp.where(mask, rank, size)].set(values, mode="drop"), rank

@@ -76,7 +76,7 @@ def test_rounds_of_subtraction_give_the_oracles_candidates(seed, min_leaf, all_o
         for b in range(t):  # the classes stored hold distinct slots
             held = slot[b][slot[b] >= 0]
             assert len(set(held.tolist())) == len(held)
-            # a class that is its parent's larger child took the parent's slot in place
+            # a split parent's slot, if still held, is held by one of its two children
             for g in np.flatnonzero((np.asarray(born)[b] >= 0) & (slot[b] >= 0)):
                 parent = before[b][np.asarray(born)[b, g]]
                 if parent >= 0 and slot[b, g] != parent:
